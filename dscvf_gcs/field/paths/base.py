@@ -1,0 +1,53 @@
+"""The path interface of the catalogue (DSCVF.md "Frames and symbols": a C² curve f(w) with f′, f″).
+
+Every family is one small module exposing a class with this interface; all methods are vectorised over w.
+Positions are ENU metres; w is the (unbounded) path parameter.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class Path:
+    """Base class: subclasses implement ``f``, ``df`` and ``d2f`` for arrays of w."""
+
+    #: Parameter period for closed paths (f(w + period_w) == f(w)), None for open paths.
+    period_w: float | None = None
+
+    def f(self, w: np.ndarray) -> np.ndarray:
+        """Points f(w), shape (..., 2) in metres."""
+        raise NotImplementedError
+
+    def df(self, w: np.ndarray) -> np.ndarray:
+        """First derivative f′(w), shape (..., 2), metres per unit w."""
+        raise NotImplementedError
+
+    def d2f(self, w: np.ndarray) -> np.ndarray:
+        """Second derivative f″(w), shape (..., 2)."""
+        raise NotImplementedError
+
+    # Derived quantities shared by every family.
+    def curvature_1pm(self, w: np.ndarray) -> np.ndarray:
+        """Unsigned curvature |f′ × f″| / |f′|³ in 1/m."""
+        d1 = self.df(np.asarray(w, dtype=float))
+        d2 = self.d2f(np.asarray(w, dtype=float))
+        cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
+        speed = np.hypot(d1[..., 0], d1[..., 1])
+        return np.abs(cross) / np.maximum(speed, 1e-12) ** 3
+
+    def sample_w(self, count: int = 2000, w_range: tuple[float, float] | None = None) -> np.ndarray:
+        """Parameter samples covering one period (closed) or ``w_range`` (open)."""
+        if w_range is None:
+            if self.period_w is None:
+                raise ValueError("open path: give w_range")
+            w_range = (0.0, self.period_w)
+        return np.linspace(w_range[0], w_range[1], count, endpoint=self.period_w is None)
+
+    def max_curvature_1pm(self, w_range: tuple[float, float] | None = None, count: int = 4000) -> float:
+        return float(np.max(self.curvature_1pm(self.sample_w(count, w_range))))
+
+    def extent_m(self, w_range: tuple[float, float] | None = None) -> float:
+        """Half of the larger side of the bounding box (a characteristic size, e.g. for the length scale ℓ)."""
+        pts = self.f(self.sample_w(2000, w_range))
+        span = pts.max(axis=0) - pts.min(axis=0)
+        return float(0.5 * span.max())

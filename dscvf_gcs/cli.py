@@ -1,12 +1,116 @@
-"""`dscvf-gcs` command line (ARCHITECTURE.md "Interfaces")."""
+"""`dscvf-gcs` command line (ARCHITECTURE.md "Interfaces").
+
+    dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--no-plots] [-v|-q]
+    dscvf-gcs validate FILE
+
+No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
+Ctrl-C or the end of --duration: every aircraft is released (LOITER, confirmed), the run folder is written, exit 0.
+Exit codes: 0 normal end, 1 fatal error during the flight (aircraft released), 2 bad input.
+"""
 from __future__ import annotations
 
+import argparse
+import logging
+import signal
 import sys
+import threading
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dscvf-gcs", description="Fly a fixed-wing fleet with the DSCVF over MAVLink. "
+                                "Also: 'dscvf-gcs validate FILE' checks a mission and prints the resolved plan.")
+    p.add_argument("--mission", required=True, metavar="FILE", help="mission YAML (e.g. missions/loiter.yaml)")
+    p.add_argument("--connect", action="append", default=[], metavar="URL",
+                   help="pymavlink URL of a fleet link (repeatable), e.g. udpin:0.0.0.0:14550 or "
+                        "tcp:127.0.0.1:5760; without it the embedded SITL fleet is started")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="vehicle seconds under control before release (default: the mission's control.duration_s)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="X", help="embedded SITL speed-up (default 1); with --connect: the first guess of the "
+                        "vehicle clock rate (it is then measured from time_boot_ms)")
+    p.add_argument("--out", default=None, metavar="DIR", help="run folder (default runs/<mission>-<UTC stamp>/)")
+    p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    g.add_argument("-q", "--quiet", action="store_true", help="no live status; only errors and the final line")
+    return p
+
+
+def _validate(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="dscvf-gcs validate", description="check a mission, print the resolved plan")
+    p.add_argument("file", metavar="FILE")
+    args = p.parse_args(argv)
+    from dscvf_gcs.mission import validate_main
+
+    return validate_main(args.file)
+
+
+def _check_args(p: argparse.ArgumentParser, args) -> None:
+    if args.duration is not None and not args.duration > 0:
+        p.error(f"--duration must be > 0 vehicle seconds (got {args.duration}). Fix: e.g. --duration 300")
+    if not args.speedup > 0:
+        p.error(f"--speedup must be > 0 (got {args.speedup}). Fix: e.g. --speedup 10")
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("dscvf-gcs: the ground station is not available yet (issue 4).", file=sys.stderr)
-    return 2
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "validate":
+        return _validate(argv[1:])
+    p = _run_parser()
+    args = p.parse_args(argv)
+    level = logging.DEBUG if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    _check_args(p, args)
+
+    from dscvf_gcs.mission import MissionError, load_plan
+    from dscvf_gcs.recorder import RunRecorder, default_run_dir
+    from dscvf_gcs.service import FlightOptions, run_mission, setup_from_plan
+
+    try:
+        plan = load_plan(args.mission)
+        setup = setup_from_plan(plan)
+    except MissionError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"{args.mission}: {exc}", file=sys.stderr)
+        return 2
+    duration_s = args.duration if args.duration is not None else setup.duration_s
+    run_dir = args.out or default_run_dir(setup.name)
+    recorder = RunRecorder(run_dir)
+    recorder.write_resolved_mission(_resolved(plan, setup))
+    recorder.event("start", mission=setup.name, argv=argv, duration_s=duration_s, speedup=args.speedup,
+                   connect=args.connect or "embedded")
+
+    stop_event = threading.Event()
+
+    def on_signal(signum, _frame):
+        if stop_event.is_set():      # a second Ctrl-C: stop waiting politely (release is still attempted)
+            raise KeyboardInterrupt
+        recorder.event("signal", signal=signal.Signals(signum).name)
+        stop_event.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        opts = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
+                             speedup=args.speedup, plots=not args.no_plots,
+                             status=not args.quiet and sys.stderr.isatty())
+        code = run_mission(setup, recorder, opts, stop_event)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        recorder.event("exit", run_dir=str(recorder.run_dir))
+        recorder.close()
+    print(f"dscvf-gcs: run folder {recorder.run_dir} (summary.json){'' if code == 0 else ' - FAILED, see events.jsonl'}")
+    return code
+
+
+def _resolved(plan, setup) -> dict:
+    try:
+        from dscvf_gcs.mission import resolved_dict
+
+        return resolved_dict(plan)
+    except Exception:            # the mission package's own dump is preferred; ours is the fallback
+        return setup.resolved
 
 
 if __name__ == "__main__":

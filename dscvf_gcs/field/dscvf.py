@@ -1,0 +1,321 @@
+"""Distributed Safe Cooperative Vector Field: one vectorised control step for N robots (DSCVF.md sections 1-5).
+
+Read top to bottom, `dscvf_step` does:
+ 1. Normalise (R2): ξ̃ = ξ/ℓ, f̃ = f/ℓ, ρ̃ = v/(ū·ℓ), r̃ = r/ℓ.
+ 2. Cooperative field X_P = X_pf + k_c·[0, 0, c_i], c = −L(w − w*)                  (eqs. 4-8, cooperative.py)
+ 3. Candidate (robot, disc) pairs: static obstacles and sensed robots, cKDTree-culled  (section 4, avoidance.py)
+ 4. Per pair: φ_j, ∇φ_j and the limit-circle clearances δ±                          (eqs. 9-12, limit_circles.py)
+ 5. Episodes: start on trigger (δ+ ≤ 0, δ− ≤ 0, approaching) or inside Q; latch γ_j and s_j;
+    end beyond the level by a margin or when course and X_P recede                      (R5, R6, R8, episodes.py)
+ 6. Reactive fields X_Rj = s·E∇φ − k_r(φ − γ)∇φ, bumps ⊔ / ⊓                         (eq. 13, R7, R9, reactive.py)
+ 7. Composite 𝔛 = (Π⊔)·X̂_P + Σ⊓·[X̂_R, 0]; degenerate fallback                        (R10, compose.py)
+ 8. θ_d = atan2(𝔛_2, 𝔛_1), ẇ = (v/ℓ)·𝔛_3/‖𝔛_12‖ clamped                              (R11, R12)
+ 9. u = Sat(k_θ·wrap(θ_d − θ)) or the feed-forward law                               (section 5, heading.py)
+10. w ← w + ẇ·dt in the returned memory; the caller applies u to its robots.
+
+No loop over robots or pairs: everything is flat numpy arrays (pairs merged with the episode table by integer key).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import episodes as ep
+from .avoidance import candidate_pairs
+from .compose import composite, degenerate_turn_sign, unit_rows
+from .cooperative import consensus_term, cooperative_field, path_points
+from .heading import feedforward_law, paper_law, wrap_angle
+from .limit_circles import limit_circle_clearance
+from .options import FieldOptions
+from .reactive import (bumps_constant, bumps_smooth, choose_side, exit_level, level, reactive_field,
+                       start_gamma)
+
+FD_STEP_N = 1e-6   # feed-forward finite-difference displacement, normalised units
+
+
+# ---- inputs -------------------------------------------------------------------------------------------------------
+@dataclass
+class RobotStates:
+    pos_m: np.ndarray            # (N, 2) ENU metres
+    course_rad: np.ndarray       # (N,) CCW from east
+    speed_mps: np.ndarray        # (N,) ground speed v_i
+    turn_limit_rps: np.ndarray   # (N,) ū_i > 0
+    safety_radius_m: np.ndarray  # (N,) r_c
+    priority: np.ndarray         # (N,) int, unique, in [0, 2^20): identity and the paper rule's index
+    path_index: np.ndarray       # (N,) int into the list of paths
+
+
+@dataclass
+class Obstacles:
+    center_m: np.ndarray         # (M, 2)
+    radius_m: np.ndarray         # (M,)
+
+    @classmethod
+    def none(cls) -> "Obstacles":
+        return cls(np.zeros((0, 2)), np.zeros(0))
+
+
+@dataclass
+class Sensed:
+    pos_m: np.ndarray            # (K, 2)
+    radius_m: np.ndarray         # (K,) safety radius
+    priority: np.ndarray         # (K,) int, unique; equal to robot i's priority = robot i itself
+    cooperative: np.ndarray      # (K,) bool
+
+    @classmethod
+    def none(cls) -> "Sensed":
+        return cls(np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool))
+
+    @classmethod
+    def from_robots(cls, robots: RobotStates) -> "Sensed":
+        """Every controlled robot as a cooperative sensed disc (the usual fleet case)."""
+        return cls(np.asarray(robots.pos_m, float).copy(), np.asarray(robots.safety_radius_m, float).copy(),
+                   np.asarray(robots.priority).astype(np.int64), np.ones(len(robots.priority), bool))
+
+
+@dataclass
+class Coordination:
+    laplacian: sp.spmatrix       # (N, N), from ring_graph / complete_graph / line_graph / edges_graph
+    w_star: np.ndarray           # (N,)
+    consensus: np.ndarray | None = None   # optional precomputed c (N,) (a distributed caller: c_i from neighbours)
+
+
+# ---- controller memory and outputs -------------------------------------------------------------------------------
+@dataclass
+class FieldMemory:
+    w: np.ndarray                                            # (N,) virtual coordinates, never wrapped
+    episodes: ep.EpisodeTable = field(default_factory=ep.EpisodeTable)   # latched (γ, s) per active pair
+
+    @classmethod
+    def initial(cls, w0: np.ndarray) -> "FieldMemory":
+        return cls(np.asarray(w0, dtype=float).copy(), ep.EpisodeTable())
+
+    def select(self, robot_index: np.ndarray, robot_priority: np.ndarray) -> "FieldMemory":
+        """The memory of a subset of robots (robot_priority: the priorities of those robots)."""
+        return FieldMemory(self.w[np.asarray(robot_index)].copy(), self.episodes.select_robots(robot_priority))
+
+
+@dataclass
+class Commands:
+    course_cmd_rad: np.ndarray      # (N,) θ_d
+    turn_rate_cmd_rps: np.ndarray   # (N,) u, |u| ≤ ū
+    wdot: np.ndarray                # (N,) ẇ used to advance w
+    saturated: np.ndarray           # (N,) bool
+    avoiding: np.ndarray            # (N,) bool
+    gamma: np.ndarray               # (N,) largest latched γ of the active episodes, nan if none
+    path_error_m: np.ndarray        # (N,) ‖ξ − f(w)‖
+    coordination_error: np.ndarray  # (N,) c_i
+    degenerate: np.ndarray          # (N,) bool
+    episodes_started: int
+
+
+# ---- argument checks ---------------------------------------------------------------------------------------------
+def _arr(name, value, shape, dtype=float):
+    a = np.asarray(value, dtype=dtype)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if dtype is float and not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite (no nan/inf)")
+    return a
+
+
+def _ids(name, value, shape):
+    a = np.asarray(value)
+    if a.shape != shape or (a.size and not np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"{name} must be an integer array of shape {shape}, got {a.dtype} {a.shape}")
+    a = a.astype(np.int64)
+    if a.size and (a.min() < 0 or a.max() >= ep.MAX_ID):
+        raise ValueError(f"{name} must be in [0, {ep.MAX_ID}), got {a.min()}..{a.max()}")
+    ordered = np.sort(a)
+    if np.any(ordered[1:] == ordered[:-1]):
+        raise ValueError(f"{name} must be unique (each is one robot's identity)")
+    return a
+
+
+def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s):
+    if not isinstance(options, FieldOptions):
+        raise ValueError("options must be a FieldOptions")
+    if not paths:
+        raise ValueError("paths must be a non-empty list of Path objects")
+    n = np.asarray(robots.pos_m).shape[0] if np.ndim(robots.pos_m) == 2 else -1
+    if n < 0:
+        raise ValueError(f"robots.pos_m must have shape (N, 2), got {np.shape(robots.pos_m)}")
+    r = RobotStates(
+        pos_m=_arr("robots.pos_m", robots.pos_m, (n, 2)),
+        course_rad=_arr("robots.course_rad", robots.course_rad, (n,)),
+        speed_mps=_arr("robots.speed_mps", robots.speed_mps, (n,)),
+        turn_limit_rps=_arr("robots.turn_limit_rps", robots.turn_limit_rps, (n,)),
+        safety_radius_m=_arr("robots.safety_radius_m", robots.safety_radius_m, (n,)),
+        priority=_ids("robots.priority", robots.priority, (n,)),
+        path_index=np.asarray(robots.path_index))
+    if np.any(r.turn_limit_rps <= 0):
+        raise ValueError("robots.turn_limit_rps must be > 0 (ū from the bank limit, R1)")
+    if np.any(r.speed_mps < 0):
+        raise ValueError("robots.speed_mps must be >= 0")
+    if np.any(r.safety_radius_m < 0):
+        raise ValueError("robots.safety_radius_m must be >= 0")
+    if r.path_index.shape != (n,) or (n and (not np.issubdtype(r.path_index.dtype, np.integer)
+                                            or r.path_index.min() < 0 or r.path_index.max() >= len(paths))):
+        raise ValueError(f"robots.path_index must be (N,) integers in 0..{len(paths) - 1}")
+    w = _arr("w_mem.w", w_mem.w, (n,))
+    m = np.shape(obstacles.center_m)[0] if np.ndim(obstacles.center_m) == 2 else -1
+    o_center = _arr("obstacles.center_m", obstacles.center_m, (max(m, 0), 2))
+    o_radius = _arr("obstacles.radius_m", obstacles.radius_m, (max(m, 0),))
+    if np.any(o_radius < 0):
+        raise ValueError("obstacles.radius_m must be >= 0")
+    k = np.shape(sensed.pos_m)[0] if np.ndim(sensed.pos_m) == 2 else -1
+    s = Sensed(pos_m=_arr("sensed.pos_m", sensed.pos_m, (max(k, 0), 2)),
+               radius_m=_arr("sensed.radius_m", sensed.radius_m, (max(k, 0),)),
+               priority=_ids("sensed.priority", sensed.priority, (max(k, 0),)),
+               cooperative=np.asarray(sensed.cooperative, dtype=bool))
+    if s.cooperative.shape != (max(k, 0),):
+        raise ValueError(f"sensed.cooperative must have shape {(max(k, 0),)}, got {s.cooperative.shape}")
+    if np.any(s.radius_m < 0):
+        raise ValueError("sensed.radius_m must be >= 0")
+    if coordination.consensus is None:
+        if getattr(coordination.laplacian, "shape", None) != (n, n):
+            raise ValueError(f"coordination.laplacian must have shape {(n, n)}, "
+                             f"got {getattr(coordination.laplacian, 'shape', None)}")
+        _arr("coordination.w_star", coordination.w_star, (n,))
+    else:
+        _arr("coordination.consensus", coordination.consensus, (n,))
+    if not (np.isfinite(dt_s) and dt_s >= 0):
+        raise ValueError(f"dt_s must be a finite number >= 0, got {dt_s!r}")
+    if isinstance(obstacles, Obstacles):
+        o = obstacles                       # keep the object: it carries the cached obstacle tree
+        o.center_m, o.radius_m = o_center, o_radius
+    else:
+        o = Obstacles(o_center, o_radius)
+    return r, w, o, s
+
+
+# ---- the field at a state with fixed episodes --------------------------------------------------------------------
+def _path_and_pairs(paths, robots, pos_n, w, c, pairs, options):
+    """X_P (N, 3) and the path error (N, 2) (eqs. 4-8), the pair levels φ_j (P,) and ∇φ_j (P, 2)."""
+    f_n, df_n = path_points(paths, robots.path_index, w, options.length_scale_m)
+    xp, err = cooperative_field(pos_n, f_n, df_n, c, options)
+    phi, grad = level(pos_n[pairs.robot], pairs.center_n, pairs.repulsive_n)
+    return xp, err, phi, grad
+
+
+def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=None):
+    """𝔛 (N, 3), X_P (N, 3) and the path error (N, 2) at (pos_n, w) with the episodes fixed."""
+    xp, err, phi, grad = pre or _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
+    xr = reactive_field(phi[act], grad[act], gamma[act], side[act], options.k_r, options.reactive)  # eq. 13, R7
+    if options.bump == "constant":
+        cup, cap = bumps_constant(phi[act], options.bump_a, options.bump_b)      # R9
+    else:
+        cup, cap = bumps_smooth(phi[act], gamma[act], pairs.repulsive_n[act], options.exit_margin,
+                                options.bump_smooth_l)
+    x = composite(unit_rows(xp), pairs.robot[act], cup, cap, unit_rows(xr))     # R10
+    return x, xp, err
+
+
+def _other_clearance(robot, delta, n):
+    """Per pair: min δ over the same robot's other candidate pairs (inf if none) — the R8 tie rule."""
+    m1 = np.full(n, np.inf)
+    np.minimum.at(m1, robot, delta)
+    at_min = delta == m1[robot]
+    count = np.bincount(robot, weights=at_min.astype(float), minlength=n)
+    m2 = np.full(n, np.inf)
+    np.minimum.at(m2, robot[~at_min], delta[~at_min])
+    return np.where(at_min & (count[robot] == 1), m2[robot], m1[robot])
+
+
+def _new_sides(pairs, dplus, dminus, candidates, n):
+    side = choose_side(dplus, dminus, np.inf, np.inf)
+    tie = candidates & (np.abs(dplus - dminus) <= 1e-9)
+    if np.any(tie):
+        side = choose_side(dplus, dminus, _other_clearance(pairs.robot, dplus, n),
+                           _other_clearance(pairs.robot, dminus, n))
+    return np.where(pairs.forced_side != 0, pairs.forced_side, side)
+
+
+# ---- the step ----------------------------------------------------------------------------------------------------
+def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstacles, sensed: Sensed,
+               coordination: Coordination, options: FieldOptions, dt_s: float):
+    """One control step for all robots. Returns (Commands, the updated FieldMemory)."""
+    robots, w, obstacles, sensed = _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s)
+    n = len(w)
+    if n == 0:
+        empty = np.zeros(0)
+        return Commands(empty, empty, empty, empty.astype(bool), empty.astype(bool), empty, empty, empty,
+                        empty.astype(bool), 0), FieldMemory(empty, ep.EpisodeTable())
+    scale = options.length_scale_m
+    # 1. normalise (R2)
+    pos_n = robots.pos_m / scale
+    rho_n = robots.speed_mps / robots.turn_limit_rps / scale
+    rc_n = robots.safety_radius_m / scale
+    v_n = robots.speed_mps / scale
+    heading = np.stack([np.cos(robots.course_rad), np.sin(robots.course_rad)], axis=1)
+    # 2. consensus (section 1) and 3. candidate pairs (section 4)
+    c = consensus_term(w, coordination)
+    pairs = candidate_pairs(pos_n, rho_n, rc_n, v_n * dt_s, robots.priority, obstacles, sensed, w_mem.episodes, options)
+    r = pairs.robot
+    # 4. pair geometry at the measured state
+    pre = _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
+    xp, _, phi, grad = pre
+    dplus, dminus = limit_circle_clearance(pos_n[r], robots.course_rad[r], rho_n[r], pairs.center_n,
+                                           pairs.repulsive_n)
+    # 5. episodes (R5, R6, R8)
+    was, gamma_prev, side_prev = w_mem.episodes.lookup(pairs.code)
+    radial = np.sum(grad * heading[r], axis=1)
+    inside_q = phi <= 0.0
+    gamma_fixed = options.gamma_fixed
+    reach_step_n = v_n[r] * dt_s          # sampled trigger: fire one step early (distance flown in dt)
+    trigger = (dplus <= reach_step_n) & (dminus <= reach_step_n) if gamma_fixed is None else phi <= gamma_fixed
+    if options.gamma == "adaptive":
+        continuing = gamma_prev
+    else:
+        continuing = start_gamma(phi, options.gamma)
+    new_side = _new_sides(pairs, dplus, dminus, ~was, n)
+    active, gamma, side, started, ended = ep.update(
+        was, gamma_prev, side_prev, phi, inside_q, trigger, radial < 0.0, radial > 0.0,
+        np.sum(grad * xp[r, :2], axis=1) >= 0.0, start_gamma(phi, options.gamma), new_side, continuing,
+        exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin))
+    table = ep.EpisodeTable(pairs.code[active], gamma[active], side[active])
+    act = np.flatnonzero(active)
+    # 6-7. reactive fields, bumps and the composite (eq. 13, R7, R9, R10)
+    x, xp, err = _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre)
+    # 8. desired course and ẇ (R11, R12), with the degenerate fallback
+    norm12 = np.hypot(x[:, 0], x[:, 1])
+    degenerate = norm12 < options.degenerate_eps
+    course_cmd = np.where(degenerate, robots.course_rad, np.arctan2(x[:, 1], x[:, 0]))
+    wdot = np.where(degenerate, 0.0, v_n * x[:, 2] / np.maximum(norm12, options.degenerate_eps))
+    wdot = np.clip(wdot, -options.wdot_max, options.wdot_max)
+    # 9. heading law (section 5)
+    if options.law == "paper":
+        u, saturated = paper_law(course_cmd, robots.course_rad, options.k_theta, robots.turn_limit_rps)
+    else:
+        rate = _course_rate(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, heading, v_n, wdot,
+                            course_cmd, degenerate)
+        switched = np.bincount(r, weights=(started | ended).astype(float), minlength=n) > 0
+        rate = np.where(switched, 0.0, rate)    # a constant-bump switch is a jump: no feed-forward
+        u, saturated = feedforward_law(course_cmd, rate, robots.course_rad, options.k_theta, robots.turn_limit_rps)
+    if np.any(degenerate):
+        sign = degenerate_turn_sign(n, r[act], dplus[act], dminus[act])
+        u = np.where(degenerate, sign * robots.turn_limit_rps, u)
+        saturated = saturated | degenerate
+    # outputs and 10. w ← w + ẇ·dt
+    gamma_max = np.full(n, -np.inf)
+    np.maximum.at(gamma_max, r[act], gamma[act])
+    commands = Commands(
+        course_cmd_rad=course_cmd, turn_rate_cmd_rps=u, wdot=wdot, saturated=saturated,
+        avoiding=np.bincount(r[act], minlength=n) > 0,
+        gamma=np.where(np.isfinite(gamma_max), gamma_max, np.nan),
+        path_error_m=np.hypot(err[:, 0], err[:, 1]) * scale, coordination_error=np.asarray(c, dtype=float),
+        degenerate=degenerate, episodes_started=int(np.count_nonzero(started)))
+    return commands, FieldMemory(w + wdot * dt_s, table)
+
+
+def _course_rate(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, heading, v_n, wdot, course_cmd,
+                 degenerate):
+    """θ̇_d by a forward difference of θ_d along (v·(cos θ, sin θ), ẇ), episodes and c held (section 5)."""
+    h_s = FD_STEP_N / np.maximum(np.hypot(v_n, wdot), 1e-9)
+    pos_h = pos_n + (h_s * v_n)[:, None] * heading
+    x_h, *_ = _field(paths, robots, pos_h, w + h_s * wdot, c, pairs, act, gamma, side, options)
+    ok = ~degenerate & (np.hypot(x_h[:, 0], x_h[:, 1]) >= options.degenerate_eps)
+    rate = wrap_angle(np.arctan2(x_h[:, 1], x_h[:, 0]) - course_cmd) / h_s
+    return np.where(ok, rate, 0.0)

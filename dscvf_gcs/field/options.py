@@ -1,0 +1,74 @@
+"""Field options (DSCVF.md sections 1-5). Defaults are the paper's Fig. 4 values.
+
+Every gain, radius and level here is in normalised units (positions divided by ``length_scale_m``, R2), except
+``length_scale_m`` and ``sensing_range_m`` (metres) and ``wdot_max`` (w units per second).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+GAMMA_MODES = ("adaptive", "adaptive-unlatched")
+REACTIVE_MODES = ("default", "literal")
+BUMP_MODES = ("constant", "smooth")
+LAW_MODES = ("paper", "feedforward")
+AVOIDANCE_MODES = ("paper", "symmetric", "off")
+
+
+def _check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"FieldOptions.{name}={value!r} is unknown; use one of {', '.join(choices)}")
+
+
+def _check_positive(name: str, value, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) or (
+        name == "sensing_range_m" and value == math.inf)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"FieldOptions.{name} must be a finite number {bound}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class FieldOptions:
+    length_scale_m: float = 1.0          # ℓ (R2)
+    k1: float = 1.0                      # path gains (eqs. 4-8)
+    k2: float = 1.0
+    k_c: float = 10.0                    # coordination gain
+    k_r: float = 1.0                     # reactive gain (eq. 13)
+    k_s: float = 1.0                     # r_Q = k_s*r_j + r_c (R3); robots: r_Q = k_s*(r_ci + r_cj)
+    k_theta: float = 100.0               # heading gain (section 5)
+    gamma: str | float = "adaptive"      # "adaptive" (latched, R5) | "adaptive-unlatched" | fixed level
+    reactive: str = "default"            # "default" (φ-γ, R7) | "literal" (printed eq. 13)
+    bump: str = "constant"               # "constant" (a, b; R9) | "smooth" (Yao TAC 2022)
+    bump_a: float = 0.1
+    bump_b: float = 0.9
+    bump_smooth_l: float = 0.1
+    law: str = "paper"                   # "paper" | "feedforward"
+    avoidance: str = "paper"             # "paper" | "symmetric" | "off" (section 4)
+    sensing_range_m: float = float("inf")
+    wdot_max: float = 10.0               # |ẇ| clamp (R11), w units per second
+    exit_margin: float = 0.2             # R6: episode ends beyond (1 + exit_margin)·√(γ_j + r_Q²) from o_j
+    degenerate_eps: float = 1e-6         # ‖𝔛_12‖ below this is a degenerate direction
+
+    def __post_init__(self):
+        for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m"):
+            _check_positive(name, getattr(self, name))
+        for name in ("k1", "k2", "k_c", "k_r", "k_s", "bump_a", "bump_b", "exit_margin"):
+            _check_positive(name, getattr(self, name), allow_zero=True)
+        if isinstance(self.gamma, str):
+            if self.gamma not in GAMMA_MODES:
+                raise ValueError(f"FieldOptions.gamma={self.gamma!r} is unknown; use 'adaptive', "
+                                 "'adaptive-unlatched' or a number >= 0 (a fixed level)")
+        elif isinstance(self.gamma, bool) or not isinstance(self.gamma, (int, float)) or not (
+                math.isfinite(self.gamma) and self.gamma >= 0):
+            raise ValueError(f"FieldOptions.gamma={self.gamma!r}: use 'adaptive', 'adaptive-unlatched' "
+                             "or a finite number >= 0 (a fixed level in normalised units)")
+        _check_choice("reactive", self.reactive, REACTIVE_MODES)
+        _check_choice("bump", self.bump, BUMP_MODES)
+        _check_choice("law", self.law, LAW_MODES)
+        _check_choice("avoidance", self.avoidance, AVOIDANCE_MODES)
+
+    @property
+    def gamma_fixed(self) -> float | None:
+        """The fixed level γ, or None for the adaptive modes."""
+        return None if isinstance(self.gamma, str) else float(self.gamma)

@@ -1,0 +1,209 @@
+"""One MAVLink transport from a pymavlink-style URL: udpin / udp, udpout, tcp (client, reconnecting), tcpin.
+
+Unlike pymavlink's mavudp, every packet is returned with the address it came from and parsed by a parser of
+its own per peer (needed for duplicate-sysid detection, AUTOPILOT_MAVLINK.md Identity), and a packet can be
+sent to one peer only (the one a vehicle was heard from) instead of every peer.
+"""
+
+import select
+import socket
+import time
+from dataclasses import dataclass
+
+from dscvf_gcs.link.mav import new_parser
+
+_KINDS = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin"}
+_URL_HELP = "use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or tcpin:HOST:PORT (pymavlink syntax)"
+PEER_ALIVE_S = 10.0       # a udpin peer silent for longer gets no broadcasts
+TCP_RETRY_S = 1.0
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    kind: str
+    host: str
+    port: int
+    text: str
+
+
+def parse_url(url: str) -> LinkUrl:
+    parts = str(url).split(":")
+    if len(parts) != 3 or parts[0] not in _KINDS:
+        raise ValueError(f"connection URL {url!r} is not supported: {_URL_HELP}")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise ValueError(f"connection URL {url!r}: port {parts[2]!r} is not a number; {_URL_HELP}") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"connection URL {url!r}: port {port} is outside 0..65535")
+    return LinkUrl(kind=_KINDS[parts[0]], host=parts[1] or "0.0.0.0", port=port, text=str(url))
+
+
+class Connection:
+    """Sockets of one URL. receive() and send() may be called from different threads."""
+
+    def __init__(self, url: str, index: int = 0):
+        self.url = parse_url(url)
+        self.index = index
+        self._udp: socket.socket | None = None
+        self._listen: socket.socket | None = None
+        self._tcp: dict[tuple, socket.socket] = {}   # peer address -> stream socket
+        self._parsers: dict[tuple, object] = {}
+        self.peers_last_rx: dict[tuple, float] = {}
+        self._tcp_next_try_s = 0.0
+        self.connects = 0        # successful (re)connections of a tcp client
+        self.closed = False
+
+    # -- lifecycle ---------------------------------------------------------------------------------------
+    def open(self) -> None:
+        kind, host, port = self.url.kind, self.url.host, self.url.port
+        if kind == "udpin":
+            self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._udp.bind((host, port))
+        elif kind == "udpout":
+            self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._udp.bind(("0.0.0.0", 0))
+            self.peers_last_rx[(socket.gethostbyname(host), port)] = 0.0
+        elif kind == "tcpin":
+            self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._listen.bind((host, port))
+            self._listen.listen(8)
+        else:
+            self._try_tcp_connect()
+
+    def local_port(self) -> int:
+        sock = self._udp or self._listen
+        return sock.getsockname()[1] if sock else 0
+
+    def close(self) -> None:
+        self.closed = True
+        for sock in [self._udp, self._listen, *self._tcp.values()]:
+            if sock is not None:
+                try:
+                    sock.close()
+                except OSError:
+                    pass
+        self._tcp.clear()
+
+    def _try_tcp_connect(self) -> None:
+        now = time.monotonic()
+        if self._tcp or now < self._tcp_next_try_s:
+            return
+        self._tcp_next_try_s = now + TCP_RETRY_S
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.settimeout(1.0)
+        try:
+            sock.connect((self.url.host, self.url.port))
+        except OSError:
+            sock.close()
+            return
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.settimeout(None)
+        addr = (self.url.host, self.url.port)
+        self._tcp[addr] = sock
+        self._parsers.pop(addr, None)
+        self.connects += 1
+
+    def _drop_tcp(self, addr) -> None:
+        sock = self._tcp.pop(addr, None)
+        if sock is not None:
+            sock.close()
+        self._parsers.pop(addr, None)
+
+    # -- receive -----------------------------------------------------------------------------------------
+    def receive(self, timeout_s: float) -> list[tuple[tuple, object]]:
+        """Wait up to timeout_s; return [(peer address, message)] incl. MAVLink_bad_data for garbage/bad CRC."""
+        if self.closed:
+            time.sleep(timeout_s)
+            return []
+        if self.url.kind == "tcp":
+            self._try_tcp_connect()
+        socks = [s for s in [self._udp, self._listen, *self._tcp.values()] if s is not None]
+        if not socks:
+            time.sleep(min(timeout_s, 0.1))
+            return []
+        try:
+            ready, _, _ = select.select(socks, [], [], timeout_s)
+        except (OSError, ValueError):
+            return []
+        out = []
+        for sock in ready:
+            for addr, data in self._read(sock):
+                out.extend((addr, msg) for msg in self._parse(addr, data))
+        return out
+
+    def _read(self, sock) -> list[tuple[tuple, bytes]]:
+        try:
+            if sock is self._udp:
+                data, addr = sock.recvfrom(65535)
+                return [(addr, data)]
+            if sock is self._listen:
+                client, addr = sock.accept()
+                client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self._tcp[addr] = client
+                return []
+            addr = next(a for a, s in self._tcp.items() if s is sock)
+            data = sock.recv(65535)
+        except (OSError, StopIteration):
+            self._drop_peer_of(sock)
+            return []
+        if not data:   # orderly close by the peer
+            self._drop_peer_of(sock)
+            return []
+        return [(addr, data)]
+
+    def _drop_peer_of(self, sock) -> None:
+        for addr, s in list(self._tcp.items()):
+            if s is sock:
+                self._drop_tcp(addr)
+
+    def _parse(self, addr, data: bytes) -> list:
+        parser = self._parsers.get(addr)
+        if parser is None:
+            parser = self._parsers[addr] = new_parser()
+        self.peers_last_rx[addr] = time.monotonic()
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink can raise on pathological input; never let it kill the receiver
+            self._parsers[addr] = new_parser()
+            return [_Garbage(data, f"parser error: {exc}")]
+        return msgs
+
+    # -- send --------------------------------------------------------------------------------------------
+    def peers(self) -> list[tuple]:
+        if self.url.kind in ("tcp", "tcpin"):
+            return list(self._tcp)
+        if self.url.kind == "udpout":
+            return list(self.peers_last_rx)
+        now = time.monotonic()
+        return [a for a, t in self.peers_last_rx.items() if now - t < PEER_ALIVE_S]
+
+    def send(self, buf: bytes, addr: tuple | None = None) -> bool:
+        """Send to one peer (addr) or to every live peer (addr None). Returns False if nothing was sent."""
+        targets = [addr] if addr is not None else self.peers()
+        sent = False
+        for target in targets:
+            try:
+                if self._udp is not None:
+                    self._udp.sendto(buf, target)
+                    sent = True
+                elif target in self._tcp:
+                    self._tcp[target].sendall(buf)
+                    sent = True
+            except OSError:
+                if target in self._tcp:
+                    self._drop_tcp(target)
+        return sent
+
+
+class _Garbage:
+    """Stand-in for MAVLink_bad_data when the parser itself failed."""
+
+    def __init__(self, data: bytes, reason: str):
+        self.data = data
+        self.reason = reason
+
+    def get_type(self) -> str:
+        return "BAD_DATA"

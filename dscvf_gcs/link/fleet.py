@@ -1,0 +1,243 @@
+"""FleetLink: the GCS side of one or several MAVLink connections carrying a fleet (AUTOPILOT_MAVLINK.md).
+
+Threads: one receiver per connection (decode -> registry, ACKs -> tracker, every packet -> tlog) and one
+housekeeping thread (GCS HEARTBEAT at 1 Hz, ACK retries, lost-vehicle checks).
+"""
+
+import threading
+import time
+from collections import deque
+from typing import Callable
+
+from dscvf_gcs.link import mav
+from dscvf_gcs.link.acks import AckTracker, RETRY_S
+from dscvf_gcs.link.ardupilot import ArduPlaneCommander
+from dscvf_gcs.link.commander import Commander, CommandRefused
+from dscvf_gcs.link.connection import Connection
+from dscvf_gcs.link.px4 import PX4Commander
+from dscvf_gcs.link.registry import VehicleRegistry, VehicleTrack
+from dscvf_gcs.link.tlog import TlogWriter
+
+mavlink = mav.mavlink
+
+HEARTBEAT_PERIOD_S = 1.0
+HOUSEKEEPING_PERIOD_S = 0.05
+DIALECTS = {"ardupilot": ArduPlaneCommander, "px4": PX4Commander}
+
+
+class FleetLink:
+    def __init__(self, urls: list[str], tlog_path: str | None, allowed_sysids: set[int] | None = None,
+                 on_event: Callable[[dict], None] | None = None, log_sent: bool = True):
+        if isinstance(urls, str):
+            urls = [urls]
+        if not urls:
+            raise ValueError("urls is empty: give at least one connection URL such as udpin:127.0.0.1:14550")
+        self.connections = [Connection(url, i) for i, url in enumerate(urls)]   # parses (clear errors) now
+        self.tlog_path = tlog_path
+        self.allowed_sysids = None if allowed_sysids is None else {int(s) for s in allowed_sysids}
+        self._on_event = on_event
+        self._log_sent = log_sent
+        self.events: deque = deque(maxlen=2000)
+        self.registry = VehicleRegistry(on_event=self.emit, on_reconnect=self._on_reconnect)
+        self.tracker = AckTracker(self._send_tracked, RETRY_S)
+        self.tracker_retry_s = RETRY_S
+        self._encoder = mav.Encoder()
+        self._commanders: dict[int, Commander] = {}
+        self._tlog: TlogWriter | None = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self.packets_rx = 0
+        self.packets_tx = 0
+        self.receiver_errors = 0
+        self.started = False
+
+    # -- lifecycle ---------------------------------------------------------------------------------------
+    def start(self) -> None:
+        if self.started:
+            return
+        if self.tlog_path is not None:
+            self._tlog = TlogWriter(self.tlog_path)
+        for conn in self.connections:
+            try:
+                conn.open()
+            except OSError as exc:
+                self.close()
+                raise OSError(f"cannot open connection {conn.url.text!r}: {exc}; is the port in use?") from exc
+        self.started = True
+        for conn in self.connections:
+            self._spawn(self._receive_loop, conn, name=f"mav-rx-{conn.index}")
+        self._spawn(self._housekeeping_loop, name="mav-housekeeping")
+        self.emit(dict(event="link_started", urls=[c.url.text for c in self.connections]))
+
+    def _spawn(self, target, *args, name: str) -> None:
+        thread = threading.Thread(target=target, args=args, name=name, daemon=True)
+        thread.start()
+        self._threads.append(thread)
+
+    def close(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        self._threads.clear()
+        self.tracker.cancel_all()
+        for conn in self.connections:
+            conn.close()
+        if self._tlog is not None:
+            self._tlog.close()
+        self.started = False
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def local_ports(self) -> list[int]:
+        """Bound local port of each connection (useful with port 0)."""
+        return [conn.local_port() for conn in self.connections]
+
+    def stats(self) -> dict:
+        """Link counters (JSON-serialisable) for summaries and status displays."""
+        return dict(packets_rx=self.packets_rx, packets_tx=self.packets_tx,
+                    bad_packets=self.registry.bad_packets, receiver_errors=self.receiver_errors,
+                    ignored_heartbeats=self.registry.ignored_heartbeats,
+                    unregistered_packets=self.registry.unregistered_packets,
+                    unmatched_acks=self.tracker.unmatched_acks,
+                    tlog_packets=self._tlog.packets_written if self._tlog is not None else 0)
+
+    # -- events ------------------------------------------------------------------------------------------
+    def emit(self, event: dict) -> None:
+        event.setdefault("wall_s", time.time())
+        self.events.append(event)
+        if self._on_event is not None:
+            try:
+                self._on_event(event)
+            except Exception:   # the caller's sink must never stop the link
+                pass
+
+    # -- access ------------------------------------------------------------------------------------------
+    def vehicle(self, sysid: int) -> VehicleTrack:
+        return self.registry.snapshot(int(sysid))
+
+    def wait_for_vehicles(self, sysids, timeout_s: float) -> set[int]:
+        wanted = {int(s) for s in sysids}
+        self.registry.wait_until(lambda: wanted <= self.registry.sysids(), timeout_s)
+        return wanted & self.registry.sysids()
+
+    def commander(self, sysid: int) -> Commander:
+        sysid = int(sysid)
+        if self.allowed_sysids is not None and sysid not in self.allowed_sysids:
+            raise CommandRefused(f"sysid {sysid} is not in allowed_sysids {sorted(self.allowed_sysids)}; "
+                                 f"add it to the mission to command it")
+        with self._lock:
+            if sysid in self._commanders:
+                return self._commanders[sysid]
+            track = self.vehicle(sysid)
+            dialect = DIALECTS.get(track.autopilot)
+            if dialect is None:
+                raise CommandRefused(f"sysid {sysid}: autopilot flavour {track.autopilot!r} is not supported; "
+                                     f"only ArduPilot (HEARTBEAT.autopilot 3) and PX4 (12) can be commanded")
+            self._commanders[sysid] = dialect(self, sysid)
+            return self._commanders[sysid]
+
+    # -- sending -----------------------------------------------------------------------------------------
+    def send(self, sysid: int, msg) -> bool:
+        """Send one message to the connection and peer that sysid's heartbeats came from."""
+        try:
+            track = self.registry.snapshot(sysid)
+        except KeyError:
+            return False
+        if not track.source:
+            return False
+        index, address = track.source
+        buf = self._encoder.pack(msg)
+        sent = self.connections[index].send(buf, address)
+        self._log_tx(buf, sent)
+        return sent
+
+    def _send_tracked(self, sysid: int, msg) -> bool:
+        return self.send(sysid, msg)
+
+    def broadcast(self, msg) -> None:
+        buf = self._encoder.pack(msg)
+        sent = False
+        for conn in self.connections:
+            sent = conn.send(buf) or sent
+        self._log_tx(buf, sent)
+
+    def _log_tx(self, buf: bytes, sent: bool) -> None:
+        if sent:
+            self.packets_tx += 1
+            if self._tlog is not None and self._log_sent:
+                self._tlog.write(buf)
+
+    # -- threads -----------------------------------------------------------------------------------------
+    def _receive_loop(self, conn: Connection) -> None:
+        connects = conn.connects
+        while not self._stop.is_set():
+            if conn.connects > connects > 0:     # a tcp link came back: its vehicles need their streams again
+                for sysid in self.registry.sysids():
+                    if self.vehicle(sysid).source[:1] == (conn.index,):
+                        self._on_reconnect(sysid, "tcp_reconnect")
+            connects = conn.connects
+            try:
+                items = conn.receive(0.1)
+            except Exception as exc:
+                self._receiver_error(exc)
+                time.sleep(0.1)
+                continue
+            for address, msg in items:
+                try:
+                    self._dispatch(conn.index, address, msg)
+                except Exception as exc:   # malformed input must never kill the receiver
+                    self._receiver_error(exc)
+
+    def _receiver_error(self, exc: Exception) -> None:
+        self.receiver_errors += 1
+        if self.receiver_errors <= 10 or self.receiver_errors % 1000 == 0:
+            self.emit(dict(event="receiver_error", error=repr(exc), count=self.receiver_errors))
+
+    def _dispatch(self, index: int, address: tuple, msg) -> None:
+        wall_s = time.time()
+        if msg.get_type() == "BAD_DATA":
+            self.registry.count_bad(_header_sysid(bytes(getattr(msg, "data", b""))))
+            return
+        self.packets_rx += 1
+        if self._tlog is not None:
+            self._tlog.write(msg.get_msgbuf(), wall_s)
+        if msg.get_type() == "COMMAND_ACK":
+            self.tracker.handle_ack(msg.get_srcSystem(), msg)
+        self.registry.handle(index, address, msg, wall_s)
+
+    def _housekeeping_loop(self) -> None:
+        heartbeat = mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                      mav.MAV_STATE_ACTIVE, 3)
+        next_heartbeat = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                if now >= next_heartbeat:
+                    next_heartbeat = now + HEARTBEAT_PERIOD_S
+                    self.broadcast(heartbeat)
+                    self.registry.check_timeouts()
+                self.tracker.tick()
+            except Exception as exc:
+                self._receiver_error(exc)
+            self._stop.wait(HOUSEKEEPING_PERIOD_S)
+
+    def _on_reconnect(self, sysid: int, reason: str) -> None:
+        commander = self._commanders.get(sysid)
+        if commander is not None:
+            self.emit(dict(event="streams_rerequested", sysid=sysid, reason=reason))
+            commander.resend_streams()
+
+
+def _header_sysid(data: bytes) -> int | None:
+    """Source sysid from a (possibly corrupt) packet header, to attribute a bad packet."""
+    if len(data) >= 6 and data[0] == 0xFD:
+        return data[5]
+    if len(data) >= 4 and data[0] == 0xFE:
+        return data[3]
+    return None

@@ -1,0 +1,34 @@
+"""Telemetry log writer: each record is an 8-byte big-endian µs wall timestamp followed by the raw packet
+(the .tlog format pymavlink's mavlogdump reads; ARCHITECTURE.md, run folder)."""
+
+import os
+import struct
+import threading
+import time
+
+_STAMP = struct.Struct(">Q")
+
+
+class TlogWriter:
+    def __init__(self, path: str):
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise ValueError(f"tlog_path {path!r}: folder {folder!r} does not exist; create it or pass tlog_path=None")
+        self._file = open(path, "ab")
+        self._lock = threading.Lock()
+        self.path = path
+        self.packets_written = 0
+
+    def write(self, packet: bytes, wall_s: float | None = None) -> None:
+        stamp_us = int((time.time() if wall_s is None else wall_s) * 1e6)
+        with self._lock:
+            if self._file.closed:
+                return
+            self._file.write(_STAMP.pack(stamp_us) + bytes(packet))
+            self._file.flush()
+            self.packets_written += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._file.closed:
+                self._file.close()

@@ -1,0 +1,341 @@
+"""Turn a validated Mission into the arrays the field needs (a Plan), running every check on the way.
+
+Vehicle order is the robot index i (and the paper rule's priority, section 4). Aircraft limits follow R1 with
+V_ground,max = V_air + |W|; paper robots use ρ = v / ū directly.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+
+import numpy as np
+import scipy.sparse as sp
+
+from dscvf_gcs.field import Coordination, FieldOptions, Obstacles, RobotStates, edges_graph, even_offsets
+from dscvf_gcs.field.paths import Path, make_path
+
+from . import checks
+from .errors import MissionError, Problem
+from .frame import LocalFrame
+from .profiles import (AircraftProfile, available_types, find_profile, load_profile_file, profile_dirs,
+                       turn_radius_m, turn_rate_limit_rps)
+from .schema import EdgesGraph, Mission
+
+AUTO_SCALE_DIVISOR = 5.0   # auto ℓ = path.extent_m() / 5: a 5 m-radius circle (the paper's Fig. 4) gets ℓ = 1 (R2)
+
+
+@dataclass
+class Plan:
+    """Everything a simulator or the GCS needs to fly a mission. Arrays are (N,) in vehicle order unless noted."""
+    mission: Mission
+    paths: list[Path]
+    options: FieldOptions
+    sysids: np.ndarray                 # int
+    vehicle_types: list[str]           # profile name, or "robot"
+    labels: list[str]                  # for messages, e.g. "vehicles[1] (sysid 2, aerosonde)"
+    speed_mps: np.ndarray              # nominal speed: airspeed flown (aircraft) or v (robot)
+    ground_speed_max_mps: np.ndarray   # V_air + |W| (aircraft), v (robot)
+    turn_limit_rps: np.ndarray         # ū (R1)
+    turn_radius_m: np.ndarray          # ρ = V_ground,max / ū
+    roll_limit_deg: np.ndarray         # nan for paper robots
+    safety_radius_m: np.ndarray        # r_c
+    priority: np.ndarray               # int, = vehicle order
+    path_index: np.ndarray             # int into paths
+    altitude_m: np.ndarray             # flown altitude above the origin
+    start_pos_m: np.ndarray            # (N, 2)
+    start_course_rad: np.ndarray       # θ, CCW from east
+    start_alt_m: np.ndarray
+    obstacle_center_m: np.ndarray      # (M, 2)
+    obstacle_radius_m: np.ndarray      # (M,)
+    obstacle_names: list[str]
+    edges: list[tuple[int, int]]       # vehicle-index pairs
+    laplacian: sp.csr_matrix           # (N, N)
+    w_star: np.ndarray
+    w0: np.ndarray
+    frame: LocalFrame | None
+    profiles: dict[str, AircraftProfile] = field(default_factory=dict)
+    warnings: list[Problem] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return len(self.sysids)
+
+    @property
+    def source(self) -> str:
+        return self.mission.source
+
+    # ---- the field's input dataclasses (built on demand; the caller fills in measured state) ----
+    def obstacles(self) -> Obstacles:
+        return Obstacles(center_m=self.obstacle_center_m.copy(), radius_m=self.obstacle_radius_m.copy())
+
+    def coordination(self) -> Coordination:
+        return Coordination(laplacian=self.laplacian, w_star=self.w_star.copy())
+
+    def robot_states(self, pos_m=None, course_rad=None, speed_mps=None, turn_limit_rps=None) -> RobotStates:
+        """RobotStates at the start poses (nominal speed), or at the given measured state."""
+        return RobotStates(
+            pos_m=np.array(self.start_pos_m if pos_m is None else pos_m, dtype=float),
+            course_rad=np.array(self.start_course_rad if course_rad is None else course_rad, dtype=float),
+            speed_mps=np.array(self.speed_mps if speed_mps is None else speed_mps, dtype=float),
+            turn_limit_rps=np.array(self.turn_limit_rps if turn_limit_rps is None else turn_limit_rps, dtype=float),
+            safety_radius_m=self.safety_radius_m.copy(), priority=self.priority.copy(),
+            path_index=self.path_index.copy())
+
+    def plan_text(self) -> str:
+        from .report import plan_text
+        return plan_text(self)
+
+
+BRANCH_TOL_FRACTION = 0.02   # path branches within 2 % of the extent of the nearest count as equally near
+
+
+def nearest_w(path: Path, point_m: np.ndarray, w_near: float, course_rad: float | None = None) -> float:
+    """The parameter of the path point nearest to point_m, on the lap closest to w_near (w is never wrapped).
+    Where branches of a self-crossing path are about equally near, the one whose tangent best matches course_rad."""
+    w = path.sample_w(4096)
+    dist = np.hypot(*(path.f(w) - point_m).T)
+    wrap = "wrap" if path.period_w is not None else "edge"
+    padded = np.pad(dist, 1, mode=wrap)
+    local_min = np.nonzero((dist <= padded[:-2]) & (dist <= padded[2:]))[0]
+    near = local_min[dist[local_min] <= dist.min() + BRANCH_TOL_FRACTION * path.extent_m()]
+    best = near[np.argmin(dist[near])]
+    if course_rad is not None and len(near) > 1:
+        tangent = path.df(w[near])
+        along = tangent @ np.array([np.cos(course_rad), np.sin(course_rad)]) / np.hypot(*tangent.T)
+        best = near[np.argmax(along)]
+    w_best = float(w[best])
+    for _ in range(8):   # Newton on g(w) = f′·(f − p) = 0 to polish the sample
+        rel = path.f(w_best) - point_m
+        d1, d2 = path.df(w_best), path.d2f(w_best)
+        slope = float(d1 @ d1 + d2 @ rel)
+        if slope <= 0:
+            break
+        w_best -= float(d1 @ rel) / slope
+    if path.period_w is not None:
+        w_best += path.period_w * round((w_near - w_best) / path.period_w)
+    return w_best
+
+
+def named_edges(graph, n: int) -> list[tuple[int, int]]:
+    """Edge lists of the named graphs (the same as dscvf_gcs.field's ring/line/complete builders)."""
+    if graph == "line" or (graph == "ring" and n <= 2):
+        return [(i, i + 1) for i in range(n - 1)]
+    if graph == "ring":
+        return [(i, (i + 1) % n) for i in range(n)]
+    return [(i, j) for i in range(n) for j in range(i + 1, n)]   # complete
+
+
+def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = None) -> Plan:
+    """Resolve and check a mission; raises MissionError listing every error (warnings go to Plan.warnings)."""
+    problems: list[Problem] = []
+    vehicles = mission.vehicles
+    n = len(vehicles)
+    paths, path_index, path_where = _paths(mission, problems)
+    limits = _limits(mission, profile_dirs(mission.source, extra_profile_dirs), problems)
+    if any(v.is_aircraft for v in vehicles) and mission.origin is None:
+        problems.append(Problem("error", "origin", "is required when vehicles are aircraft (type: ...). Fix: add "
+                                "origin: {lat_deg: ..., lon_deg: ..., alt_amsl_m: ...}"))
+    problems += checks.check_sysids([v.sysid for v in vehicles])
+    options = _options(mission, paths[0], problems)
+    edges = _edges(mission, problems)
+    problems += checks.check_connected(n, edges, limits.labels)
+    w_star = _offsets(mission, paths[0], problems)
+
+    start_pos = np.array([v.start.pos_m for v in vehicles], dtype=float)
+    start_course = np.radians([v.start.course_deg for v in vehicles])
+    start_alt = np.array([limits.altitude_m[i] if v.start.alt_m is None else v.start.alt_m
+                          for i, v in enumerate(vehicles)], dtype=float)
+    w0 = np.array([v.w0 if v.w0 is not None else
+                   nearest_w(paths[path_index[i]], start_pos[i], w_star[i], start_course[i])
+                   for i, v in enumerate(vehicles)], dtype=float)
+    obstacle_center = np.array([o.center_m for o in mission.obstacles], dtype=float).reshape(-1, 2)
+    obstacle_radius = np.array([o.radius_m for o in mission.obstacles], dtype=float)
+    obstacle_names = [o.name or f"obstacles[{j}]" for j, o in enumerate(mission.obstacles)]
+
+    # Geometry, only with complete vehicle data (a missing profile is already an error).
+    if options is not None and not np.any(np.isnan(limits.turn_radius_m)):
+        rho, rc, labels = limits.turn_radius_m, limits.safety_radius_m, limits.labels
+        for k, path in enumerate(paths):
+            kappa = path.max_curvature_1pm()
+            radius_min = math.inf if kappa <= 0 else 1.0 / kappa
+            problems += checks.check_curvature(path_where[k], radius_min, rho, labels, np.nonzero(path_index == k)[0])
+        problems += checks.check_obstacle_pairs(obstacle_center, obstacle_radius, obstacle_names, options.k_s,
+                                                float(np.max(rc)))
+        problems += checks.check_starts_vs_obstacles(start_pos, start_course, rho, rc, labels, obstacle_center,
+                                                     obstacle_radius, obstacle_names, options.k_s)
+        problems += checks.check_start_separation(start_pos, rc, labels)
+        problems += checks.check_planned_conflicts(paths, path_index, w_star, rc, options.k_s, labels)
+
+    if any(p.level == "error" for p in problems):
+        raise MissionError(mission.source, problems)
+    frame = None if mission.origin is None else LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg,
+                                                           mission.origin.alt_amsl_m)
+    return Plan(mission=mission, paths=paths, options=options, sysids=np.array([v.sysid for v in vehicles]),
+                vehicle_types=limits.types, labels=limits.labels, speed_mps=limits.speed_mps,
+                ground_speed_max_mps=limits.ground_speed_max_mps, turn_limit_rps=limits.turn_limit_rps,
+                turn_radius_m=limits.turn_radius_m, roll_limit_deg=limits.roll_limit_deg,
+                safety_radius_m=limits.safety_radius_m, priority=np.arange(n), path_index=path_index,
+                altitude_m=limits.altitude_m, start_pos_m=start_pos, start_course_rad=start_course,
+                start_alt_m=start_alt, obstacle_center_m=obstacle_center, obstacle_radius_m=obstacle_radius,
+                obstacle_names=obstacle_names, edges=edges, laplacian=edges_graph(n, edges), w_star=w_star, w0=w0,
+                frame=frame, profiles=limits.profiles, warnings=problems)
+
+
+def _paths(mission: Mission, problems: list[Problem]):
+    """The mission's path (index 0) plus each vehicle's own; (paths, path_index, where-names)."""
+    try:
+        paths = [make_path(mission.path.model_dump())]
+    except ValueError as exc:
+        raise MissionError(mission.source, [Problem("error", "path", _with_fix(exc))]) from None
+    path_index = np.zeros(len(mission.vehicles), dtype=int)
+    path_where = ["path"]
+    for i, v in enumerate(mission.vehicles):
+        if v.path is None:
+            continue
+        try:
+            paths.append(make_path(v.path.model_dump()))
+        except ValueError as exc:
+            problems.append(Problem("error", f"vehicles[{i}].path", _with_fix(exc)))
+            continue
+        path_index[i] = len(paths) - 1
+        path_where.append(f"vehicles[{i}].path")
+    return paths, path_index, path_where
+
+
+def _with_fix(exc: Exception) -> str:
+    text = str(exc)
+    return text if "Fix:" in text else f"{text}. Fix: correct the path's parameters"
+
+
+@dataclass
+class _Limits:
+    """Per-vehicle speeds and turning limits (R1); nan where a profile is missing."""
+    labels: list[str]
+    types: list[str]
+    speed_mps: np.ndarray
+    ground_speed_max_mps: np.ndarray
+    turn_limit_rps: np.ndarray
+    turn_radius_m: np.ndarray
+    roll_limit_deg: np.ndarray
+    safety_radius_m: np.ndarray
+    altitude_m: np.ndarray
+    profiles: dict[str, AircraftProfile]
+
+
+def _limits(mission: Mission, dirs: list[FsPath], problems: list[Problem]) -> _Limits:
+    n = len(mission.vehicles)
+    nan = lambda: np.full(n, np.nan)  # noqa: E731
+    out = _Limits([], [], nan(), nan(), nan(), nan(), nan(), nan(), nan(), {})
+    wind_mps = mission.wind.speed_mps
+    for i, v in enumerate(mission.vehicles):
+        out.labels.append(f"vehicles[{i}] (sysid {v.sysid}, {v.type or 'robot'})")
+        out.types.append(v.type or "robot")
+        out.altitude_m[i] = mission.control.altitude_m if v.altitude_m is None else v.altitude_m
+        if not v.is_aircraft:   # paper robot: ρ = v / ū
+            out.speed_mps[i] = out.ground_speed_max_mps[i] = v.speed_mps
+            out.turn_limit_rps[i] = v.turn_rate_limit_rps
+            out.turn_radius_m[i] = v.speed_mps / v.turn_rate_limit_rps
+            out.safety_radius_m[i] = v.safety_radius_m
+            continue
+        profile = out.profiles.get(v.type) or _load_profile(v.type, dirs, i, problems)
+        if profile is None:
+            continue
+        out.profiles[v.type] = profile
+        airspeed = profile.cruise_airspeed_mps if v.airspeed_mps is None else v.airspeed_mps
+        roll = profile.roll_limit_deg if v.roll_limit_deg is None else v.roll_limit_deg
+        problems += _aircraft_problems(i, v.type, profile, airspeed, roll, wind_mps, out.labels[i], problems)
+        out.speed_mps[i] = airspeed
+        out.ground_speed_max_mps[i] = airspeed + wind_mps          # V_ground,max (R1)
+        out.roll_limit_deg[i] = roll
+        out.turn_limit_rps[i] = turn_rate_limit_rps(roll, airspeed + wind_mps)
+        out.turn_radius_m[i] = turn_radius_m(roll, airspeed + wind_mps)
+        out.safety_radius_m[i] = profile.safety_radius_m if v.safety_radius_m is None else v.safety_radius_m
+    return out
+
+
+def _aircraft_problems(i, type_name, profile, airspeed, roll, wind_mps, label, found) -> list[Problem]:
+    out = []
+    if not profile.min_airspeed_mps <= airspeed <= profile.max_airspeed_mps:
+        out.append(Problem("error", f"vehicles[{i}].airspeed_mps",
+                           f"{airspeed:g} m/s is outside the {type_name} profile's range "
+                           f"{profile.min_airspeed_mps:g}..{profile.max_airspeed_mps:g} m/s. Fix: choose an airspeed "
+                           "in that range or leave it out (cruise)"))
+    if roll > profile.roll_limit_deg:
+        out.append(Problem("error", f"vehicles[{i}].roll_limit_deg",
+                           f"{roll:g} exceeds the {type_name} profile's roll limit {profile.roll_limit_deg:g} deg. "
+                           f"Fix: use at most {profile.roll_limit_deg:g} or leave it out"))
+    if wind_mps >= airspeed and not any(p.where == "wind.speed_mps" for p in found):
+        out.append(Problem("error", "wind.speed_mps",
+                           f"{wind_mps:g} m/s is not below the airspeed {airspeed:g} m/s of {label}: it cannot make "
+                           "headway. Fix: lower the wind or raise airspeed_mps"))
+    return out
+
+
+def _options(mission: Mission, path: Path, problems: list[Problem]) -> FieldOptions | None:
+    """FieldOptions from the keys given (the rest keep the field library's defaults); auto ℓ (R2)."""
+    settings = mission.field.model_dump(exclude_none=True, exclude={"length_scale_m"})
+    scale = mission.field.length_scale_m
+    length_scale_m = path.extent_m() / AUTO_SCALE_DIVISOR if scale == "auto" else float(scale)
+    try:
+        return FieldOptions(length_scale_m=length_scale_m, **settings)
+    except ValueError as exc:
+        problems.append(Problem("error", "field", f"{exc}. Fix: correct that field setting"))
+        return None
+
+
+def _edges(mission: Mission, problems: list[Problem]) -> list[tuple[int, int]]:
+    """Vehicle-index edge list of the coordination graph; `edges:` name vehicles by sysid."""
+    graph = mission.coordination.graph
+    if not isinstance(graph, EdgesGraph):
+        return named_edges(graph, len(mission.vehicles))
+    sysid_index = {v.sysid: i for i, v in enumerate(mission.vehicles)}
+    edges = set()
+    for k, (a, b) in enumerate(graph.edges):
+        unknown = [s for s in (a, b) if s not in sysid_index]
+        if unknown:
+            problems.append(Problem("error", f"coordination.graph.edges[{k}]",
+                                    f"[{a}, {b}] names sysid {unknown[0]}, which is no vehicle of this mission "
+                                    f"(sysids: {sorted(sysid_index)}). Fix: use vehicle sysids"))
+        elif a == b:
+            problems.append(Problem("error", f"coordination.graph.edges[{k}]",
+                                    f"[{a}, {b}] joins a vehicle to itself. Fix: remove it"))
+        else:
+            i, j = sysid_index[a], sysid_index[b]
+            edges.add((min(i, j), max(i, j)))
+    return sorted(edges)
+
+
+def _offsets(mission: Mission, path: Path, problems: list[Problem]) -> np.ndarray:
+    """w* (section 1): even over one period of the mission's path, or the list given (vehicle order)."""
+    n = len(mission.vehicles)
+    offsets = mission.coordination.offsets
+    if offsets == "even":
+        if path.period_w is None:
+            problems.append(Problem("error", "coordination.offsets",
+                                    "even offsets need a closed path, but the path is open (a line). Fix: give a "
+                                    "list with one w* per vehicle"))
+            return np.zeros(n)
+        return even_offsets(n, path.period_w)
+    if len(offsets) != n:
+        problems.append(Problem("error", "coordination.offsets",
+                                f"has {len(offsets)} values for {n} vehicles. Fix: give exactly one w* per vehicle, "
+                                "in vehicle order (or use even)"))
+        return np.zeros(n)
+    return np.asarray(offsets, dtype=float)
+
+
+def _load_profile(type_name: str, dirs: list[FsPath], i: int, problems: list[Problem]) -> AircraftProfile | None:
+    found = find_profile(type_name, dirs)
+    if found is None:
+        known = available_types(dirs)
+        problems.append(Problem("error", f"vehicles[{i}].type",
+                                f"no aircraft profile {type_name!r} (looked for {type_name}.yaml in the aircraft "
+                                f"folders). Fix: use one of {known or 'the types in aircraft/'} or add the profile"))
+        return None
+    try:
+        return load_profile_file(found)
+    except MissionError as exc:
+        problems.append(Problem("error", f"vehicles[{i}].type",
+                                f"its profile is invalid: {exc}. Fix: correct the profile file"))
+        return None

@@ -1,0 +1,290 @@
+"""Mission schema (YAML → pydantic v2 models). Unknown keys are errors (`extra="forbid"`) so typos are caught.
+
+Conventions (one each, named in the keys):
+- Positions are local ENU metres about `origin` (x east, y north); `*_m` keys are metres.
+- `course_deg` is DSCVF.md's course θ: the ground-velocity direction in degrees, counter-clockwise from east
+  (0 = east, 90 = north). It is NOT a compass heading (MAVLink hdg = (90° − θ) mod 360°).
+- `wind.from_deg` is the compass direction the wind blows FROM (meteorological, like MAVLink WIND), clockwise
+  from north.
+- Altitudes `alt_m` / `altitude_m` are metres above the origin (the origin's `alt_amsl_m` is the ground).
+- Coordination `edges` and the per-vehicle order of `offsets` refer to vehicles: edges by sysid, offsets in the
+  order the vehicles are listed. Vehicle order is also the priority of the paper's avoidance rule (section 4).
+
+Example (see missions/*.yaml):
+
+    name: loiter
+    origin: {lat_deg: -35.3632621, lon_deg: 149.1652374, alt_amsl_m: 584}
+    path: {type: circle, radius_m: 250, center_m: [0, 0], clockwise: true}
+    field: {length_scale_m: auto, k_c: 10}
+    coordination: {graph: ring, offsets: even}
+    obstacles: [{center_m: [250, 0], radius_m: 40, name: tower}]
+    vehicles:
+      - {sysid: 1, type: aerosonde, start: {pos_m: [0, 250], course_deg: 0}}
+      - {sysid: 2, speed_mps: 1.0, turn_rate_limit_rps: 1.0, safety_radius_m: 0.05, start: {...}}  # paper robot
+    control: {rate_hz: 10, command: heading, altitude_m: 100, settle_time_s: 60, duration_s: 300}
+    wind: {speed_mps: 3, from_deg: 270, turbulence: light}
+"""
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, PrivateAttr, Tag,
+                      model_validator)
+
+
+# ---------------------------------------------------------------- constrained numbers with our own messages
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError("must be a finite number")
+    return v
+
+
+def _greater(lo: float):
+    def check(v: float) -> float:
+        if not (math.isfinite(v) and v > lo):
+            raise ValueError(f"must be > {lo:g}")
+        return v
+    return check
+
+
+def _at_least(lo: float):
+    def check(v: float) -> float:
+        if not (math.isfinite(v) and v >= lo):
+            raise ValueError(f"must be >= {lo:g}")
+        return v
+    return check
+
+
+def _between(lo: float, hi: float):
+    def check(v: float) -> float:
+        if not (lo < v < hi):
+            raise ValueError(f"must be > {lo:g} and < {hi:g}")
+        return v
+    return check
+
+
+def _within(lo: float, hi: float):
+    def check(v: float) -> float:
+        if not (lo <= v <= hi):
+            raise ValueError(f"must be >= {lo:g} and <= {hi:g}")
+        return v
+    return check
+
+
+Finite = Annotated[float, AfterValidator(_finite)]
+Positive = Annotated[float, AfterValidator(_greater(0.0))]
+NonNegative = Annotated[float, AfterValidator(_at_least(0.0))]
+Point2 = tuple[Finite, Finite]
+
+
+def _positive_or_inf(v: float) -> float:
+    if not (v > 0):
+        raise ValueError("must be > 0 (or .inf for unlimited)")
+    return v
+
+
+def _auto_or_positive(v: Any) -> Any:
+    if v == "auto":
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+        raise ValueError(f"must be 'auto' or a number > 0 (got {v!r})")
+    return float(v)
+
+
+def _gamma(v: Any) -> Any:
+    if v in ("adaptive", "adaptive-unlatched"):
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"must be 'adaptive', 'adaptive-unlatched' or a fixed level >= 0 (got {v!r})")
+    return float(v)
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ---------------------------------------------------------------- sections
+class Origin(Strict):
+    """Geodetic origin of the local ENU frame (WGS-84)."""
+    lat_deg: Annotated[float, AfterValidator(_within(-90.0, 90.0))]
+    lon_deg: Annotated[float, AfterValidator(_within(-180.0, 180.0))]
+    alt_amsl_m: Finite = 0.0
+
+
+class CirclePath(Strict):
+    """f(w) = c + R(sin w, cos w) clockwise, c + R(cos w, sin w) counter-clockwise."""
+    type: Literal["circle"]
+    radius_m: Positive
+    center_m: Point2 = (0.0, 0.0)
+    clockwise: bool = True
+
+
+class EllipsePath(Strict):
+    """Semi-axes along x and y before the CCW rotation; clockwise like the circle."""
+    type: Literal["ellipse"]
+    semi_axis_x_m: Positive
+    semi_axis_y_m: Positive
+    center_m: Point2 = (0.0, 0.0)
+    rotation_deg: Finite = 0.0
+    clockwise: bool = True
+
+
+class LissajousPath(Strict):
+    """f(w) = (A_x sin(a w + δx) + c_x, A_y sin(b w + δy) + c_y); integer a, b."""
+    type: Literal["lissajous"]
+    amplitude_m: tuple[Positive, Positive]
+    frequency: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]]
+    phase_rad: Point2 = (0.0, 0.0)
+    center_m: Point2 = (0.0, 0.0)
+
+
+class LinePath(Strict):
+    """Open straight path; w in [0, 2π] spans start_m → end_m and it continues beyond."""
+    type: Literal["line"]
+    start_m: Point2
+    end_m: Point2
+
+
+class SplinePath(Strict):
+    """Closed C² periodic cubic spline through the waypoints, in flying order; 2π per lap."""
+    type: Literal["spline"]
+    waypoints_m: Annotated[list[Point2], Field(min_length=3)]
+
+
+PathSpec = Annotated[Union[CirclePath, EllipsePath, LissajousPath, LinePath, SplinePath], Field(discriminator="type")]
+PATH_TAGS = ("circle", "ellipse", "lissajous", "line", "spline")
+
+
+class FieldSettings(Strict):
+    """DSCVF gains and options; a key left out takes dscvf_gcs.field.FieldOptions' default (the paper's Fig. 4).
+    Gains and γ are in normalised units (positions divided by ℓ, R2)."""
+    length_scale_m: Annotated[Any, BeforeValidator(_auto_or_positive)] = "auto"   # auto: path.extent_m() / 5
+    k1: NonNegative | None = None
+    k2: NonNegative | None = None
+    k_c: NonNegative | None = None
+    k_r: NonNegative | None = None
+    k_s: NonNegative | None = None
+    k_theta: Positive | None = None
+    gamma: Annotated[Any, BeforeValidator(_gamma)] = None
+    reactive: Literal["default", "literal"] | None = None
+    bump: Literal["constant", "smooth"] | None = None
+    bump_a: NonNegative | None = None
+    bump_b: NonNegative | None = None
+    bump_smooth_l: Positive | None = None
+    law: Literal["paper", "feedforward"] | None = None
+    avoidance: Literal["paper", "symmetric", "off"] | None = None
+    sensing_range_m: Annotated[float, AfterValidator(_positive_or_inf)] | None = None
+    wdot_max: Positive | None = None
+    exit_margin: NonNegative | None = None
+
+
+class EdgesGraph(Strict):
+    edges: Annotated[list[tuple[int, int]], Field(min_length=1)]   # pairs of sysids
+
+
+def _str_or(other: str):
+    """Callable discriminator: a string takes the named branch, anything else the other (one error list only)."""
+    return Discriminator(lambda v: "by-name" if isinstance(v, str) else other)
+
+
+GraphSpec = Annotated[Union[Annotated[Literal["ring", "complete", "line"], Tag("by-name")],
+                            Annotated[EdgesGraph, Tag("by-edges")]], _str_or("by-edges")]
+OffsetsSpec = Annotated[Union[Annotated[Literal["even"], Tag("by-name")],
+                              Annotated[list[Finite], Tag("by-list")]], _str_or("by-list")]
+
+
+class CoordinationSettings(Strict):
+    graph: GraphSpec = "ring"
+    offsets: OffsetsSpec = "even"   # w*_i in vehicle order (w units); even: w*_i = i·period/N
+
+
+class Start(Strict):
+    pos_m: Point2
+    course_deg: Finite                       # θ, CCW from east (see the module docstring)
+    alt_m: Finite | None = None              # default: control.altitude_m
+
+
+class Vehicle(Strict):
+    """An aircraft by `type` (a profile in aircraft/<type>.yaml), or a paper robot by speed_mps + turn_rate_limit_rps.
+    The optional keys override the profile (the stricter of profile and autopilot is the caller's job)."""
+    sysid: Annotated[int, AfterValidator(_within(1, 254))]            # MAVLink system id (255 is the GCS)
+    type: str | None = None
+    speed_mps: Positive | None = None                 # paper robot: constant ground speed v
+    turn_rate_limit_rps: Positive | None = None       # paper robot: ū
+    airspeed_mps: Positive | None = None              # aircraft: flown airspeed (default the profile's cruise)
+    roll_limit_deg: Annotated[float, AfterValidator(_between(0.0, 90.0))] | None = None
+    safety_radius_m: Positive | None = None           # r_c (required for a paper robot)
+    altitude_m: Finite | None = None                  # default control.altitude_m
+    path: PathSpec | None = None                      # own path; default the mission's path
+    start: Start
+    w0: Finite | None = None                          # default: nearest point of the path, on the lap of w*_i
+
+    @model_validator(mode="after")
+    def _kind(self):
+        robot = self.speed_mps is not None or self.turn_rate_limit_rps is not None
+        if self.type is not None and robot:
+            raise ValueError("has both type and speed_mps/turn_rate_limit_rps. Fix: give either type (an aircraft "
+                             "profile) or speed_mps + turn_rate_limit_rps (a paper robot), not both")
+        if self.type is None:
+            missing = [k for k in ("speed_mps", "turn_rate_limit_rps", "safety_radius_m") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(f"a paper robot (no type) needs {', '.join(missing)}. Fix: add them, or give "
+                                 "type: <profile> for an aircraft")
+            extra = [k for k in ("airspeed_mps", "roll_limit_deg") if getattr(self, k) is not None]
+            if extra:
+                raise ValueError(f"{', '.join(extra)} only apply to an aircraft. Fix: remove them or give "
+                                 "type: <profile>")
+        return self
+
+    @property
+    def is_aircraft(self) -> bool:
+        return self.type is not None
+
+
+class ControlSettings(Strict):
+    rate_hz: Positive = 10.0
+    command: Literal["heading", "bank"] = "heading"
+    altitude_m: Finite = 100.0
+    settle_time_s: NonNegative = 60.0
+    duration_s: Positive = 300.0
+
+
+class WindSettings(Strict):
+    speed_mps: NonNegative = 0.0
+    from_deg: Annotated[float, AfterValidator(_within(0.0, 360.0))] = 0.0   # compass, where the wind comes from
+    turbulence: Literal["none", "light", "moderate"] = "none"
+
+
+class Obstacle(Strict):
+    center_m: Point2
+    radius_m: Positive
+    name: str | None = None
+
+
+class Mission(Strict):
+    name: Annotated[str, Field(min_length=1)]
+    description: str | None = None
+    origin: Origin | None = None          # required when any vehicle is an aircraft
+    path: PathSpec
+    field: FieldSettings = FieldSettings()
+    coordination: CoordinationSettings = CoordinationSettings()
+    obstacles: list[Obstacle] = []
+    vehicles: Annotated[list[Vehicle], Field(min_length=1)]
+    control: ControlSettings = ControlSettings()
+    wind: WindSettings = WindSettings()
+
+    _source: str = PrivateAttr(default="<mission>")   # file name for messages, set by load.py
+
+    @property
+    def source(self) -> str:
+        return self._source
+
+
+def all_field_names() -> set[str]:
+    """Every key the schema knows (for 'did you mean' hints on typos)."""
+    names: set[str] = set()
+    for model in (Origin, CirclePath, EllipsePath, LissajousPath, LinePath, SplinePath, FieldSettings, EdgesGraph,
+                  CoordinationSettings, Start, Vehicle, ControlSettings, WindSettings, Obstacle, Mission):
+        names.update(model.model_fields)
+    return names

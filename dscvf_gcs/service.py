@@ -1,0 +1,946 @@
+"""The ground-station control loop (issue 4 item 2): telemetry → DSCVF → setpoints, in vehicle time.
+
+Each iteration, at the mission's control rate in VEHICLE time (time_boot_ms):
+1. snapshot every mission aircraft from the link; estimate each vehicle clock's rate against the wall clock;
+2. compensate telemetry latency by dead-reckoning along the measured course and turn rate to the vehicle's "now";
+3. supervise (engage / take-over / stale, supervisor.py);
+4. evaluate `dscvf_step` once for the whole fleet, w integrated with the measured vehicle dt (R11); aircraft not
+   commanded keep their w frozen and leave the coordination graph; they are sensed as non-cooperative discs
+   (stale ones with radius r_c + v_max·age);
+5. send setpoints within the dialect's rate limits: heading (compass course, re-sent on change > 1° at most 5 Hz
+   and at least 1 Hz) or bank (φ = atan(u·V_air/g) every step, ≥ 5 Hz);
+6. feed metrics, history and the live status.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from dscvf_gcs.metrics import FleetMetrics, StepSample
+from dscvf_gcs.mission.frame import course_rad_to_heading_deg, wind_velocity_mps
+from dscvf_gcs.supervisor import (GUIDED, State, SupervisionLimits, Supervisor, Watchdog,
+                                  telemetry_age_s)
+
+log = logging.getLogger("dscvf_gcs.service")
+
+G_MPS2 = 9.80665
+HEADING_RESEND_DEG = 1.0          # AUTOPILOT_MAVLINK.md: re-send on change > ~1° ...
+HEADING_MIN_PERIOD_S = 0.2        # ... at most 5 Hz (vehicle time) ...
+HEADING_MAX_PERIOD_S = 1.0        # ... and at least 1 Hz
+BANK_MIN_RATE_HZ = 5.0            # SET_ATTITUDE_TARGET times out after 3 s: stream at >= 5 Hz
+GCS_HEARTBEAT_VEHICLE_S = 0.5    # extra GCS heartbeats per vehicle time on a sped-up clock (the GCS failsafe
+                                 # counts FS_LONG_TIMEOUT in vehicle seconds; the link sends 1 Hz of wall time)
+HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
+TRACKING_LAG_S = 1.0             # the aircraft realises u with roll dynamics and link latency (~0.5-1 s): the
+                                 # field sees each safety radius grown by V_ground,max·lag (metrics use true r_c)
+SPEED_RESEND_MPS = 0.5           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
+SPEED_MIN_PERIOD_S = 1.0         # ... at most once per vehicle second
+SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
+MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
+
+
+# ------------------------------------------------------------------------------------------------ pure helpers
+def wrap_pi(angle_rad):
+    """Wrap to (−π, π] (R12)."""
+    a = np.mod(np.asarray(angle_rad, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(a <= -np.pi, a + 2.0 * np.pi, a)
+
+
+def compass_course_deg(course_rad):
+    """θ (CCW from east) → MAVLink course in [0, 360): hdg = (90° − θ) mod 360° (DSCVF.md "Frames")."""
+    hdg = np.asarray(course_rad_to_heading_deg(np.asarray(course_rad, dtype=float)), dtype=float)
+    return np.where(hdg >= 360.0, 0.0, hdg)   # float mod can round to exactly 360 for tiny negative inputs
+
+
+def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
+    """ū = g·tan φ_max / (V_air + |W|) (R1: the ground-speed bound in wind), vectorised."""
+    v_ground_max = np.asarray(airspeed_mps, dtype=float) + np.abs(np.asarray(wind_speed_mps, dtype=float))
+    return G_MPS2 * np.tan(np.radians(roll_limit_deg)) / np.maximum(v_ground_max, 1e-3)
+
+
+def bank_for_turn_rate_rad(turn_rate_rps, airspeed_mps):
+    """Coordinated-turn bank φ = atan(u·V_air/g) (DSCVF.md section 5), MAVLink sign: positive rolls right.
+
+    A positive u turns counter-clockwise (left in ENU), which needs a negative (left) roll."""
+    return -np.arctan(np.asarray(turn_rate_rps, dtype=float) * np.asarray(airspeed_mps, dtype=float) / G_MPS2)
+
+
+def turn_rate_from_roll_rps(roll_rad, airspeed_mps):
+    """Course rate of a coordinated turn θ̇ = −g·tan φ / V_air (right bank turns clockwise)."""
+    v = np.maximum(np.asarray(airspeed_mps, dtype=float), 1.0)
+    return -G_MPS2 * np.tan(np.asarray(roll_rad, dtype=float)) / v
+
+
+def dead_reckon(pos_m, course_rad, speed_mps, turn_rate_rps, dt_s):
+    """Advance (N, 2) positions along arcs of constant speed and turn rate by dt_s (scalar or (N,)).
+
+    Exact arc integration (straight where |u·dt| is tiny). Returns (pos_m, course_rad)."""
+    pos = np.asarray(pos_m, dtype=float)
+    theta = np.asarray(course_rad, dtype=float)
+    v = np.asarray(speed_mps, dtype=float)
+    u = np.asarray(turn_rate_rps, dtype=float)
+    dt = np.broadcast_to(np.asarray(dt_s, dtype=float), theta.shape)
+    dtheta = u * dt
+    small = np.abs(dtheta) < 1e-6
+    safe_u = np.where(small, 1.0, u)
+    theta1 = theta + dtheta
+    dx = np.where(small, v * dt * np.cos(theta + 0.5 * dtheta), v / safe_u * (np.sin(theta1) - np.sin(theta)))
+    dy = np.where(small, v * dt * np.sin(theta + 0.5 * dtheta), -v / safe_u * (np.cos(theta1) - np.cos(theta)))
+    return pos + np.stack([dx, dy], axis=-1), theta1
+
+
+def heading_setpoint_rad(course_rad, turn_rate_cmd_rps, loop_tau_s: float = HEADING_LOOP_TAU_S):
+    """Course setpoint that makes a first-order heading loop (θ̇ = (θ_sp − θ)/τ) fly the field's turn rate u:
+    θ_sp = θ + τ·u. Sending θ_d itself would make the autopilot's loop the heading law (gain 1/τ, ~0.4 /s),
+    which on a 250 m circle settles ~50 m outside the path; with θ + τ·u the law is the field's (section 5) and
+    the bank limit still caps |u| (measured in the SITL, no wind: path-error p95 2.7 m against 50 m)."""
+    return wrap_pi(np.asarray(course_rad, dtype=float) + loop_tau_s * np.asarray(turn_rate_cmd_rps, dtype=float))
+
+
+def airspeed_for_ground_speed_mps(ground_speed_mps, course_rad, wind_enu_mps):
+    """Airspeed that gives the ground speed V_g along course θ in wind W: |V_g·(cos θ, sin θ) − W|.
+
+    DSCVF assumes a constant speed v (section 5); at a constant airspeed the ground speed of an aircraft on a
+    closed path swings by ±|W| each lap, which the coordination can only absorb with path deviations."""
+    theta = np.asarray(course_rad, dtype=float)
+    w = np.asarray(wind_enu_mps, dtype=float)
+    air = np.stack([ground_speed_mps * np.cos(theta), ground_speed_mps * np.sin(theta)], axis=-1) - w
+    return np.hypot(air[..., 0], air[..., 1])
+
+
+def nearest_w(path, pos_m, count: int = 3600, w_range: tuple[float, float] | None = None) -> float:
+    """Parameter of the path point nearest to pos_m (sampled, then refined once locally)."""
+    ws = path.sample_w(count, w_range)
+    pts = path.f(ws)
+    k = int(np.argmin(np.sum((pts - np.asarray(pos_m)) ** 2, axis=1)))
+    step = (ws[1] - ws[0]) if len(ws) > 1 else 1.0
+    fine = np.linspace(ws[k] - step, ws[k] + step, 201)
+    if path.period_w is None:
+        fine = np.clip(fine, ws[0], ws[-1])
+    pts = path.f(fine)
+    return float(fine[int(np.argmin(np.sum((pts - np.asarray(pos_m)) ** 2, axis=1)))])
+
+
+def lap_aligned(w_near: float, target_w: float, period_w: float | None) -> float:
+    """w_near shifted by whole periods to lie closest to target_w (w is never wrapped: pick the lap, section 1)."""
+    if period_w is None:
+        return w_near
+    return w_near + period_w * round((target_w - w_near) / period_w)
+
+
+def sub_laplacian(laplacian, keep: np.ndarray):
+    """Laplacian of the graph restricted to the `keep` nodes (others isolated: a removed aircraft neither pulls
+    nor is pulled, section 1)."""
+    lap = sp.csr_matrix(laplacian, dtype=float)
+    adj = sp.diags(lap.diagonal()) - lap
+    mask = sp.diags(np.asarray(keep, dtype=float))
+    adj = mask @ adj @ mask
+    adj.eliminate_zeros()
+    degree = np.asarray(adj.sum(axis=1)).ravel()
+    return (sp.diags(degree) - adj).tocsr()
+
+
+def laplacian_edges(laplacian) -> np.ndarray:
+    """(E, 2) node pairs i < j of the graph."""
+    coo = sp.coo_matrix(laplacian)
+    sel = (coo.row < coo.col) & (coo.data != 0)
+    return np.stack([coo.row[sel], coo.col[sel]], axis=1)
+
+
+class ClockRate:
+    """Rate of a vehicle clock against the wall clock (≈ the SITL speed-up), from recent position samples."""
+
+    def __init__(self, initial: float = 1.0, window_wall_s: float = 3.0):
+        self.rate = float(initial)
+        self._samples: deque = deque()
+        self._window = window_wall_s
+
+    def add(self, wall_s: float, time_boot_ms: int | None) -> float:
+        if time_boot_ms is None:
+            return self.rate
+        if self._samples and (self._samples[-1][1] == time_boot_ms or time_boot_ms < self._samples[-1][1]):
+            if time_boot_ms < self._samples[-1][1]:
+                self._samples.clear()     # reboot
+            else:
+                return self.rate
+        self._samples.append((wall_s, time_boot_ms))
+        while len(self._samples) > 2 and wall_s - self._samples[0][0] > self._window:
+            self._samples.popleft()
+        w0, t0 = self._samples[0]
+        if wall_s - w0 > 0.5:
+            self.rate = max(1e-3, (time_boot_ms - t0) * 1e-3 / (wall_s - w0))
+        return self.rate
+
+
+# ------------------------------------------------------------------------------------------------ the setup
+@dataclass
+class AircraftSetup:
+    """What the loop needs of one aircraft (from the resolved plan)."""
+    sysid: int
+    type: str
+    path_index: int
+    safety_radius_m: float
+    roll_limit_deg: float            # the profile's / mission's; the autopilot's ROLL_LIMIT_DEG may be stricter
+    airspeed_mps: float              # flown (commanded) airspeed
+    min_airspeed_mps: float
+    max_airspeed_mps: float
+    altitude_m: float                # above the origin
+    w_star: float
+
+
+@dataclass
+class ControlSetup:
+    name: str
+    origin: tuple[float, float, float]            # lat_deg, lon_deg, alt_amsl_m
+    paths: list                                   # dscvf_gcs.field.paths.Path
+    aircraft: list[AircraftSetup]
+    obstacle_center_m: np.ndarray                 # (M, 2)
+    obstacle_radius_m: np.ndarray                 # (M,)
+    obstacle_names: list[str]
+    laplacian: object                             # scipy sparse (N, N)
+    options: object                               # dscvf_gcs.field.FieldOptions
+    rate_hz: float = 10.0
+    command: str = "heading"                      # heading | bank
+    settle_time_s: float = 60.0
+    duration_s: float = 300.0
+    wind_speed_mps: float = 0.0
+    wind_from_deg: float = 0.0
+    resolved: dict = field(default_factory=dict)  # written to mission.resolved.yaml
+
+    @property
+    def sysids(self) -> list[int]:
+        return [a.sysid for a in self.aircraft]
+
+
+def setup_from_plan(plan) -> ControlSetup:
+    """The loop's view of a resolved mission (dscvf_gcs.mission.resolve_mission's Plan)."""
+    mission = plan.mission
+    robots = [plan.labels[i] for i, t in enumerate(plan.vehicle_types) if t == "robot"]
+    if robots:
+        raise ValueError(f"{robots[0]}: the ground station flies aircraft only. Fix: give it type: <profile> "
+                         "(e.g. aerosonde) instead of speed_mps / turn_rate_limit_rps")
+    if plan.frame is None:
+        raise ValueError("origin: the ground station needs the mission origin. Fix: add origin: {lat_deg, lon_deg, "
+                         "alt_amsl_m}")
+    aircraft = []
+    for i, sysid in enumerate(plan.sysids):
+        prof = plan.profiles[plan.vehicle_types[i]]
+        aircraft.append(AircraftSetup(
+            sysid=int(sysid), type=plan.vehicle_types[i], path_index=int(plan.path_index[i]),
+            safety_radius_m=float(plan.safety_radius_m[i]), roll_limit_deg=float(plan.roll_limit_deg[i]),
+            airspeed_mps=float(plan.speed_mps[i]), min_airspeed_mps=float(prof.min_airspeed_mps),
+            max_airspeed_mps=float(prof.max_airspeed_mps), altitude_m=float(plan.altitude_m[i]),
+            w_star=float(plan.w_star[i])))
+    frame = plan.frame
+    control = mission.control
+    resolved = {
+        "mission": mission.model_dump(mode="json"),
+        "resolved": {
+            "length_scale_m": float(plan.options.length_scale_m),
+            "field_options": {k: (v if not isinstance(v, float) or math.isfinite(v) else str(v))
+                              for k, v in plan.options.__dict__.items()},
+            "edges_sysids": [[int(plan.sysids[a]), int(plan.sysids[b])] for a, b in plan.edges],
+            "vehicles": [{"sysid": int(plan.sysids[i]), "type": plan.vehicle_types[i],
+                          "airspeed_mps": float(plan.speed_mps[i]),
+                          "ground_speed_max_mps": float(plan.ground_speed_max_mps[i]),
+                          "turn_limit_rps": float(plan.turn_limit_rps[i]),
+                          "turn_radius_m": float(plan.turn_radius_m[i]),
+                          "roll_limit_deg": float(plan.roll_limit_deg[i]),
+                          "safety_radius_m": float(plan.safety_radius_m[i]),
+                          "w_star": float(plan.w_star[i]), "path_index": int(plan.path_index[i])}
+                         for i in range(plan.n)],
+        },
+    }
+    return ControlSetup(
+        name=mission.name, origin=(frame.lat_deg, frame.lon_deg, frame.alt_amsl_m), paths=list(plan.paths),
+        aircraft=aircraft, obstacle_center_m=np.asarray(plan.obstacle_center_m, dtype=float).reshape(-1, 2),
+        obstacle_radius_m=np.asarray(plan.obstacle_radius_m, dtype=float), obstacle_names=list(plan.obstacle_names),
+        laplacian=plan.laplacian, options=plan.options, rate_hz=float(control.rate_hz), command=control.command,
+        settle_time_s=float(control.settle_time_s), duration_s=float(control.duration_s),
+        wind_speed_mps=float(mission.wind.speed_mps), wind_from_deg=float(mission.wind.from_deg), resolved=resolved)
+
+
+# ------------------------------------------------------------------------------------------------ the loop
+@dataclass
+class AircraftLive:
+    """Mutable per-aircraft bookkeeping of the loop (not shared with other threads except via the status copy)."""
+    roll_limit_deg: float
+    lateral_accel_mps2: float
+    clock: ClockRate
+    t_now_s: float | None = None           # vehicle time of the last step
+    w_ready: bool = False
+    last_heading_deg: float | None = None
+    last_heading_t_s: float = -math.inf
+    last_bank_t_s: float = -math.inf
+    last_speed_mps: float | None = None
+    last_speed_t_s: float = -math.inf
+    speed_in_flight: bool = False
+    commands_sent: int = 0
+    commands_rejected: int = 0
+    final_mode: str | None = None
+
+
+class GroundStation:
+    """Runs the control loop until stopped (Ctrl-C, --duration, fatal error, watchdog), then releases."""
+
+    def __init__(self, setup: ControlSetup, link, on_event, duration_s: float | None, clock_rate_hint: float = 1.0,
+                 limits: SupervisionLimits | None = None, watchdog_wall_s: float = 3.0,
+                 engage_timeout_wall_s: float = 60.0, history=None, status=None):
+        from dscvf_gcs import field as fld
+
+        self.fld = fld
+        self.setup = setup
+        self.link = link
+        self.event = on_event
+        self.duration_s = duration_s
+        self.history = history
+        self.status = status
+        self.engage_timeout_wall_s = engage_timeout_wall_s
+        n = len(setup.aircraft)
+        self.n = n
+        self.sysids = setup.sysids
+        self.supervisor = Supervisor({a.sysid: a.min_airspeed_mps for a in setup.aircraft},
+                                     limits or SupervisionLimits(), self._supervisor_event)
+        self.live = [AircraftLive(roll_limit_deg=a.roll_limit_deg,
+                                  lateral_accel_mps2=G_MPS2 * math.tan(math.radians(a.roll_limit_deg)),
+                                  clock=ClockRate(clock_rate_hint)) for a in setup.aircraft]
+        self.clock_rate_hint = clock_rate_hint
+        self.w_star = np.array([a.w_star for a in setup.aircraft], dtype=float)
+        self.memory = fld.FieldMemory.initial(self.w_star.copy())
+        self.metrics = FleetMetrics(
+            safety_radius_m=np.array([a.safety_radius_m for a in setup.aircraft]),
+            obstacle_center_m=setup.obstacle_center_m, obstacle_radius_m=setup.obstacle_radius_m,
+            edges=laplacian_edges(setup.laplacian), w_star=self.w_star, settle_time_s=setup.settle_time_s)
+        self.obstacles = fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
+                                       radius_m=np.asarray(setup.obstacle_radius_m, dtype=float))
+        self._lap_keep: np.ndarray | None = None
+        self._lap_sub = None
+        self.t_ctrl_s = 0.0                     # vehicle time under control
+        self.iterations = 0
+        self.stop_reason: str | None = None
+        self.fatal: str | None = None
+        self.stop_event = threading.Event()
+        self._released = threading.Event()
+        self._release_lock = threading.Lock()
+        self._workers = ThreadPoolExecutor(max_workers=max(2, min(8, n)), thread_name_prefix="gcs-txn")
+        self.watchdog = Watchdog(watchdog_wall_s, self._on_stall)
+        self.wall_start_s = time.monotonic()
+        self.wall_first_engage_s: float | None = None
+        self.rows: list[dict] = []              # live status rows (read by the status display)
+        self.last_commands = None
+        self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
+                                        for a in setup.aircraft], dtype=float)
+        self._pacer_stop = threading.Event()
+
+    # -- events --------------------------------------------------------------------------------------------------
+    def _supervisor_event(self, kind: str, **fields) -> None:
+        fields.setdefault("vehicle_time_s", round(self.t_ctrl_s, 3))
+        self.event(kind, **fields)
+
+    def request_stop(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self.stop_event.set()
+
+    def _on_stall(self, silent_wall_s: float) -> None:
+        self.fatal = f"control loop stalled for {silent_wall_s:.1f} s wall"
+        self.supervisor.failsafe_events += 1
+        self.event("watchdog", silent_wall_s=round(silent_wall_s, 2))
+        self.request_stop("watchdog")
+        self.release_all("watchdog")
+
+    # -- vehicle preparation -------------------------------------------------------------------------------------
+    def prepare(self, wait_wall_s: float = 60.0) -> set[int]:
+        """Wait for the mission's vehicles, request streams, read the turning-radius parameters."""
+        seen = self.link.wait_for_vehicles(set(self.sysids), wait_wall_s)
+        missing = sorted(set(self.sysids) - set(seen))
+        if missing:
+            self.event("vehicles_missing", sysids=missing, waited_wall_s=wait_wall_s)
+        rate = float(self.setup.rate_hz)
+        streams = {"GLOBAL_POSITION_INT": rate, "ATTITUDE": rate, "VFR_HUD": 4.0, "SYS_STATUS": 1.0,
+                   "WIND": 1.0}
+        for i, sysid in enumerate(self.sysids):
+            if sysid not in seen:
+                continue
+            cmd = self.link.commander(sysid)
+            cmd.request_streams(streams)
+        futures = {s: self._workers.submit(self._read_limits, i, s) for i, s in enumerate(self.sysids) if s in seen}
+        for f in futures.values():
+            f.result()
+        return set(seen)
+
+    def _read_limits(self, i: int, sysid: int) -> None:
+        names = ["ROLL_LIMIT_DEG", "AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX"]
+        try:
+            params = self.link.commander(sysid).read_params(names, timeout_s=5.0)
+        except Exception as exc:  # a vehicle that does not answer keeps the profile's limits
+            params = {}
+            log.warning("sysid %s: parameter read failed: %s", sysid, exc)
+        profile_deg = self.setup.aircraft[i].roll_limit_deg
+        ap_deg = params.get("ROLL_LIMIT_DEG")
+        roll_deg = min(profile_deg, float(ap_deg)) if ap_deg and ap_deg > 0 else profile_deg
+        self.live[i].roll_limit_deg = roll_deg
+        self.live[i].lateral_accel_mps2 = G_MPS2 * math.tan(math.radians(roll_deg))
+        self.event("limits", sysid=sysid, roll_limit_deg=roll_deg, profile_roll_limit_deg=profile_deg,
+                   autopilot_params={k: float(v) for k, v in params.items()})
+
+    # -- main loop -----------------------------------------------------------------------------------------------
+    def run(self) -> None:
+        self.watchdog.start()
+        next_tick = time.monotonic()
+        try:
+            while not self.stop_event.is_set():
+                now = time.monotonic()
+                if now < next_tick:
+                    self.stop_event.wait(min(next_tick - now, 0.05))
+                    continue
+                self.step(now)
+                self.iterations += 1
+                self.watchdog.kick()
+                period_wall = 1.0 / (self.setup.rate_hz * self._fleet_clock_rate())
+                next_tick += period_wall
+                if next_tick < now:
+                    next_tick = now + period_wall
+                self._check_end(now)
+        except Exception as exc:
+            self.fatal = f"{type(exc).__name__}: {exc}"
+            log.exception("control loop failed")
+            self.event("fatal", error=self.fatal)
+            self.request_stop("fatal")
+        finally:
+            self.watchdog.stop()
+            self.release_all(self.stop_reason or "end")
+            self._workers.shutdown(wait=True, cancel_futures=False)
+
+    def _check_end(self, now: float) -> None:
+        if self.duration_s is not None and self.t_ctrl_s >= self.duration_s:
+            self.request_stop("duration")
+        if not self.supervisor.any_engaged_ever() and now - self.wall_start_s > self.engage_timeout_wall_s:
+            self.fatal = f"no aircraft engaged within {self.engage_timeout_wall_s:.0f} s wall"
+            self.event("fatal", error=self.fatal)
+            self.request_stop("fatal")
+        handback = [a for a in self.supervisor.aircraft.values()
+                    if a.state in (State.WAITING, State.ENGAGING, State.ENGAGED, State.STALE)]
+        if self.supervisor.any_engaged_ever() and not handback:
+            self.request_stop("no aircraft left to control")
+
+    def _fleet_clock_rate(self) -> float:
+        rates = [lv.clock.rate for lv in self.live]
+        return float(np.median(rates)) if rates else self.clock_rate_hint
+
+    def _snapshot(self, sysid: int):
+        try:
+            return self.link.vehicle(sysid)
+        except KeyError:
+            return None
+
+    def start_heartbeat_pacer(self) -> None:
+        """Keep >= 2 GCS heartbeats per VEHICLE second when the vehicle clock runs faster than the wall clock
+        (the link's own 1 Hz is wall time; the autopilot's GCS failsafe counts vehicle seconds)."""
+        from dscvf_gcs.link import mav
+
+        msg = mav.mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    mav.MAV_STATE_ACTIVE, 3)
+
+        def pace():
+            while True:
+                rate = self._fleet_clock_rate()
+                if self._pacer_stop.wait(min(0.5, GCS_HEARTBEAT_VEHICLE_S / max(rate, 1e-3))):
+                    return
+                if rate > 1.2:
+                    try:
+                        self.link.broadcast(msg)
+                    except Exception as exc:      # a closed link at shutdown
+                        log.debug("heartbeat pacer: %s", exc)
+
+        threading.Thread(target=pace, name="gcs-heartbeat-pacer", daemon=True).start()
+
+    def stop_heartbeat_pacer(self) -> None:
+        self._pacer_stop.set()
+
+    def step(self, wall_now: float) -> None:
+        """One control iteration (public for tests)."""
+        setup, n = self.setup, self.n
+        wall_epoch = time.time()      # the link stamps tracks with time.time()
+        tracks = [self._snapshot(s) for s in self.sysids]
+        pos = np.full((n, 2), np.nan)
+        course = np.zeros(n)
+        speed = np.zeros(n)
+        airspeed = np.array([a.airspeed_mps for a in setup.aircraft], dtype=float)
+        roll = np.zeros(n)
+        age_s = np.zeros(n)
+        t_now = np.full(n, np.nan)
+        known = np.zeros(n, dtype=bool)
+        for i, tr in enumerate(tracks):
+            if tr is None or tr.time_boot_ms is None or not tr.has_position:
+                continue
+            rate = self.live[i].clock.add(tr.last_position_wall_s, tr.time_boot_ms)
+            age_s[i], _ = telemetry_age_s(tr, wall_epoch, rate)
+            t_now[i] = tr.time_boot_ms * 1e-3 + age_s[i]
+            e, nth, _ = tr.enu_m(setup.origin)
+            pos[i] = (e, nth)
+            course[i] = tr.course_rad_enu if math.isfinite(tr.course_rad_enu) else 0.0
+            speed[i] = math.hypot(tr.vn_mps, tr.ve_mps) if math.isfinite(tr.vn_mps) else 0.0
+            if math.isfinite(tr.airspeed_mps) and tr.airspeed_mps > 1.0:
+                airspeed[i] = tr.airspeed_mps
+            roll[i] = tr.roll_rad if math.isfinite(tr.roll_rad) else 0.0
+            known[i] = True
+
+        # Supervision (may submit GUIDED transactions).
+        for i, sysid in enumerate(self.sysids):
+            rate = self.live[i].clock.rate
+            if self.supervisor.update(sysid, tracks[i], wall_epoch, rate):
+                self._workers.submit(self._engage, i, sysid)
+        states = [self.supervisor.state(s) for s in self.sysids]
+        engaged = np.array([st is State.ENGAGED for st in states]) & known
+        stale = np.array([st is State.STALE for st in states]) & known
+
+        # Latency compensation: dead-reckon each sample to the vehicle's current time.
+        turn_rate = turn_rate_from_roll_rps(roll, airspeed)
+        pos_dr, course_dr = dead_reckon(np.where(known[:, None], pos, 0.0), course, speed, turn_rate,
+                                        np.where(stale, 0.0, age_s))
+        course_dr = wrap_pi(course_dr)
+
+        # Measured vehicle dt (R11).
+        dts = []
+        for i in np.flatnonzero(engaged):
+            lv = self.live[i]
+            if lv.t_now_s is not None and lv.w_ready:
+                dts.append(t_now[i] - lv.t_now_s)
+        for i in np.flatnonzero(known & ~stale):
+            self.live[i].t_now_s = t_now[i]
+        dt_s = float(np.clip(np.median(dts), 0.0, MAX_DT_PERIODS / setup.rate_hz)) if dts else 0.0
+
+        self._init_w(np.flatnonzero(engaged), pos_dr)
+        controlled = engaged & np.array([lv.w_ready for lv in self.live])
+        if not np.any(controlled):
+            self._update_rows(tracks, states, pos_dr, None, age_s, known)
+            return
+
+        wind = np.array([self._wind_speed(tr) for tr in tracks])
+        roll_limit = np.array([lv.roll_limit_deg for lv in self.live])
+        v_cmd = np.maximum(airspeed, np.array([a.airspeed_mps for a in setup.aircraft]))
+        u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
+        robots = self.fld.RobotStates(
+            pos_m=np.where(known[:, None], pos_dr, self._virtual_points()),
+            course_rad=course_dr, speed_mps=np.maximum(speed, 1.0), turn_limit_rps=u_bar,
+            safety_radius_m=self.field_radius_m,
+            priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
+        sensed = self._sensed(pos_dr, known, controlled, stale, age_s)
+        coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
+        w_before = np.array(self.memory.w, dtype=float)
+        commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
+                                               coordination, setup.options, dt_s)
+        w_after = np.array(memory.w, dtype=float)
+        w_after[~controlled] = w_before[~controlled]      # frozen: not commanded, stale, taken over
+        memory.w = w_after
+        self.memory = memory
+        self.last_commands = commands
+        self.t_ctrl_s += dt_s
+
+        bank_cmd = bank_for_turn_rate_rad(commands.turn_rate_cmd_rps, airspeed)
+        for i in np.flatnonzero(controlled):
+            self._send(i, commands, bank_cmd[i], course_dr[i])
+            self._schedule_speed(i, tracks[i], course_dr[i])
+
+        metres_per_w = np.array([float(np.hypot(*setup.paths[a.path_index].df(np.array(w_after[i]))))
+                                 for i, a in enumerate(setup.aircraft)])
+        sample = StepSample(
+            t_s=self.t_ctrl_s, pos_m=np.where(known[:, None], pos_dr, 0.0), measured=known & ~stale,
+            controlled=controlled, w=w_after, path_error_m=np.asarray(commands.path_error_m, dtype=float),
+            avoiding=np.asarray(commands.avoiding, dtype=bool), roll_rad=roll,
+            turn_rate_cmd_rps=np.asarray(commands.turn_rate_cmd_rps, dtype=float), turn_limit_rps=u_bar,
+            bank_cmd_rad=np.abs(bank_cmd), bank_limit_rad=np.radians(roll_limit), metres_per_w=metres_per_w)
+        self.metrics.record(sample)
+        if self.history is not None:
+            self.history.append(self.t_ctrl_s, np.where(known[:, None], pos_dr, np.nan), controlled,
+                                commands.path_error_m, commands.coordination_error, commands.gamma,
+                                np.degrees(roll), np.degrees(bank_cmd), w_after)
+        self._update_rows(tracks, states, pos_dr, commands, age_s, known)
+
+    def _virtual_points(self) -> np.ndarray:
+        """f_i(w_i): a stand-in position for an aircraft not heard yet (it is not commanded)."""
+        w = np.asarray(self.memory.w, dtype=float)
+        return np.array([self.setup.paths[a.path_index].f(np.array(w[i])) for i, a in enumerate(self.setup.aircraft)])
+
+    def _wind_speed(self, track) -> float:
+        if track is not None and track.wind is not None:
+            return max(float(track.wind[1]), self.setup.wind_speed_mps)
+        return self.setup.wind_speed_mps
+
+    def _init_w(self, engaged_idx: np.ndarray, pos_m: np.ndarray) -> None:
+        """w of a newly engaged aircraft: nearest point of its path, on the lap that best matches the aircraft
+        already flying (or its own w*_i), so coordination does not chase whole laps (section 1)."""
+        new = [i for i in engaged_idx if not self.live[i].w_ready]
+        if not new:
+            return
+        w = np.array(self.memory.w, dtype=float)
+        ready = [j for j in range(self.n) if self.live[j].w_ready]
+        for i in new:
+            a = self.setup.aircraft[i]
+            path = self.setup.paths[a.path_index]
+            w_near = nearest_w(path, pos_m[i])
+            if ready:
+                target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
+            else:
+                target = self.w_star[i]
+            w[i] = lap_aligned(w_near, target, path.period_w)
+            self.live[i].w_ready = True
+            ready.append(i)
+            self.event("w_initialised", sysid=a.sysid, w=float(w[i]), w_star=float(self.w_star[i]))
+        self.memory.w = w
+
+    def _laplacian_for(self, controlled: np.ndarray):
+        if self._lap_keep is None or not np.array_equal(self._lap_keep, controlled):
+            self._lap_keep = controlled.copy()
+            self._lap_sub = sub_laplacian(self.setup.laplacian, controlled)
+        return self._lap_sub
+
+    def _sensed(self, pos_m, known, controlled, stale, age_s):
+        """Every aircraft with a known position: cooperative when commanded; others (not engaged, taken over,
+        stale with r_c + v_max·age) are non-cooperative discs everybody avoids."""
+        idx = np.flatnonzero(known)
+        r_c = self.field_radius_m
+        v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
+        radius = r_c + np.where(stale, v_max * age_s, 0.0)
+        return self.fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
+                               cooperative=controlled[idx])
+
+    # -- setpoints -----------------------------------------------------------------------------------------------
+    def _send(self, i: int, commands, bank_rad: float, course_now_rad: float) -> None:
+        lv = self.live[i]
+        sysid = self.sysids[i]
+        cmd = self.link.commander(sysid)
+        t = lv.t_now_s if lv.t_now_s is not None else self.t_ctrl_s
+        if self.setup.command == "bank":
+            cmd.send_bank(float(bank_rad))      # every step: the control rate is >= BANK_MIN_RATE_HZ
+            lv.last_bank_t_s = t
+            return
+        hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, commands.turn_rate_cmd_rps[i])))
+        since = t - lv.last_heading_t_s
+        changed = lv.last_heading_deg is None or abs((hdg - lv.last_heading_deg + 180.0) % 360.0 - 180.0) > \
+            HEADING_RESEND_DEG
+        if (changed and since >= HEADING_MIN_PERIOD_S) or since >= HEADING_MAX_PERIOD_S:
+            _vehicle_time_due(cmd)
+            cmd.send_course(hdg, lv.lateral_accel_mps2)
+            lv.last_heading_deg = hdg
+            lv.last_heading_t_s = t
+
+    def _schedule_speed(self, i: int, track, course_rad: float) -> None:
+        """Ground-speed scheduling: airspeed setpoints that hold the ground speed at the planned airspeed."""
+        lv, a = self.live[i], self.setup.aircraft[i]
+        if lv.speed_in_flight or lv.t_now_s is None:
+            return
+        wind = self._wind_vector(track)
+        v_cmd = float(np.clip(airspeed_for_ground_speed_mps(a.airspeed_mps, course_rad, wind),
+                              a.min_airspeed_mps + SPEED_MARGIN_MPS, a.max_airspeed_mps - SPEED_MARGIN_MPS))
+        if lv.last_speed_mps is not None and (abs(v_cmd - lv.last_speed_mps) <= SPEED_RESEND_MPS
+                                              or lv.t_now_s - lv.last_speed_t_s < SPEED_MIN_PERIOD_S):
+            return
+        lv.last_speed_mps, lv.last_speed_t_s, lv.speed_in_flight = v_cmd, lv.t_now_s, True
+        self._workers.submit(self._set_speed, i, v_cmd)
+
+    def _set_speed(self, i: int, v_cmd: float) -> None:
+        try:
+            result = self.link.commander(self.sysids[i]).set_airspeed(v_cmd)
+            if not bool(result):
+                self.event("airspeed_rejected", sysid=self.sysids[i], airspeed_mps=round(v_cmd, 2),
+                           result=_describe(result))
+        except Exception as exc:
+            log.warning("sysid %s: airspeed setpoint failed: %s", self.sysids[i], exc)
+        finally:
+            self.live[i].speed_in_flight = False
+
+    def _wind_vector(self, track) -> np.ndarray:
+        """ENU air-mass velocity: the autopilot's WIND estimate, else the mission's wind."""
+        if track is not None and track.wind is not None and all(math.isfinite(float(x)) for x in track.wind):
+            from_deg, speed = track.wind
+            return wind_velocity_mps(float(speed), float(from_deg))
+        return wind_velocity_mps(self.setup.wind_speed_mps, self.setup.wind_from_deg)
+
+    # -- transactions (worker threads) ---------------------------------------------------------------------------
+    def _engage(self, i: int, sysid: int) -> None:
+        a = self.setup.aircraft[i]
+        try:
+            cmd = self.link.commander(sysid)
+            result = cmd.set_mode(GUIDED, timeout_s=5.0)
+            ok = bool(result)
+            detail = _describe(result)
+            if ok:
+                track = self._snapshot(sysid)
+                alt_rel = a.altitude_m + self._home_offset_m(track)
+                r_alt = cmd.set_altitude(alt_rel)
+                r_spd = cmd.set_airspeed(a.airspeed_mps)
+                self.event("setpoints", sysid=sysid, alt_rel_m=round(alt_rel, 2), altitude=_describe(r_alt),
+                           airspeed_mps=a.airspeed_mps, airspeed=_describe(r_spd))
+        except Exception as exc:
+            ok, detail = False, f"{type(exc).__name__}: {exc}"
+        self.supervisor.engage_result(sysid, ok, detail, time.monotonic())
+        if ok and self.wall_first_engage_s is None:
+            self.wall_first_engage_s = time.monotonic()
+
+    def _home_offset_m(self, track) -> float:
+        """Mission altitudes are above the origin; the autopilot's relative altitude is above its home."""
+        if track is not None and track.home is not None and math.isfinite(track.home[2]):
+            return float(self.setup.origin[2] - track.home[2])
+        return 0.0
+
+    def release_all(self, reason: str) -> None:
+        """Hand every aircraft the GCS is responsible for back to LOITER, confirmed; once, from any thread."""
+        with self._release_lock:
+            if self._released.is_set():
+                return
+            self._released.set()
+            sysids = self.supervisor.begin_release()
+            self.event("release_all", reason=reason, sysids=sysids)
+            threads = [threading.Thread(target=self._release_one, args=(s,), daemon=True) for s in sysids]
+            for th in threads:
+                th.start()
+            for th in threads:
+                th.join(timeout=15.0)
+
+    def _release_one(self, sysid: int) -> None:
+        ok, detail = False, "not attempted"
+        for _attempt in range(2):
+            try:
+                result = self.link.commander(sysid).release(timeout_s=5.0)   # LOITER, else DO_REPOSITION
+                ok, detail = bool(result), _describe(result)
+            except Exception as exc:
+                ok, detail = False, f"{type(exc).__name__}: {exc}"
+            if ok:
+                break
+        track = self._snapshot(sysid)
+        self.supervisor.release_result(sysid, ok, detail, track.mode if track is not None else None)
+
+    # -- reporting -----------------------------------------------------------------------------------------------
+    def _update_rows(self, tracks, states, pos_m, commands, age_s, known) -> None:
+        rows = []
+        r_c = np.array([a.safety_radius_m for a in self.setup.aircraft], dtype=float)
+        for i, sysid in enumerate(self.sysids):
+            tr = tracks[i]
+            near = _nearest_label(i, pos_m, known, r_c, self.setup, self.sysids)
+            rows.append(dict(
+                sysid=sysid, state=states[i].value, mode=(tr.mode if tr else "-"),
+                airspeed_mps=(tr.airspeed_mps if tr else math.nan),
+                roll_deg=(math.degrees(tr.roll_rad) if tr and math.isfinite(tr.roll_rad) else math.nan),
+                path_error_m=(float(commands.path_error_m[i]) if commands is not None else math.nan),
+                coordination_error=(float(commands.coordination_error[i]) if commands is not None else math.nan),
+                nearest=near, link_age_s=(float(age_s[i]) if known[i] else math.nan)))
+        self.rows = rows
+
+    def aircraft_summaries(self) -> list[dict]:
+        out = []
+        for i, a in enumerate(self.setup.aircraft):
+            lv = self.live[i]
+            sup = self.supervisor.aircraft[a.sysid]
+            track = self._snapshot(a.sysid)
+            try:
+                cmd = self.link.commander(a.sysid)
+                sent, rejected = int(cmd.commands_sent), int(cmd.commands_rejected)
+            except Exception:
+                sent, rejected = 0, 0
+            v_ground_max = a.airspeed_mps + self.setup.wind_speed_mps
+            u_bar = float(turn_limit_rps(lv.roll_limit_deg, a.airspeed_mps, self.setup.wind_speed_mps))
+            entry = {"sysid": a.sysid, "type": a.type, "turn_radius_m": v_ground_max / u_bar,
+                     "roll_limit_deg": lv.roll_limit_deg}
+            m = self.metrics.aircraft_summary(i)
+            # ū at the commanded airspeed (R1); in flight ū is re-evaluated with the measured airspeed and is
+            # never larger than this; the smallest one used is turn_rate_limit_min_dps
+            m["turn_rate_limit_min_dps"] = m["turn_rate_limit_dps"]
+            m["turn_rate_limit_dps"] = math.degrees(u_bar)
+            entry.update(m)
+            entry.update({"commands_sent": sent, "commands_rejected": rejected,
+                          "final_mode": sup.final_mode or (track.mode if track is not None else None),
+                          "state": sup.state.value, "release_result": sup.release_result})
+            out.append(entry)
+        return out
+
+
+def _vehicle_time_due(cmd) -> None:
+    """The commander rate-limits courses in WALL time (5 Hz max, 1 Hz keepalive); our limiter above applies the
+    same rule in VEHICLE time, which is what the autopilot sees. Clearing the commander's last-sent record lets a
+    sped-up SITL get the same vehicle-time rate as a real aircraft (a no-op at speed-up 1, where both agree)."""
+    if hasattr(cmd, "_course_last"):
+        cmd._course_last = None
+
+
+def _nearest_label(i, pos_m, known, r_c, setup: ControlSetup, sysids) -> str:
+    if not known[i]:
+        return "-"
+    best, label = math.inf, "-"
+    for j in np.flatnonzero(known):
+        if j == i:
+            continue
+        d = float(np.hypot(*(pos_m[i] - pos_m[j]))) - r_c[i] - r_c[j]
+        if d < best:
+            best, label = d, f"#{sysids[j]} {d:.0f} m"
+    for k, (c, r) in enumerate(zip(np.asarray(setup.obstacle_center_m).reshape(-1, 2), setup.obstacle_radius_m)):
+        d = float(np.hypot(*(pos_m[i] - c))) - float(r) - r_c[i]
+        if d < best:
+            name = setup.obstacle_names[k] if k < len(setup.obstacle_names) else f"obstacle {k}"
+            best, label = d, f"{name} {d:.0f} m"
+    return label
+
+
+def _describe(result) -> str:
+    if result is None:
+        return "none"
+    name = getattr(result, "result_name", None)
+    detail = getattr(result, "detail", "")
+    ok = bool(result)
+    return f"{'ok' if ok else 'not ok'} {name or ''} {detail}".strip()
+
+
+# ------------------------------------------------------------------------------------------------ one flight
+@dataclass
+class FlightOptions:
+    mission_path: str
+    connect: list[str]                    # empty: embedded SITL
+    duration_s: float | None              # vehicle seconds under control; None: until Ctrl-C
+    speedup: float = 1.0                  # embedded SITL speed-up (also the first guess of the vehicle clock rate)
+    plots: bool = True
+    status: bool = True
+    wait_vehicles_wall_s: float = 60.0
+    engage_timeout_wall_s: float = 90.0
+    watchdog_wall_s: float = 3.0
+    sitl_args: list[str] = field(default_factory=list)
+
+
+def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event) -> int:
+    """Fly one mission into the run folder; always releases, writes the summary, stops the embedded SITL.
+
+    Returns the exit code: 0 for a normal end (duration, Ctrl-C), 1 for a fatal error."""
+    from dscvf_gcs.embedded_sitl import EmbeddedSitl
+    from dscvf_gcs.link import FleetLink
+    from dscvf_gcs.recorder import History, write_plots
+    from dscvf_gcs.status import LiveStatus
+
+    wall0 = time.monotonic()
+    sitl = link = station = None
+    exit_code = 0
+
+    def link_event(ev: dict) -> None:
+        ev = dict(ev)
+        kind = ev.pop("event", "link")
+        recorder.event(kind, **ev)
+
+    try:
+        urls = list(opts.connect)
+        if not urls:
+            sitl = EmbeddedSitl(opts.mission_path, speedup=opts.speedup, extra_args=opts.sitl_args,
+                                log_path=recorder.run_dir / "sitl.log")
+            urls = sitl.start()
+            recorder.event("sitl_started", urls=urls, ready_line=sitl.ready_line, pid=sitl.proc.pid)
+        link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event)
+        link.start()
+        station = GroundStation(setup, link, recorder.event, opts.duration_s,
+                                clock_rate_hint=opts.speedup,
+                                watchdog_wall_s=opts.watchdog_wall_s,
+                                engage_timeout_wall_s=opts.engage_timeout_wall_s, history=History(setup.sysids))
+        station.start_heartbeat_pacer()
+        if stop_event.is_set():
+            raise KeyboardInterrupt
+        seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
+        if not seen:
+            raise RuntimeError(f"no vehicle of the mission (sysids {setup.sysids}) was heard within "
+                               f"{opts.wait_vehicles_wall_s:.0f} s on {urls}. Fix: check --connect and the "
+                               "vehicles' SYSID_THISMAV")
+        station.prepare(wait_wall_s=1.0)
+        watcher = threading.Thread(target=_forward_stop, args=(stop_event, station), daemon=True)
+        watcher.start()
+        station.wall_start_s = time.monotonic()
+        with LiveStatus(station, opts.duration_s, enabled=opts.status, title=setup.name):
+            station.run()
+        if station.fatal:
+            exit_code = 1
+    except KeyboardInterrupt:
+        recorder.event("interrupted", phase="startup")
+    except Exception as exc:
+        log.exception("flight failed")
+        recorder.event("fatal", error=f"{type(exc).__name__}: {exc}")
+        exit_code = 1
+        if station is not None:
+            station.release_all("fatal")
+    finally:
+        try:
+            if station is not None:
+                station.stop_heartbeat_pacer()
+                summary = build_summary(setup, station, opts, time.monotonic() - wall0)
+                recorder.write_summary(summary)
+                if station.history is not None and station.history.t_s:
+                    station.history.save(recorder.run_dir / "history.npz")
+                if opts.plots and station.history is not None:
+                    try:
+                        write_plots(recorder.plots_dir, station.history, _path_points(setup),
+                                    setup.obstacle_center_m, setup.obstacle_radius_m,
+                                    setup.options.k_s * setup.obstacle_radius_m
+                                    + max(a.safety_radius_m for a in setup.aircraft))
+                    except Exception as exc:   # plots are a convenience: never lose the summary for them
+                        recorder.event("plots_failed", error=f"{type(exc).__name__}: {exc}")
+        finally:
+            if link is not None:
+                link.close()
+            if sitl is not None:
+                code = sitl.stop()
+                recorder.event("sitl_stopped", exit_code=code)
+    return exit_code
+
+
+def _wait_vehicles(link, sysids, timeout_wall_s: float, stop_event: threading.Event) -> set[int]:
+    """wait_for_vehicles in short slices so Ctrl-C is honoured while waiting."""
+    deadline = time.monotonic() + timeout_wall_s
+    seen: set[int] = set()
+    while time.monotonic() < deadline and not stop_event.is_set():
+        seen = link.wait_for_vehicles(set(sysids), min(0.5, max(0.0, deadline - time.monotonic())))
+        if seen == set(sysids):
+            break
+    if stop_event.is_set():
+        raise KeyboardInterrupt
+    return seen
+
+
+def _forward_stop(stop_event: threading.Event, station: GroundStation) -> None:
+    while not station.stop_event.is_set():
+        if stop_event.wait(0.1):
+            station.request_stop("sigint")
+            return
+
+
+def _path_points(setup: ControlSetup) -> list[np.ndarray]:
+    pts = []
+    for path in setup.paths:
+        try:
+            pts.append(path.f(path.sample_w(1000)))
+        except ValueError:            # open path without a range: skip its drawing
+            continue
+    return pts
+
+
+def build_summary(setup: ControlSetup, station: GroundStation, opts: FlightOptions, wall_time_s: float) -> dict:
+    """summary.json (ARCHITECTURE.md: every listed key, SI units)."""
+    sim_time_s = station.t_ctrl_s
+    achieved = station.metrics.steps / sim_time_s if sim_time_s > 0 else 0.0
+    fleet = station.metrics.fleet_summary()
+    fleet["failsafe_events"] = int(station.supervisor.failsafe_events)
+    return {
+        "mission": setup.name,
+        "sim_time_s": sim_time_s,
+        "wall_time_s": wall_time_s,
+        "speedup": opts.speedup if not opts.connect else station._fleet_clock_rate(),
+        "speedup_measured": station._fleet_clock_rate(),
+        "control_rate_hz": {"target": setup.rate_hz, "achieved": achieved},
+        "aircraft": station.aircraft_summaries(),
+        "fleet": fleet,
+        "stop_reason": station.stop_reason,
+        "fatal": station.fatal,
+        "command": setup.command,
+        "connect": list(opts.connect) or "embedded",
+    }

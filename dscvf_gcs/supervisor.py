@@ -1,0 +1,231 @@
+"""Supervision of each aircraft (issue 4 item 3): engage, take-over, stale telemetry, release; and the watchdog.
+
+One small state machine per sysid, fed with link snapshots (VehicleTrack) by the control loop:
+
+    WAITING --eligible--> ENGAGING --GUIDED confirmed--> ENGAGED <--telemetry back-- STALE
+       ^                     |  (ACK + heartbeat)          |  \\--telemetry stops----^
+       +------ failed -------+                             +--mode changed, not by us--> TAKEN_OVER (never again)
+    any commanded state --release--> RELEASING --> RELEASED (final mode recorded)
+
+Only ENGAGED aircraft are commanded. Decisions are pure functions of the snapshot and the clocks, so they are unit
+tested without a link; the blocking MAVLink transactions (set_mode) are run by the service in worker threads.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from enum import Enum
+from typing import Callable
+
+GUIDED = "GUIDED"
+RELEASE_MODE = "LOITER"
+
+
+class State(str, Enum):
+    WAITING = "waiting"          # not (yet) eligible: on the ground, disarmed, slow, or not heard
+    ENGAGING = "engaging"        # GUIDED requested, waiting for ACK + heartbeat
+    ENGAGED = "engaged"          # commanded by the DSCVF loop
+    STALE = "stale"              # engaged, but telemetry stopped: w frozen, a growing disc for the others
+    TAKEN_OVER = "taken_over"    # the mode changed away from GUIDED not by us: never commanded again
+    RELEASING = "releasing"      # LOITER requested
+    RELEASED = "released"        # handed back (LOITER confirmed, or the attempt failed: see the event)
+    FAILED = "failed"            # engagement failed too often: left alone
+
+    @property
+    def commanded(self) -> bool:
+        return self is State.ENGAGED
+
+
+# A state the GCS is responsible for handing back at the end.
+HANDBACK_STATES = (State.ENGAGING, State.ENGAGED, State.STALE)
+
+
+@dataclass(frozen=True)
+class SupervisionLimits:
+    """Thresholds of eligibility and staleness (vehicle seconds unless named _wall_s)."""
+    min_alt_rel_m: float = 20.0           # airborne: relative altitude above this
+    stale_after_s: float = 1.5            # no new position for this long (vehicle time) ...
+    stale_min_wall_s: float = 0.5         # ... and at least this long in wall time (scheduling jitter)
+    engage_retry_wall_s: float = 2.0
+    engage_attempts: int = 3
+
+
+@dataclass
+class Aircraft:
+    """Supervision record of one sysid."""
+    sysid: int
+    min_airspeed_mps: float
+    state: State = State.WAITING
+    reason: str = ""
+    engage_attempts: int = 0
+    next_attempt_wall_s: float = 0.0
+    engaged_wall_s: float | None = None
+    final_mode: str | None = None
+    release_result: str | None = None
+
+
+def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits) -> str:
+    """'' when the aircraft may be engaged, else the reason it may not (never arm or take off anything)."""
+    if track is None:
+        return "not heard"
+    if track.duplicate:
+        return f"duplicate sysid ({track.duplicate_reason})"
+    if not track.armed:
+        return "disarmed"
+    if track.time_boot_ms is None or not math.isfinite(track.alt_rel_m):
+        return "no position yet"
+    if track.alt_rel_m <= limits.min_alt_rel_m:
+        return f"not airborne (alt_rel {track.alt_rel_m:.1f} m <= {limits.min_alt_rel_m:.0f} m)"
+    if not (track.airspeed_mps > min_airspeed_mps):
+        return f"airspeed {track.airspeed_mps:.1f} m/s <= min {min_airspeed_mps:.1f} m/s"
+    return ""
+
+
+def telemetry_age_s(track, wall_now_s: float, clock_rate: float) -> tuple[float, float]:
+    """(vehicle-time age, wall age) of the latest position."""
+    wall_age = max(0.0, wall_now_s - track.last_position_wall_s)
+    return wall_age * clock_rate, wall_age
+
+
+def is_stale(track, wall_now_s: float, clock_rate: float, limits: SupervisionLimits) -> bool:
+    age_s, wall_age_s = telemetry_age_s(track, wall_now_s, clock_rate)
+    return age_s > limits.stale_after_s and wall_age_s > limits.stale_min_wall_s
+
+
+class Supervisor:
+    """The per-aircraft state machines. `on_event(kind, **fields)` records what happened."""
+
+    def __init__(self, min_airspeed_mps: dict[int, float], limits: SupervisionLimits,
+                 on_event: Callable[..., None]):
+        self.limits = limits
+        self.aircraft = {s: Aircraft(sysid=s, min_airspeed_mps=v) for s, v in min_airspeed_mps.items()}
+        self._on_event = on_event
+        self._lock = threading.RLock()
+        self.failsafe_events = 0
+
+    # -- queries -------------------------------------------------------------------------------------------------
+    def state(self, sysid: int) -> State:
+        return self.aircraft[sysid].state
+
+    def commanded(self, sysid: int) -> bool:
+        return self.aircraft[sysid].state.commanded
+
+    def any_engaged_ever(self) -> bool:
+        return any(a.engaged_wall_s is not None for a in self.aircraft.values())
+
+    # -- transitions from telemetry ------------------------------------------------------------------------------
+    def update(self, sysid: int, track, wall_now_s: float, clock_rate: float) -> bool:
+        """Advance one aircraft's machine from its snapshot; True when it should be engaged now (the caller then
+        runs the GUIDED transaction and reports with `engage_result`)."""
+        with self._lock:
+            a = self.aircraft[sysid]
+            if a.state is State.WAITING:
+                return self._maybe_engage(a, track, wall_now_s)
+            if a.state in (State.ENGAGED, State.STALE) and track is not None:
+                if track.mode != GUIDED:
+                    self._taken_over(a, track)
+                    return False
+                stale = is_stale(track, wall_now_s, clock_rate, self.limits)
+                if a.state is State.ENGAGED and stale:
+                    a.state = State.STALE
+                    self.failsafe_events += 1
+                    age_s, wall_age_s = telemetry_age_s(track, wall_now_s, clock_rate)
+                    self._on_event("telemetry_lost", sysid=sysid, age_s=round(age_s, 2),
+                                   wall_age_s=round(wall_age_s, 2))
+                elif a.state is State.STALE and not stale:
+                    a.state = State.ENGAGED
+                    self._on_event("telemetry_resumed", sysid=sysid)
+            return False
+
+    def _maybe_engage(self, a: Aircraft, track, wall_now_s: float) -> bool:
+        why_not = eligibility(track, a.min_airspeed_mps, self.limits)
+        if why_not != a.reason:
+            a.reason = why_not
+        if why_not or wall_now_s < a.next_attempt_wall_s:
+            return False
+        a.state = State.ENGAGING
+        a.engage_attempts += 1
+        self._on_event("engage_requested", sysid=a.sysid, attempt=a.engage_attempts,
+                       mode_before=getattr(track, "mode", None))
+        return True
+
+    def _taken_over(self, a: Aircraft, track) -> None:
+        a.state = State.TAKEN_OVER
+        a.reason = f"mode changed to {track.mode} (not by the GCS)"
+        a.final_mode = track.mode
+        self.failsafe_events += 1
+        self._on_event("takeover", sysid=a.sysid, mode=track.mode, custom_mode=getattr(track, "custom_mode", None))
+
+    def engage_result(self, sysid: int, ok: bool, detail: str, wall_now_s: float | None = None) -> None:
+        """Outcome of the GUIDED transaction (confirmed by ACK and heartbeat)."""
+        wall_now_s = time.monotonic() if wall_now_s is None else wall_now_s
+        with self._lock:
+            a = self.aircraft[sysid]
+            if a.state is not State.ENGAGING:     # released meanwhile
+                return
+            if ok:
+                a.state = State.ENGAGED
+                a.engaged_wall_s = wall_now_s
+                a.reason = ""
+                self._on_event("engage", sysid=sysid, result=detail, attempt=a.engage_attempts)
+                return
+            a.reason = f"GUIDED not confirmed: {detail}"
+            self._on_event("engage_failed", sysid=sysid, result=detail, attempt=a.engage_attempts)
+            if a.engage_attempts >= self.limits.engage_attempts:
+                a.state = State.FAILED
+            else:
+                a.state = State.WAITING
+                a.next_attempt_wall_s = wall_now_s + self.limits.engage_retry_wall_s
+
+    # -- release -------------------------------------------------------------------------------------------------
+    def begin_release(self) -> list[int]:
+        """Mark every aircraft the GCS is responsible for as RELEASING; returns their sysids (once each)."""
+        with self._lock:
+            sysids = [s for s, a in self.aircraft.items() if a.state in HANDBACK_STATES]
+            for s in sysids:
+                self.aircraft[s].state = State.RELEASING
+            return sysids
+
+    def release_result(self, sysid: int, ok: bool, detail: str, final_mode: str | None) -> None:
+        with self._lock:
+            a = self.aircraft[sysid]
+            a.state = State.RELEASED
+            a.release_result = detail
+            a.final_mode = final_mode
+        self._on_event("release", sysid=sysid, confirmed=bool(ok), result=detail, final_mode=final_mode)
+
+
+class Watchdog:
+    """Calls `on_stall()` once if `kick()` has not been called for more than `timeout_wall_s`."""
+
+    def __init__(self, timeout_wall_s: float, on_stall: Callable[[float], None], poll_wall_s: float = 0.1):
+        self.timeout_wall_s = float(timeout_wall_s)
+        self._on_stall = on_stall
+        self._poll_wall_s = poll_wall_s
+        self._last_kick = time.monotonic()
+        self._stop = threading.Event()
+        self.tripped = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="gcs-watchdog", daemon=True)
+
+    def start(self) -> "Watchdog":
+        self._last_kick = time.monotonic()
+        self._thread.start()
+        return self
+
+    def kick(self) -> None:
+        self._last_kick = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._poll_wall_s):
+            silent_s = time.monotonic() - self._last_kick
+            if silent_s > self.timeout_wall_s:
+                self.tripped.set()
+                self._on_stall(silent_s)
+                return

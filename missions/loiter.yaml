@@ -1,0 +1,21 @@
+# The default demo: four Aerosondes share a 250 m loiter circle, evenly spaced, with a 40 m no-fly tower standing
+# ON the circle; light wind. rho = (22 + 3)^2 / (g tan 40 deg) = 76 m for the profile's cruise and roll limit.
+name: loiter
+description: four Aerosondes, cooperative loiter on a 250 m circle around an on-path tower, light wind
+origin: {lat_deg: -35.3632621, lon_deg: 149.1652374, alt_amsl_m: 584}
+path: {type: circle, radius_m: 250, center_m: [0, 0], clockwise: true}
+field:
+  length_scale_m: auto     # extent / 5 = 50 m: the circle is 5 normalised units, as in the paper's Fig. 4
+coordination: {graph: ring, offsets: even}
+obstacles:
+  # On the circle at 45 deg (between the first two starts): f(pi/4) = (176.78, 176.78).
+  - {name: tower, center_m: [176.78, 176.78], radius_m: 40}
+# Starts on the circle at w = w*_i (0, pi/2, pi, 3pi/2) with the clockwise tangent course (course_deg is CCW from
+# east); w0 defaults to the nearest path point.
+vehicles:
+  - {sysid: 1, type: aerosonde, start: {pos_m: [0, 250], course_deg: 0}}
+  - {sysid: 2, type: aerosonde, start: {pos_m: [250, 0], course_deg: -90}}
+  - {sysid: 3, type: aerosonde, start: {pos_m: [0, -250], course_deg: 180}}
+  - {sysid: 4, type: aerosonde, start: {pos_m: [-250, 0], course_deg: 90}}
+control: {rate_hz: 10, command: heading, altitude_m: 100, settle_time_s: 60, duration_s: 300}
+wind: {speed_mps: 3, from_deg: 270, turbulence: light}

@@ -1,0 +1,650 @@
+"""`dscvf-sitl`: a fleet of JSBSim aircraft, each behind an ArduPlane-compatible MAVLink endpoint, on loopback.
+
+Usage:
+    dscvf-sitl --mission missions/loiter.yaml [--speedup X] [--wind SPEED FROM_DEG] [--turbulence]
+    dscvf-sitl --count N [--type aerosonde] ...
+
+Every aircraft is spawned airborne, armed, in LOITER around its start point at its start altitude (mission:
+`vehicles[].start`, altitude `start.alt_m` / `altitude_m` / `control.altitude_m`; --count: N aircraft on a circle
+around the origin, sysids 1..N).
+
+Port scheme (like ArduPilot SITL instances; instance i = the i-th aircraft, 0-based, in mission order):
+- TCP (default): instance i serves MAVLink on tcp 127.0.0.1:(BASE_PORT + 10*i), BASE_PORT = --base-port (5760).
+  Connect with `tcp:127.0.0.1:5760`, `tcp:127.0.0.1:5770`, ... Any number of clients per aircraft.
+  `--base-port 0` picks free ports (read them from the ready line).
+- `--single-port PORT`: the whole fleet behind ONE UDP socket that sends every aircraft's packets to
+  GCS_HOST:PORT (default 127.0.0.1); the GCS listens with `udpin:0.0.0.0:PORT` and tells aircraft apart by source
+  system; packets the GCS sends back are demultiplexed by target_system (0 = every aircraft). With
+  --single-port the TCP endpoints are off unless --tcp is given too.
+
+Ready line: once every aircraft is flying and every socket is open, exactly one line goes to stdout (flushed):
+
+    dscvf-sitl: <N> aircraft ready; sysids: 1,2,3; GCS: udpin:0.0.0.0:14550; tcp: 127.0.0.1:5760,...; speedup: 10
+
+The fields always appear in this order, separated by '; '. `GCS:` is the pymavlink URL for the GCS side of
+--single-port, or `none`; `tcp:` lists host:port per aircraft in sysid order as above, or `none`; `speedup:` is a
+number or `max`. A program that launches the rig waits for a line starting with "dscvf-sitl: " and containing
+" aircraft ready; ". Errors go to stderr as "dscvf-sitl: error: ..." with exit status 2.
+
+Speed: vehicle clocks (time_boot_ms) run --speedup times faster than the wall clock (0 or 'max': as fast as
+possible). --workers K runs the fleet in K processes (the GIL serialises JSBSim); vehicle clocks of all workers are
+kept within 0.1 s of one another. Default K = min(cores, ceil(N/8)).
+
+GCS heartbeats: the GCS failsafe (FS_GCS_ENABL 1, FS_LONG_TIMEOUT 5 s) runs on the vehicle clock; at --speedup X
+send the GCS HEARTBEAT at 1 Hz of vehicle time (X Hz of wall time), or the aircraft leave GUIDED for RTL.
+
+Shutdown: SIGINT or SIGTERM stops the workers, joins them and exits 0. Workers ignore SIGINT (Ctrl-C reaches the
+whole process group; the parent coordinates) and exit by themselves if the parent disappears.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from sim.mavlink_endpoint import MavlinkEndpoint  # noqa: E402
+
+PROG = "dscvf-sitl"
+READY_MARK = " aircraft ready; "
+DEFAULT_BASE_PORT = 5760
+PORT_STRIDE = 10
+STEP_S = 1.0 / 60.0                  # vehicle time per worker step (2 JSBSim substeps at 120 Hz)
+MAX_CLOCK_SKEW_S = 0.1               # between workers
+PARENT_CHECK_WALL_S = 0.5           # workers exit by themselves this soon after the launcher disappears
+IO_POLL_WALL_S = 0.002               # at 'max' speed, poll sockets at most this often (wall clock)
+TCP_MAX_BUFFER_BYTES = 1 << 20       # per client; a client that stops reading loses whole packets beyond this
+DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)   # lat, lon, alt AMSL (ArduPilot's SITL default site)
+AIRCRAFT_ROOT = Path(__file__).resolve().parent.parent / "aircraft"
+
+
+class SitlError(Exception):
+    """A bad option, mission or port: the message names the field and the fix."""
+
+
+# ---------------------------------------------------------------- fleet description
+@dataclass
+class AircraftSpec:
+    sysid: int
+    type: str
+    start_east_m: float
+    start_north_m: float
+    start_alt_agl_m: float
+    start_heading_deg: float            # compass heading, clockwise from north
+    instance: int = 0                   # position in the fleet: TCP port = base + 10*instance
+
+
+@dataclass
+class FleetSpec:
+    origin: tuple[float, float, float]
+    aircraft: list[AircraftSpec]
+    wind_speed_mps: float = 0.0
+    wind_from_deg: float = 0.0
+    turbulence: str = "none"
+    profiles: dict = field(default_factory=dict)
+
+
+def load_profile(type_name: str, aircraft_root: Path = AIRCRAFT_ROOT) -> dict:
+    import yaml
+    path = aircraft_root / f"{type_name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in aircraft_root.glob("*.yaml"))
+        raise SitlError(f"vehicles[].type '{type_name}': no profile aircraft/{type_name}.yaml; "
+                        f"fix: use one of {', '.join(known) or '(none found)'}")
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    if not isinstance(data, dict):
+        raise SitlError(f"aircraft/{type_name}.yaml: must be a YAML mapping of profile keys")
+    return data
+
+
+def fleet_from_mission(path: str) -> FleetSpec:
+    """Aircraft of a mission file (paper robots without a type are skipped)."""
+    from dscvf_gcs.mission import load as mission_load
+    try:
+        mission = mission_load.load_mission(path)
+    except ValueError as exc:            # MissionError names the file, the field and the fix
+        raise SitlError(str(exc)) from None
+    if mission.origin is None:
+        raise SitlError(f"{path}: origin: missing; fix: add origin: {{lat_deg: ..., lon_deg: ..., alt_amsl_m: ...}}")
+    aircraft = []
+    for v in mission.vehicles:
+        if not v.is_aircraft:
+            continue
+        alt_m = next(a for a in (v.start.alt_m, v.altitude_m, mission.control.altitude_m) if a is not None)
+        heading_deg = (90.0 - v.start.course_deg) % 360.0     # mission course is CCW from east
+        aircraft.append(AircraftSpec(v.sysid, v.type, float(v.start.pos_m[0]), float(v.start.pos_m[1]),
+                                     float(alt_m), heading_deg, len(aircraft)))
+    if not aircraft:
+        raise SitlError(f"{path}: vehicles: no aircraft (every vehicle is a paper robot); "
+                        "fix: give at least one vehicle a type: <profile>")
+    origin = (mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_amsl_m)
+    wind = mission.wind
+    return FleetSpec(origin, aircraft, wind.speed_mps, wind.from_deg, wind.turbulence)
+
+
+def fleet_on_circle(count: int, type_name: str, alt_agl_m: float, profile: dict) -> FleetSpec:
+    """N aircraft evenly on a circle about the origin, each loitering where it starts; loiter circles 4 radii apart."""
+    loiter_radius_m = float(profile.get("loiter_radius_m", 100.0))
+    spacing_m = 4.0 * loiter_radius_m
+    radius_m = max(2.0 * spacing_m, count * spacing_m / (2.0 * math.pi))
+    aircraft = []
+    for i in range(count):
+        bearing = 2.0 * math.pi * i / count
+        east, north = radius_m * math.sin(bearing), radius_m * math.cos(bearing)
+        heading_deg = (math.degrees(bearing) + 90.0) % 360.0          # tangent, clockwise round the circle
+        aircraft.append(AircraftSpec(i + 1, type_name, east, north, alt_agl_m, heading_deg, i))
+    return FleetSpec(DEFAULT_ORIGIN, aircraft)
+
+
+# ---------------------------------------------------------------- transports (used inside a worker)
+class TcpClient:
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.parser = _parser()
+        self.out = bytearray()
+
+    def flush(self) -> bool:
+        """Send what the kernel takes; False when the peer is gone."""
+        while self.out:
+            try:
+                sent = self.sock.send(self.out)
+            except (BlockingIOError, InterruptedError):
+                return True
+            except OSError:
+                return False
+            del self.out[:sent]
+        return True
+
+
+class TcpServer:
+    """One aircraft's TCP endpoint: accepts clients, broadcasts every packet to all of them."""
+
+    def __init__(self, host: str, port: int, label: str):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise SitlError(f"{label}: cannot listen on tcp {host}:{port} ({exc.strerror}); fix: choose another "
+                            "--base-port (or 0 for free ports), or stop the program using it") from None
+        self.sock.listen(4)
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.clients: list[TcpClient] = []
+
+    def send(self, data: bytes) -> None:
+        for client in self.clients:
+            if len(client.out) < TCP_MAX_BUFFER_BYTES:
+                client.out += data
+
+    def flush(self) -> None:
+        alive = [c for c in self.clients if c.flush()]
+        for gone in set(self.clients) - set(alive):
+            gone.sock.close()
+        self.clients = alive
+
+    def close(self) -> None:
+        for client in self.clients:
+            client.sock.close()
+        self.clients = []
+        self.sock.close()
+
+
+def _parser():
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+def _parse(parser, data: bytes) -> list:
+    try:
+        return parser.parse_buffer(data) or []
+    except mavlink.MAVError:
+        return []
+
+
+# ---------------------------------------------------------------- worker process
+@dataclass
+class WorkerOptions:
+    speedup: float                     # <= 0: as fast as possible
+    tcp: bool
+    tcp_host: str
+    base_port: int
+    gcs_addr: tuple[str, int] | None   # --single-port destination
+    slew_commands_long: bool
+    parent_pid: int
+
+
+class FleetWorker:
+    """Steps a share of the fleet and serves its endpoints; driven by `run()`."""
+
+    def __init__(self, index: int, fleet: FleetSpec, specs: list[AircraftSpec], opts: WorkerOptions,
+                 conn, udp_sock: socket.socket | None, clocks):
+        self.index = index
+        self.opts = opts
+        self.conn = conn
+        self.udp_sock = udp_sock
+        self.clocks = clocks
+        self.stop = False
+        self.selector = selectors.DefaultSelector()
+        self.udp_parser = _parser()
+        self.vehicles, self.endpoints, self.servers = [], {}, {}
+        self.sim_time_s = 0.0
+        for spec in specs:
+            self._add_aircraft(fleet, spec)
+        self.selector.register(conn.fileno(), selectors.EVENT_READ, ("relay", None))
+
+    def _add_aircraft(self, fleet: FleetSpec, spec: AircraftSpec) -> None:
+        from sim.vehicle import SimVehicle
+        profile = fleet.profiles[spec.type]
+        wind = {"speed_mps": fleet.wind_speed_mps, "from_deg": fleet.wind_from_deg, "turbulence": fleet.turbulence,
+                "seed": spec.sysid}
+        vehicle = SimVehicle(profile, spec.sysid, fleet.origin[0], fleet.origin[1], fleet.origin[2],
+                             spec.start_east_m, spec.start_north_m, spec.start_alt_agl_m, spec.start_heading_deg,
+                             wind=wind)
+        server = None
+        if self.opts.tcp:
+            port = self.opts.base_port + PORT_STRIDE * spec.instance if self.opts.base_port else 0
+            server = TcpServer(self.opts.tcp_host, port, f"aircraft sysid {spec.sysid} (instance {spec.instance})")
+            self.selector.register(server.sock, selectors.EVENT_READ, ("accept", spec.sysid))
+            self.servers[spec.sysid] = server
+        endpoint = MavlinkEndpoint(vehicle, spec.sysid, self._sender(server),
+                                   slew_commands_long=self.opts.slew_commands_long)
+        self.vehicles.append(vehicle)
+        self.endpoints[spec.sysid] = endpoint
+
+    def _sender(self, server: TcpServer | None):
+        udp, addr = self.udp_sock, self.opts.gcs_addr
+
+        def send(data: bytes) -> None:
+            if server is not None:
+                server.send(data)
+            if udp is not None:
+                try:
+                    udp.sendto(data, addr)
+                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                    pass              # UDP: a busy or absent GCS loses packets, like a radio link
+        return send
+
+    def tcp_ports(self) -> dict[int, int]:
+        return {sysid: server.port for sysid, server in self.servers.items()}
+
+    # ---- input
+    def _dispatch(self, msgs: list, only_sysid: int | None = None) -> None:
+        for msg in msgs:
+            target = getattr(msg, "target_system", 0)
+            if only_sysid is not None:
+                self._handle(self.endpoints[only_sysid], msg)
+            elif target == 0:
+                for endpoint in self.endpoints.values():
+                    self._handle(endpoint, msg)
+            elif target in self.endpoints:
+                self._handle(self.endpoints[target], msg)
+
+    @staticmethod
+    def _handle(endpoint: MavlinkEndpoint, msg) -> None:
+        """One bad packet must not take the aircraft down: report it and keep flying."""
+        try:
+            endpoint.handle_message(msg)
+        except Exception as exc:  # noqa: BLE001 - logged, the rig keeps serving
+            print(f"{PROG}: warning: sysid {endpoint.sysid}: could not handle {msg.get_type()} "
+                  f"({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
+
+    def poll_io(self, timeout_s: float) -> None:
+        for key, _ in self.selector.select(timeout_s):
+            kind, sysid = key.data
+            if kind == "relay":
+                self._relay_in()
+            elif kind == "accept":
+                self._accept(sysid)
+            else:
+                self._tcp_in(sysid, key.fileobj)
+
+    def _relay_in(self) -> None:
+        while self.conn.poll():
+            try:
+                data = self.conn.recv_bytes()
+            except (EOFError, OSError):
+                self.stop = True
+                return
+            if data == b"STOP":
+                self.stop = True
+                return
+            self._dispatch(_parse(self.udp_parser, data))
+
+    def _accept(self, sysid: int) -> None:
+        server = self.servers[sysid]
+        try:
+            sock, _ = server.sock.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        client = TcpClient(sock)
+        server.clients.append(client)
+        self.selector.register(sock, selectors.EVENT_READ, ("tcp", (sysid, client)))
+
+    def _tcp_in(self, key_data, sock) -> None:
+        sysid, client = key_data
+        try:
+            data = sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self.selector.unregister(sock)
+            server = self.servers[sysid]
+            if client in server.clients:
+                server.clients.remove(client)
+            sock.close()
+            return
+        self._dispatch(_parse(client.parser, data), only_sysid=sysid)
+
+    # ---- main loop
+    def step(self) -> None:
+        for vehicle in self.vehicles:
+            vehicle.step(STEP_S)
+        for endpoint in self.endpoints.values():
+            endpoint.update()
+        for server in self.servers.values():
+            server.flush()
+        self.sim_time_s += STEP_S
+        self.clocks[self.index] = self.sim_time_s
+
+    def _behind_slowest(self) -> bool:
+        return self.sim_time_s - min(self.clocks) > MAX_CLOCK_SKEW_S
+
+    def run(self) -> None:
+        speedup = self.opts.speedup
+        wall0 = time.monotonic()
+        last_poll = last_parent_check = 0.0
+        while not self.stop:
+            now = time.monotonic()
+            if now - last_parent_check > PARENT_CHECK_WALL_S:
+                last_parent_check = now
+                if os.getppid() != self.opts.parent_pid:
+                    break                                # the launcher died: do not become an orphan
+            if speedup > 0:
+                due = wall0 + (self.sim_time_s + STEP_S) / speedup
+                if due - now > 0.5:                     # should never happen; keep the loop responsive
+                    due = now + 0.5
+                if now - due > 1.0:                     # fell far behind (CPU starved): do not burst to catch up
+                    wall0 = now - self.sim_time_s / speedup
+                    due = now
+                self.poll_io(max(0.0, due - now))
+                last_poll = time.monotonic()
+                if time.monotonic() < due:
+                    continue
+            elif now - last_poll >= IO_POLL_WALL_S:
+                self.poll_io(0.0)
+                last_poll = now
+            if self._behind_slowest():                   # another worker lags: wait for it
+                self.poll_io(0.001)
+                continue
+            self.step()
+
+    def close(self) -> None:
+        for server in self.servers.values():
+            server.close()
+        self.selector.close()
+
+
+def _worker_main(index, fleet, specs, opts, conn, udp_sock, clocks) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)          # the parent turns Ctrl-C into an orderly stop
+    worker = None
+
+    def on_term(signum, frame):
+        if worker is not None:
+            worker.stop = True
+        else:
+            os._exit(0)
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        worker = FleetWorker(index, fleet, specs, opts, conn, udp_sock, clocks)
+    except Exception as exc:  # report any start-up failure (bad model, port in use) to the parent
+        conn.send(("error", str(exc) if isinstance(exc, SitlError) else f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", worker.tcp_ports()))
+    try:
+        worker.run()
+    finally:
+        worker.close()
+
+
+# ---------------------------------------------------------------- launcher (parent process)
+def default_workers(count: int) -> int:
+    return max(1, min(os.cpu_count() or 1, math.ceil(count / 8)))
+
+
+class Launcher:
+    """Starts worker processes, relays --single-port traffic to them, prints the ready line, stops cleanly."""
+
+    def __init__(self, fleet: FleetSpec, opts: WorkerOptions, workers: int):
+        self.fleet = fleet
+        self.opts = opts
+        self.n_workers = max(1, min(workers, len(fleet.aircraft)))
+        self.procs, self.conns = [], []
+        self.udp_sock = None
+        self.stopping = False
+
+    def start(self) -> dict[int, int]:
+        if self.opts.gcs_addr is not None:
+            self.udp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.udp_sock.bind((self.opts.tcp_host, 0))
+            self.udp_sock.setblocking(False)
+        ctx = multiprocessing.get_context("fork")
+        clocks = ctx.Array("d", self.n_workers, lock=False)
+        shares = [self.fleet.aircraft[i::self.n_workers] for i in range(self.n_workers)]
+        for index, specs in enumerate(shares):
+            parent_conn, child_conn = ctx.Pipe()
+            proc = ctx.Process(target=_worker_main, name=f"{PROG}-worker-{index}",
+                               args=(index, self.fleet, specs, self.opts, child_conn, self.udp_sock, clocks))
+            proc.daemon = True
+            proc.start()
+            child_conn.close()
+            self.procs.append(proc)
+            self.conns.append(parent_conn)
+        ports: dict[int, int] = {}
+        for conn, proc in zip(self.conns, self.procs):
+            while not conn.poll(0.2):
+                if self.stopping:                       # SIGINT/SIGTERM during start-up: just stop
+                    return ports
+                if not proc.is_alive():
+                    raise SitlError("a worker process exited during start-up (see messages above)")
+            try:
+                kind, payload = conn.recv()
+            except EOFError:
+                raise SitlError("a worker process exited during start-up (see messages above)") from None
+            if kind == "error":
+                raise SitlError(payload)
+            ports.update(payload)
+        return ports
+
+    def relay_until_stopped(self) -> int:
+        """Forward datagrams from the GCS to every worker until a signal or a worker failure; exit status."""
+        selector = selectors.DefaultSelector()
+        if self.udp_sock is not None:
+            selector.register(self.udp_sock, selectors.EVENT_READ, "udp")
+        for proc in self.procs:
+            selector.register(proc.sentinel, selectors.EVENT_READ, "proc")
+        status = 0
+        while not self.stopping:
+            for key, _ in selector.select(0.5):
+                if key.data == "udp":
+                    self._relay_datagrams()
+                elif not self.stopping:
+                    print(f"{PROG}: error: a worker process stopped unexpectedly; shutting down", file=sys.stderr)
+                    self.stopping, status = True, 2
+        selector.close()
+        return status
+
+    def _relay_datagrams(self) -> None:
+        for _ in range(256):
+            try:
+                data = self.udp_sock.recv(65536)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return
+            for conn in self.conns:
+                try:
+                    conn.send_bytes(data)
+                except OSError:
+                    pass
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        for conn in self.conns:
+            try:
+                conn.send_bytes(b"STOP")
+            except OSError:
+                pass
+        deadline = time.monotonic() + timeout_s
+        for proc in self.procs:
+            proc.join(max(0.0, deadline - time.monotonic()))
+        for proc in self.procs:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(1.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        for conn in self.conns:
+            conn.close()
+        if self.udp_sock is not None:
+            self.udp_sock.close()
+
+
+def ready_line(fleet: FleetSpec, opts: WorkerOptions, ports: dict[int, int]) -> str:
+    sysids = [a.sysid for a in sorted(fleet.aircraft, key=lambda a: a.sysid)]
+    gcs = f"udpin:0.0.0.0:{opts.gcs_addr[1]}" if opts.gcs_addr else "none"
+    tcp = ",".join(f"{opts.tcp_host}:{ports[s]}" for s in sysids) if opts.tcp else "none"
+    speed = "max" if opts.speedup <= 0 else f"{opts.speedup:g}"
+    return (f"{PROG}: {len(sysids)}{READY_MARK}sysids: {','.join(map(str, sysids))}; GCS: {gcs}; tcp: {tcp}; "
+            f"speedup: {speed}")
+
+
+def parse_ready_line(line: str) -> dict | None:
+    """The ready line as a dict (count, sysids, gcs, tcp, speedup); None for any other line."""
+    if not line.startswith(f"{PROG}: ") or READY_MARK not in line:
+        return None
+    head, rest = line.strip().split(READY_MARK, 1)
+    fields = dict(item.split(": ", 1) for item in rest.split("; "))
+    return {"count": int(head.split(": ", 1)[1]), "sysids": [int(s) for s in fields["sysids"].split(",")],
+            "gcs": None if fields["GCS"] == "none" else fields["GCS"],
+            "tcp": [] if fields["tcp"] == "none" else fields["tcp"].split(","), "speedup": fields["speedup"]}
+
+
+def _speedup(text: str) -> float:
+    if text.strip().lower() == "max":
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speedup '{text}': give a number > 0, or 0 / max for as fast as "
+                                         "possible") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"--speedup {text}: must be >= 0 (0 or max = as fast as possible)")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    doc = __doc__.split("\n\n", 1)[1]
+    parser = argparse.ArgumentParser(prog=PROG, description="JSBSim SITL fleet speaking MAVLink like ArduPlane.",
+                                     epilog=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--mission", metavar="FILE", help="mission YAML: origin, vehicles (sysid, type, start), wind")
+    source.add_argument("--count", type=int, metavar="N", help="N aircraft on a circle around the origin")
+    parser.add_argument("--type", default="aerosonde", help="aircraft profile for --count (aircraft/<type>.yaml)")
+    parser.add_argument("--altitude", type=float, default=100.0, metavar="M", help="--count: altitude above origin")
+    parser.add_argument("--speedup", type=_speedup, default=1.0, metavar="X",
+                        help="vehicle clock / wall clock (0 or max: as fast as possible); default 1")
+    parser.add_argument("--wind", nargs=2, type=float, metavar=("SPEED", "FROM_DEG"),
+                        help="steady wind m/s from compass degrees (overrides the mission's)")
+    parser.add_argument("--turbulence", action="store_true", help="moderate turbulence (costs ~30%% speed)")
+    parser.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, metavar="P",
+                        help="TCP port of instance 0; instance i uses P + 10*i; 0 = free ports (default 5760)")
+    parser.add_argument("--single-port", type=int, metavar="PORT",
+                        help="send the whole fleet over one UDP socket to GCS_HOST:PORT (GCS: udpin:0.0.0.0:PORT)")
+    parser.add_argument("--gcs-host", default="127.0.0.1", help="destination host for --single-port (loopback)")
+    parser.add_argument("--tcp", action="store_true", help="serve the TCP endpoints too when --single-port is given")
+    parser.add_argument("--workers", type=int, metavar="K", help="worker processes (default min(cores, ceil(N/8)))")
+    parser.add_argument("--slew-commands-long", action="store_true",
+                        help="accept GUIDED_CHANGE_* and DO_REPOSITION as COMMAND_LONG (firmware >= 4.5); "
+                             "default: COMMAND_INT only, COMMAND_LONG -> UNSUPPORTED")
+    return parser
+
+
+def _check_port(name: str, port: int | None, allow_zero: bool) -> None:
+    if port is None:
+        return
+    low = 0 if allow_zero else 1
+    if not low <= port <= 65535:
+        raise SitlError(f"{name} {port}: must be in {low}..65535")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        _check_port("--base-port", args.base_port, allow_zero=True)
+        _check_port("--single-port", args.single_port, allow_zero=False)
+        if args.count is not None:
+            if args.count < 1:
+                raise SitlError(f"--count {args.count}: must be >= 1")
+            if args.count > 254:
+                raise SitlError(f"--count {args.count}: at most 254 aircraft (sysids 1..254)")
+            fleet = fleet_on_circle(args.count, args.type, args.altitude, load_profile(args.type))
+        else:
+            fleet = fleet_from_mission(args.mission)
+        if args.base_port and args.base_port + PORT_STRIDE * (len(fleet.aircraft) - 1) > 65535:
+            raise SitlError(f"--base-port {args.base_port}: {len(fleet.aircraft)} aircraft need ports up to "
+                            f"{args.base_port + PORT_STRIDE * (len(fleet.aircraft) - 1)}; fix: a lower --base-port")
+        if args.wind is not None:
+            fleet.wind_speed_mps, fleet.wind_from_deg = args.wind
+            if fleet.wind_speed_mps < 0:
+                raise SitlError("--wind SPEED: must be >= 0 m/s")
+        if args.turbulence:
+            fleet.turbulence = "moderate"
+        for spec in fleet.aircraft:
+            if spec.type not in fleet.profiles:
+                fleet.profiles[spec.type] = load_profile(spec.type)
+        if args.workers is not None and args.workers < 1:
+            raise SitlError(f"--workers {args.workers}: must be >= 1")
+    except SitlError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    opts = WorkerOptions(speedup=args.speedup, tcp=args.single_port is None or args.tcp, tcp_host="127.0.0.1",
+                         base_port=args.base_port,
+                         gcs_addr=(args.gcs_host, args.single_port) if args.single_port else None,
+                         slew_commands_long=args.slew_commands_long, parent_pid=os.getpid())
+    launcher = Launcher(fleet, opts, args.workers or default_workers(len(fleet.aircraft)))
+
+    def on_signal(signum, frame):
+        launcher.stopping = True
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    status = 0
+    try:
+        ports = launcher.start()
+        if not launcher.stopping:
+            print(ready_line(fleet, opts, ports), flush=True)
+            status = launcher.relay_until_stopped()
+    except SitlError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        status = 2
+    finally:
+        launcher.stop()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""Inter-robot avoidance (DSCVF.md section 4): head-on pairs with the paper and symmetric rules, non-cooperative
+discs, `off`, and the sensing range. Two unicycles on collinear opposing lines, v = 1, ρ = 1, r_c = 0.5.
+
+Measured here (and reported): a sensed robot is a disc at its current position, so in an equal-speed head-on the
+closing speed is 2v. With ρ = 2·r_c the paper rule (one robot yields) needs k_s ≈ 3 and the symmetric rule (both
+turn) k_s ≈ 1.5 to keep the discs apart; k_s = 1 ends in contact for both. The tests use k_s = 3 and 2.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
+                             edges_graph)
+
+R_C_M = 0.5
+DT_S = 0.01
+K_THETA = 20.0             # k_θ·dt = 0.2
+
+
+class Line:
+    """Tiny local test path: f(w) = p0 + w·d."""
+    period_w = None
+
+    def __init__(self, p0, d):
+        self.p0, self.d = np.asarray(p0, float), np.asarray(d, float)
+
+    def f(self, w):
+        return self.p0 + np.asarray(w, float)[..., None] * self.d
+
+    def df(self, w):
+        return np.broadcast_to(self.d, np.shape(w) + (2,)).copy()
+
+
+def arc_step(pos, course, speed, u, dt):
+    course_next = course + u * dt
+    straight = np.abs(u) < 1e-12
+    u_safe = np.where(straight, 1.0, u)
+    dx = np.where(straight, speed * dt * np.cos(course), speed / u_safe * (np.sin(course_next) - np.sin(course)))
+    dy = np.where(straight, speed * dt * np.sin(course), -speed / u_safe * (np.cos(course_next) - np.cos(course)))
+    return pos + np.stack([dx, dy], axis=1), course_next
+
+
+def head_on(options, offset_m=0.0, turn_limits=(1.0, 1.0), half_gap_m=15.0, duration_s=32.0):
+    paths = [Line((-half_gap_m, 0.0), (1.0, 0.0)), Line((half_gap_m, offset_m), (-1.0, 0.0))]
+    robots = RobotStates(np.array([[-half_gap_m, 0.0], [half_gap_m, offset_m]]), np.array([0.0, np.pi]),
+                         np.ones(2), np.array(turn_limits, float), np.full(2, R_C_M), np.array([0, 1]),
+                         np.array([0, 1]))
+    mem = FieldMemory.initial(np.zeros(2))
+    coordination = Coordination(edges_graph(2, []), np.zeros(2))
+    log = {"sep": [], "pos": [], "avoiding": [], "started": 0}
+    for _ in range(int(duration_s / DT_S)):
+        cmd, mem = dscvf_step(paths, robots, mem, Obstacles.none(), Sensed.from_robots(robots), coordination,
+                              options, DT_S)
+        assert np.all(np.abs(cmd.turn_rate_cmd_rps) <= robots.turn_limit_rps)
+        robots.pos_m, robots.course_rad = arc_step(robots.pos_m, robots.course_rad, robots.speed_mps,
+                                                   cmd.turn_rate_cmd_rps, DT_S)
+        log["sep"].append(np.hypot(*(robots.pos_m[0] - robots.pos_m[1])))
+        log["pos"].append(robots.pos_m.copy())
+        log["avoiding"].append(cmd.avoiding.copy())
+        log["started"] += cmd.episodes_started
+    log = {k: np.array(v) for k, v in log.items()}
+    log["final_error"] = cmd.path_error_m
+    return log
+
+
+def sagitta_m(turn_limit_rps=1.0):
+    return DT_S ** 2 / (8.0 / turn_limit_rps)
+
+
+@pytest.mark.parametrize("offset_m, turn_limits", [(0.0, (1.0, 1.0)), (0.5, (1.0, 0.5)), (0.25, (1.0, 2.0))])
+def test_head_on_paper_rule_resolves_and_the_lowest_priority_never_yields(offset_m, turn_limits):
+    log = head_on(FieldOptions(k_s=3.0, k_theta=K_THETA), offset_m, turn_limits)
+    # each sample bounds the continuous separation up to two arc sagittas
+    assert log["sep"].min() - 2 * sagitta_m(max(turn_limits)) > 2 * R_C_M
+    assert not log["avoiding"][:, 0].any()                      # priority 0 never yields ...
+    assert np.abs(log["pos"][:, 0, 1]).max() < 1e-9             # ... and flies its line untouched
+    assert log["avoiding"][:, 1].any() and log["started"] >= 1
+    assert log["pos"][-1, 0, 0] > 10.0 and log["pos"][-1, 1, 0] < -8.0    # both got past each other
+    assert np.all(log["final_error"] < 0.2)                      # and are back on their lines
+
+
+@pytest.mark.parametrize("offset_m", [0.0, 0.5])
+def test_head_on_symmetric_rule_passes_left_to_left(offset_m):
+    log = head_on(FieldOptions(k_s=2.0, k_theta=K_THETA, avoidance="symmetric"), offset_m)
+    assert log["sep"].min() - 2 * sagitta_m() > 2 * R_C_M
+    assert log["avoiding"][:, 0].any() and log["avoiding"][:, 1].any()     # both yield
+    closest = np.argmin(log["sep"])
+    a, b = log["pos"][closest]
+    assert a[1] < b[1]          # A (heading east) turned right, B (heading west) on A's left: left-to-left
+    assert log["pos"][-1, 0, 0] > 10.0 and log["pos"][-1, 1, 0] < -10.0
+    assert np.all(log["final_error"] < 0.2)
+
+
+def test_off_ignores_other_robots():
+    log = head_on(FieldOptions(k_s=3.0, k_theta=K_THETA, avoidance="off"), duration_s=20.0)
+    assert log["started"] == 0 and not log["avoiding"].any()
+    assert log["sep"].min() < 0.05                               # they fly straight through each other
+
+
+def test_non_cooperative_disc_is_avoided_even_by_the_lowest_priority():
+    """A disc (an aircraft a pilot took back) hovering on robot 0's line: robot 0, priority 0, goes round it."""
+    paths = [Line((-8.0, 0.0), (1.0, 0.0))]
+    robots = RobotStates(np.array([[-8.0, 0.0]]), np.zeros(1), np.ones(1), np.ones(1), np.full(1, R_C_M),
+                         np.array([0]), np.array([0]))
+    intruder = Sensed(np.array([[0.0, 0.0], [-8.0, 0.0]]), np.array([R_C_M, R_C_M]), np.array([7, 0]),
+                      np.array([False, True]))                       # the intruder, and robot 0 itself
+    coordination = Coordination(edges_graph(1, []), np.zeros(1))
+    mem = FieldMemory.initial(np.zeros(1))
+    dist, avoiding, started = [], [], 0
+    for _ in range(int(20.0 / DT_S)):
+        intruder.pos_m[1] = robots.pos_m[0]
+        cmd, mem = dscvf_step(paths, robots, mem, Obstacles.none(), intruder, coordination,
+                              FieldOptions(k_theta=K_THETA), DT_S)
+        robots.pos_m, robots.course_rad = arc_step(robots.pos_m, robots.course_rad, robots.speed_mps,
+                                                   cmd.turn_rate_cmd_rps, DT_S)
+        dist.append(np.hypot(*robots.pos_m[0]))
+        avoiding.append(cmd.avoiding[0])
+        started += cmd.episodes_started
+    assert any(avoiding) and started == 1
+    assert min(dist) - sagitta_m() > 2 * R_C_M                   # r_Q = k_s·(r_ci + r_cj) = 1
+    assert robots.pos_m[0, 0] > 5.0 and cmd.path_error_m[0] < 0.5   # past it and back near its line
+    # the same disc as a cooperative robot with a higher priority: the paper rule says priority 0 does not yield
+    assert not _avoids_once(cooperative=True).any() and _avoids_once(cooperative=False).all()
+
+
+def _avoids_once(cooperative: bool):
+    """One step of robot 0 (priority 0) 1.6 m short of a disc with priority 7 (δ± < 0: the trigger holds)."""
+    robots = RobotStates(np.array([[-1.6, 0.0]]), np.zeros(1), np.ones(1), np.ones(1), np.full(1, R_C_M),
+                         np.array([0]), np.array([0]))
+    sensed = Sensed(np.array([[0.0, 0.0]]), np.array([R_C_M]), np.array([7]), np.array([cooperative]))
+    cmd, _ = dscvf_step([Line((-8.0, 0.0), (1.0, 0.0))], robots, FieldMemory.initial(np.array([6.0])),
+                        Obstacles.none(), sensed, Coordination(edges_graph(1, []), np.zeros(1)),
+                        FieldOptions(k_theta=K_THETA), DT_S)
+    return cmd.avoiding
+
+
+def test_sensing_range_limits_who_is_avoided():
+    """Robot 1 sits 3 m ahead of robot 0's twin, inside the trigger reach; it is avoided only when sensed."""
+    paths = [Line((0.0, 0.0), (1.0, 0.0))]
+    robots = RobotStates(np.array([[2.5, 0.0], [0.0, 0.0]]), np.zeros(2), np.ones(2), np.ones(2), np.full(2, R_C_M),
+                         np.array([0, 1]), np.array([0, 0]))
+    coordination = Coordination(edges_graph(2, []), np.zeros(2))
+    args = (paths, robots, FieldMemory.initial(np.array([2.5, 0.0])), Obstacles.none(), Sensed.from_robots(robots),
+            coordination)
+    near, _ = dscvf_step(*args, FieldOptions(k_s=3.0, sensing_range_m=3.0), DT_S)
+    blind, _ = dscvf_step(*args, FieldOptions(k_s=3.0, sensing_range_m=2.0), DT_S)
+    assert list(near.avoiding) == [False, True]        # paper rule: only priority 1 yields
+    assert not blind.avoiding.any()

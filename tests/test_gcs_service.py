@@ -1,0 +1,207 @@
+"""Unit tests of the control loop (dscvf_gcs.service.GroundStation) with a stand-in link: what it sends, when it
+stops commanding, and that the watchdog releases a stalled loop. The real link and rig are in test_gcs_sitl.py."""
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dscvf_gcs.mission import load_plan
+from dscvf_gcs.service import (HEADING_LOOP_TAU_S, GroundStation, compass_course_deg, heading_setpoint_rad,
+                               setup_from_plan)
+from dscvf_gcs.supervisor import State
+
+MISSION = Path(__file__).resolve().parents[1] / "missions" / "loiter.yaml"
+
+
+@dataclass
+class FakeTrack:
+    sysid: int
+    east_m: float
+    north_m: float
+    course_rad_enu: float
+    mode: str = "LOITER"
+    custom_mode: int = 12
+    armed: bool = True
+    alt_rel_m: float = 100.0
+    airspeed_mps: float = 22.0
+    vn_mps: float = 0.0
+    ve_mps: float = 0.0
+    roll_rad: float = 0.0
+    time_boot_ms: int = 10_000
+    last_position_wall_s: float = field(default_factory=time.time)
+    duplicate: bool = False
+    duplicate_reason: str = ""
+    wind: tuple | None = None
+    home: tuple | None = None
+    has_position: bool = True
+
+    def enu_m(self, _frame):
+        return self.east_m, self.north_m, 100.0
+
+
+class FakeCommander:
+    def __init__(self, link, sysid):
+        self.link, self.sysid = link, sysid
+        self.courses, self.banks, self.modes = [], [], []
+        self.commands_sent = self.commands_rejected = 0
+
+    def request_streams(self, rates_hz):
+        pass
+
+    def read_params(self, names, timeout_s):
+        return {"ROLL_LIMIT_DEG": 35.0}          # stricter than the profile's 40°
+
+    def set_mode(self, mode, timeout_s=5.0):
+        self.modes.append(mode)
+        self.link.tracks[self.sysid].mode = mode
+        return True
+
+    def release(self, timeout_s=5.0):
+        return self.set_mode("LOITER", timeout_s)
+
+    def set_altitude(self, alt_rel_m, timeout_s=3.0):
+        return True
+
+    def set_airspeed(self, airspeed_mps, timeout_s=3.0):
+        return True
+
+    def send_course(self, course_deg, accel_mps2):
+        self.commands_sent += 1
+        self.courses.append((course_deg, accel_mps2))
+
+    def send_bank(self, roll_rad):
+        self.commands_sent += 1
+        self.banks.append(roll_rad)
+
+
+class FakeLink:
+    """Aircraft flying the loiter circle at their w*, ageing clocks by `advance`."""
+
+    def __init__(self, setup):
+        self.tracks = {}
+        for a in setup.aircraft:
+            w = a.w_star
+            pos = setup.paths[0].f(np.array(w))
+            tangent = setup.paths[0].df(np.array(w))
+            course = math.atan2(tangent[1], tangent[0])
+            self.tracks[a.sysid] = FakeTrack(a.sysid, float(pos[0]), float(pos[1]), course,
+                                             vn_mps=22.0 * math.sin(course), ve_mps=22.0 * math.cos(course))
+        self.commanders = {s: FakeCommander(self, s) for s in self.tracks}
+        self.block = threading.Event()
+
+    def vehicle(self, sysid):
+        while self.block.is_set() and threading.current_thread().name == "loop":   # the loop hangs in here
+            time.sleep(0.01)
+        return self.tracks[sysid]
+
+    def commander(self, sysid):
+        return self.commanders[sysid]
+
+    def wait_for_vehicles(self, sysids, timeout_s):
+        return set(sysids) & set(self.tracks)
+
+    def broadcast(self, msg):
+        pass
+
+    def advance(self, dt_s):
+        for t in self.tracks.values():
+            t.time_boot_ms += int(round(dt_s * 1000))
+            t.last_position_wall_s = time.time()
+
+
+@pytest.fixture()
+def station():
+    setup = setup_from_plan(load_plan(MISSION))
+    link = FakeLink(setup)
+    events = []
+    st = GroundStation(setup, link, lambda kind, **f: events.append((kind, f)), duration_s=None,
+                       clock_rate_hint=1.0, watchdog_wall_s=0.5)
+    st.prepare(wait_wall_s=0.1)
+    yield st, link, events
+    st.watchdog.stop()
+    st._workers.shutdown(wait=True)
+
+
+def engage_all(st, link):
+    st.step(time.monotonic())                    # engage requests go to the worker threads
+    deadline = time.monotonic() + 5.0
+    while not all(st.supervisor.state(s) is State.ENGAGED for s in st.sysids):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def test_heading_setpoint_realises_turn_rate():
+    # θ_sp = θ + τ·u: a first-order loop θ̇ = (θ_sp − θ)/τ then turns at exactly u
+    theta, u = 0.4, -0.12
+    sp = float(heading_setpoint_rad(theta, u))
+    assert (sp - theta) / HEADING_LOOP_TAU_S == pytest.approx(u)
+    assert float(heading_setpoint_rad(3.1, 0.1)) == pytest.approx(3.1 + 0.25 - 2 * math.pi)
+
+
+def test_loop_engages_uses_stricter_roll_limit_and_sends_compass_courses(station):
+    st, link, events = station
+    engage_all(st, link)
+    assert all(c.modes == ["GUIDED"] for c in link.commanders.values())
+    for k in range(12):
+        link.advance(0.1)
+        st.step(time.monotonic())
+    cmds = st.last_commands
+    for i, s in enumerate(st.sysids):
+        sent = link.commanders[s].courses
+        assert sent, f"no course sent to {s}"
+        course_deg, accel = sent[-1]
+        # the autopilot's ROLL_LIMIT_DEG 35 is stricter than the profile's 40: a = g·tan 35°
+        assert accel == pytest.approx(9.80665 * math.tan(math.radians(35.0)))
+        assert 0.0 <= course_deg < 360.0
+        # |u| <= ū (with the 35° limit) and the setpoint is the compass form of θ + τ·u
+        u_bar = 9.80665 * math.tan(math.radians(35.0)) / (22.0 + 3.0)
+        assert abs(cmds.turn_rate_cmd_rps[i]) <= u_bar * (1 + 1e-9)
+        # the setpoint leads the measured course by τ·u, so never by more than τ·ū
+        track_deg = float(compass_course_deg(link.tracks[s].course_rad_enu))
+        lead_deg = abs((course_deg - track_deg + 180.0) % 360.0 - 180.0)
+        assert lead_deg <= math.degrees(HEADING_LOOP_TAU_S * u_bar) + 1e-6
+    # rate limit in vehicle time: at most 5 Hz over 1.2 s
+    assert len(link.commanders[1].courses) <= 1 + 1.2 * 5 + 1
+
+
+def test_takeover_stops_commanding_only_that_aircraft(station):
+    st, link, events = station
+    engage_all(st, link)
+    link.advance(0.1)
+    st.step(time.monotonic())
+    link.tracks[2].mode = "FBWA"                 # a pilot's switch
+    n2 = len(link.commanders[2].courses)
+    for _ in range(30):
+        link.advance(0.1)
+        st.step(time.monotonic())
+    assert st.supervisor.state(2) is State.TAKEN_OVER
+    assert len(link.commanders[2].courses) == n2
+    assert len(link.commanders[1].courses) > 1
+    assert [(f["sysid"], f["mode"]) for k, f in events if k == "takeover"] == [(2, "FBWA")]
+    st.release_all("test")
+    assert link.commanders[2].modes == ["GUIDED"]                 # never handed back by us
+    assert link.commanders[1].modes == ["GUIDED", "LOITER"]
+
+
+def test_watchdog_releases_a_stalled_loop(station):
+    st, link, events = station
+    engage_all(st, link)
+    runner = threading.Thread(target=st.run, name="loop", daemon=True)
+    runner.start()
+    time.sleep(0.3)
+    link.block.set()                             # the loop hangs inside a link call
+    assert st.watchdog.tripped.wait(3.0)
+    deadline = time.monotonic() + 5.0
+    while not all(st.supervisor.state(s) is State.RELEASED for s in st.sysids):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert all(c.modes[-1] == "LOITER" for c in link.commanders.values())
+    assert st.stop_reason == "watchdog" and "stalled" in st.fatal
+    assert any(k == "watchdog" for k, _ in events)
+    link.block.clear()
+    runner.join(timeout=5.0)
+    assert not runner.is_alive()

@@ -1,0 +1,364 @@
+"""The ground station against the real JSBSim SITL fleet (dscvf-sitl) over loopback MAVLink.
+
+Each test runs the real `dscvf-gcs` process on missions/loiter.yaml, sped up 10×:
+- a flight with a pilot taking one aircraft back from ANOTHER pymavlink client mid-run (DO_SET_MODE FBWA);
+- Ctrl-C (SIGINT) mid-run: every aircraft released to LOITER, run folder complete, exit 0;
+- one aircraft's telemetry cut for a while by a UDP relay between the rig and the GCS (--connect).
+"""
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "missions" / "loiter.yaml"
+SYSIDS = [1, 2, 3, 4]
+SPEEDUP = 10
+
+AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_deg_observed",
+                 "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
+                 "min_separation_m", "min_obstacle_clearance_m", "avoidance_active_frac", "commands_sent",
+                 "commands_rejected", "final_mode"}
+FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violations", "obstacle_violations",
+              "curvature_violations", "failsafe_events"}
+TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+def gcs_command(out_dir, *extra):
+    return [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(MISSION), "--speedup", str(SPEEDUP),
+            "--out", str(out_dir), "-q", *extra]
+
+
+def start_gcs(out_dir, *extra):
+    env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0")
+    return subprocess.Popen(gcs_command(out_dir, *extra), cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def read_events(out_dir):
+    path = Path(out_dir) / "events.jsonl"
+    if not path.exists():
+        return []
+    events = []
+    for line in path.read_text().splitlines():
+        try:
+            events.append(json.loads(line))
+        except json.JSONDecodeError:     # a line being written
+            pass
+    return events
+
+
+def wait_events(out_dir, proc, predicate, timeout_wall_s=60.0):
+    deadline = time.monotonic() + timeout_wall_s
+    while time.monotonic() < deadline:
+        events = read_events(out_dir)
+        if predicate(events):
+            return events
+        if proc.poll() is not None:
+            raise AssertionError(f"dscvf-gcs exited early ({proc.returncode}): {proc.stderr.read()[-3000:]}")
+        time.sleep(0.05)
+    raise AssertionError(f"timed out; last events: {[e['event'] for e in read_events(out_dir)][-20:]}")
+
+
+def all_engaged(events):
+    return {e["sysid"] for e in events if e["event"] == "engage"} == set(SYSIDS)
+
+
+def finish(proc, timeout_wall_s=120.0):
+    try:
+        out, err = proc.communicate(timeout=timeout_wall_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(f"dscvf-gcs did not finish: {err[-3000:]}")
+    return proc.returncode, out, err
+
+
+def load_summary(out_dir):
+    summary = json.loads((Path(out_dir) / "summary.json").read_text())
+    assert TOP_KEYS <= set(summary)
+    assert {"target", "achieved"} <= set(summary["control_rate_hz"])
+    assert FLEET_KEYS <= set(summary["fleet"])
+    assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
+    for a in summary["aircraft"]:
+        assert AIRCRAFT_KEYS <= set(a), AIRCRAFT_KEYS - set(a)
+        assert {"rms", "p95", "max"} <= set(a["path_error_m"])
+        assert {"rms", "max"} <= set(a["coordination_error"])
+    return summary
+
+
+def assert_safe(summary):
+    fleet = summary["fleet"]
+    assert fleet["separation_violations"] == 0, fleet
+    assert fleet["obstacle_violations"] == 0, fleet
+    assert fleet["curvature_violations"] == 0, fleet
+    for a in summary["aircraft"]:
+        # |u| <= ū by construction (DSCVF.md section 5); the limit reported is ū at the commanded airspeed
+        assert a["max_turn_rate_cmd_dps"] <= a["turn_rate_limit_dps"] * (1 + 1e-9)
+
+
+def assert_run_folder(out_dir):
+    out = Path(out_dir)
+    for name in ("mission.resolved.yaml", "fleet.tlog", "events.jsonl", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert sorted(p.name for p in (out / "plots").glob("*.png")) == ["errors.png", "gamma.png", "roll.png",
+                                                                     "trajectories.png"]
+
+
+def sitl_pid_gone(events):
+    pid = next(e["pid"] for e in events if e["event"] == "sitl_started")
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def steering_sent_after(tlog, sysid, wall_s):
+    """GUIDED_CHANGE_HEADING / SET_ATTITUDE_TARGET / DO_REPOSITION packets the GCS sent to sysid after wall_s."""
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    late = []
+    while True:
+        msg = mlog.recv_match(type=["COMMAND_INT", "SET_ATTITUDE_TARGET"])
+        if msg is None:
+            break
+        if msg.get_srcSystem() != 255 or msg.target_system != sysid:
+            continue
+        steering = msg.get_type() == "SET_ATTITUDE_TARGET" or msg.command in (43002, 192)
+        if steering and msg._timestamp > wall_s:
+            late.append((msg._timestamp, msg.get_type()))
+    return late
+
+
+def iso_to_epoch(text):
+    from datetime import datetime
+
+    return datetime.fromisoformat(text).timestamp()
+
+
+# ------------------------------------------------------------------------------------------------ tests
+def test_flight_with_pilot_takeover(tmp_path):
+    out = tmp_path / "run"
+    proc = start_gcs(out, "--duration", "80")
+    try:
+        events = wait_events(out, proc, all_engaged)
+        ready = next(e for e in events if e["event"] == "sitl_started")["ready_line"]
+        tcp = ready.split("tcp: ", 1)[1].split(";", 1)[0].split(",")
+        time.sleep(2.0)                                        # ~20 s of vehicle time under DSCVF control
+        # the pilot: another MAVLink client on aircraft 2's own port takes it back (FBWA)
+        pilot = mavutil.mavlink_connection(f"tcp:{tcp[1]}", source_system=250, source_component=190)
+        try:
+            pilot.wait_heartbeat(timeout=10)
+            pilot.mav.command_long_send(2, 1, 176, 0, 1, 5, 0, 0, 0, 0, 0)      # DO_SET_MODE FBWA
+            ack = pilot.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+            assert ack is not None and ack.command == 176 and ack.result == 0
+        finally:
+            pilot.close()
+        rc, _, err = finish(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 0, err[-3000:]
+    events = read_events(out)
+    summary = load_summary(out)
+    assert_run_folder(out)
+    assert summary["stop_reason"] == "duration"
+    assert summary["sim_time_s"] >= 80.0
+    assert summary["control_rate_hz"]["achieved"] >= 0.8 * summary["control_rate_hz"]["target"]
+    assert_safe(summary)
+    takeovers = [e for e in events if e["event"] == "takeover"]
+    assert [(e["sysid"], e["mode"]) for e in takeovers] == [(2, "FBWA")]
+    by_sysid = {a["sysid"]: a for a in summary["aircraft"]}
+    assert by_sysid[2]["final_mode"] == "FBWA"                  # never handed back by us: it is the pilot's
+    for s in (1, 3, 4):
+        assert by_sysid[s]["final_mode"] == "LOITER"
+        release = [e for e in events if e["event"] == "release" and e["sysid"] == s]
+        assert len(release) == 1 and release[0]["confirmed"] is True
+    assert not [e for e in events if e["event"] == "release" and e["sysid"] == 2]
+    assert summary["fleet"]["failsafe_events"] >= 1
+    # the GCS stops commanding it: no steering packet to sysid 2 later than the detection (+ one step's slack)
+    t_takeover = iso_to_epoch(takeovers[0]["wall_time_utc"])
+    assert steering_sent_after(out / "fleet.tlog", 2, t_takeover + 0.05) == []
+    # ... while the others were still being steered after it
+    assert steering_sent_after(out / "fleet.tlog", 1, t_takeover + 0.5)
+    assert sitl_pid_gone(events)
+
+
+def test_sigint_releases_every_aircraft(tmp_path):
+    out = tmp_path / "run"
+    proc = start_gcs(out, "--duration", "600")
+    try:
+        wait_events(out, proc, all_engaged)
+        time.sleep(2.0)
+        os.kill(proc.pid, signal.SIGINT)                       # Ctrl-C to the dscvf-gcs process only
+        rc, _, err = finish(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 0, err[-3000:]
+    events = read_events(out)
+    summary = load_summary(out)
+    assert_run_folder(out)
+    assert summary["stop_reason"] == "sigint"
+    assert 5.0 < summary["sim_time_s"] < 600.0
+    assert_safe(summary)
+    for a in summary["aircraft"]:
+        assert a["final_mode"] == "LOITER"
+    released = {e["sysid"]: e for e in events if e["event"] == "release"}
+    assert set(released) == set(SYSIDS) and all(e["confirmed"] for e in released.values())
+    assert sitl_pid_gone(events)
+
+
+class DropRelay:
+    """UDP relay rig ⇄ GCS on loopback that can drop every packet of one sysid (a telemetry loss)."""
+
+    def __init__(self, gcs_port):
+        self.rig_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.rig_side.bind(("127.0.0.1", 0))
+        self.gcs_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.gcs_side.bind(("127.0.0.1", 0))
+        self.gcs_addr = ("127.0.0.1", gcs_port)
+        self.rig_addr = None
+        self.drop_sysid = None
+        self.dropped = 0
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._up, daemon=True),
+                         threading.Thread(target=self._down, daemon=True)]
+        for sock in (self.rig_side, self.gcs_side):
+            sock.settimeout(0.1)
+
+    @property
+    def rig_port(self):
+        return self.rig_side.getsockname()[1]
+
+    def start(self):
+        for th in self._threads:
+            th.start()
+        return self
+
+    @staticmethod
+    def _packets(data):
+        i = 0
+        while i < len(data):
+            if data[i] == 0xFD and i + 10 <= len(data):
+                n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+                yield data[i + 5], data[i:i + n]
+                i += n
+            elif data[i] == 0xFE and i + 6 <= len(data):
+                n = 8 + data[i + 1]
+                yield data[i + 3], data[i:i + n]
+                i += n
+            else:
+                yield None, data[i:]
+                return
+
+    def _up(self):                           # rig → GCS, filtered
+        while not self._stop.is_set():
+            try:
+                data, addr = self.rig_side.recvfrom(65536)
+            except (socket.timeout, OSError):
+                continue
+            self.rig_addr = addr
+            kept = b""
+            for sysid, pkt in self._packets(data):
+                if sysid is not None and sysid == self.drop_sysid:
+                    self.dropped += 1
+                else:
+                    kept += pkt
+            if kept:
+                self.gcs_side.sendto(kept, self.gcs_addr)
+
+    def _down(self):                         # GCS → rig, untouched
+        while not self._stop.is_set():
+            try:
+                data, _ = self.gcs_side.recvfrom(65536)
+            except (socket.timeout, OSError):
+                continue
+            if self.rig_addr is not None:
+                self.rig_side.sendto(data, self.rig_addr)
+
+    def close(self):
+        self._stop.set()
+        for th in self._threads:
+            th.join(timeout=1.0)
+        self.rig_side.close()
+        self.gcs_side.close()
+
+
+def free_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_telemetry_loss_of_one_aircraft(tmp_path):
+    out = tmp_path / "run"
+    gcs_port = free_port()
+    relay = DropRelay(gcs_port).start()
+    env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
+    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(MISSION), "--speedup", str(SPEEDUP),
+                            "--single-port", str(relay.rig_port), "--gcs-host", "127.0.0.1", "--base-port", "0"],
+                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           start_new_session=True)
+    proc = None
+    try:
+        line = ""
+        deadline = time.monotonic() + 90
+        while " aircraft ready; " not in line:
+            assert time.monotonic() < deadline and rig.poll() is None, "rig did not become ready"
+            line = rig.stdout.readline()
+        proc = start_gcs(out, "--connect", f"udpin:127.0.0.1:{gcs_port}", "--duration", "70")
+        wait_events(out, proc, all_engaged)
+        time.sleep(1.5)
+        relay.drop_sysid = 3                                   # aircraft 3 goes silent ...
+        wait_events(out, proc, lambda ev: any(e["event"] == "telemetry_lost" and e["sysid"] == 3 for e in ev),
+                    timeout_wall_s=20)
+        time.sleep(1.0)                                        # ... for ~10 more vehicle seconds
+        relay.drop_sysid = None
+        rc, _, err = finish(proc)
+    finally:
+        if proc is not None and proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        os.killpg(rig.pid, signal.SIGINT)
+        try:
+            rig.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(rig.pid, signal.SIGKILL)
+            rig.wait()
+        relay.close()
+    assert rc == 0, err[-3000:]
+    assert relay.dropped > 0
+    events = read_events(out)
+    summary = load_summary(out)
+    assert_safe(summary)
+    kinds = [(e["event"], e.get("sysid")) for e in events if e["event"] in ("telemetry_lost", "telemetry_resumed")]
+    assert kinds[:2] == [("telemetry_lost", 3), ("telemetry_resumed", 3)]
+    assert summary["fleet"]["failsafe_events"] >= 1
+    for a in summary["aircraft"]:
+        assert a["final_mode"] == "LOITER"
+    # while silent, aircraft 3 was not commanded and the others were; its w was frozen
+    hist = np.load(out / "history.npz")
+    ctrl = hist["controlled"]
+    gap = ~ctrl[:, 2] & ctrl[:, 0]
+    assert np.count_nonzero(gap) >= 5
+    assert np.all(ctrl[gap][:, [0, 1, 3]])
+    w3 = hist["w"][gap, 2]
+    assert np.all(w3 == w3[0])                                  # held, not reset (R11)
+    # (the others may stop their own w: the silent aircraft is a disc r_c + v_max·age they stay out of)
+    assert ctrl[-1, 2]                                          # and it was commanded again afterwards
+    assert math.isfinite(summary["aircraft"][2]["min_separation_m"])

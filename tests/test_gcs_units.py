@@ -1,0 +1,124 @@
+"""Unit tests of the service's pure helpers: heading conversion, turning limit, bank, dead-reckoning, w laps,
+graph restriction, vehicle clock rate."""
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dscvf_gcs.field import ring_graph
+from dscvf_gcs.field.paths import Circle
+from dscvf_gcs.service import (G_MPS2, ClockRate, bank_for_turn_rate_rad, compass_course_deg, dead_reckon,
+                               lap_aligned, laplacian_edges, nearest_w, sub_laplacian, turn_limit_rps,
+                               turn_rate_from_roll_rps, wrap_pi)
+
+
+def test_compass_course_cardinal_directions():
+    # θ CCW from east → compass CW from north (DSCVF.md "Frames"): east 90, north 0, west 270, south 180.
+    theta = np.radians([0.0, 90.0, 180.0, -90.0, 45.0, 135.0])
+    np.testing.assert_allclose(compass_course_deg(theta), [90.0, 0.0, 270.0, 180.0, 45.0, 315.0], atol=1e-9)
+
+
+@given(st.floats(-50.0, 50.0, allow_nan=False))
+@settings(max_examples=200, deadline=None)
+def test_compass_course_range_and_round_trip(theta):
+    hdg = float(compass_course_deg(theta))
+    assert 0.0 <= hdg < 360.0
+    back = math.radians(90.0 - hdg)
+    assert abs(float(wrap_pi(back - theta))) < 1e-9
+
+
+def test_turn_limit_matches_coordinated_turn_formula():
+    # ū = g·tan φ / (V_air + |W|) (R1): 40° at 22 m/s in 3 m/s wind → ρ = 25² / (g tan 40°) ≈ 76 m.
+    u_bar = float(turn_limit_rps(40.0, 22.0, 3.0))
+    assert u_bar == pytest.approx(G_MPS2 * math.tan(math.radians(40.0)) / 25.0, rel=1e-12)
+    assert 25.0 / u_bar == pytest.approx(76.0, abs=0.5)
+    assert float(turn_limit_rps(40.0, 22.0, -3.0)) == pytest.approx(u_bar)   # |W|
+
+
+def test_bank_sign_and_limit():
+    # u > 0 is a CCW (left) turn: left wing down, negative MAVLink roll; magnitude atan(u·V/g).
+    v = 22.0
+    u_bar = float(turn_limit_rps(35.0, v, 0.0))
+    phi = float(bank_for_turn_rate_rad(u_bar, v))
+    assert phi < 0
+    assert abs(phi) == pytest.approx(math.radians(35.0), rel=1e-12)
+    assert float(bank_for_turn_rate_rad(-0.5 * u_bar, v)) > 0
+    # and the inverse used for dead-reckoning
+    assert float(turn_rate_from_roll_rps(phi, v)) == pytest.approx(u_bar, rel=1e-12)
+
+
+def test_dead_reckon_arc_matches_fine_integration():
+    pos = np.array([[10.0, -5.0], [0.0, 0.0], [100.0, 100.0]])
+    course = np.array([0.3, -2.0, 1.0])
+    speed = np.array([22.0, 18.0, 25.0])
+    u = np.array([0.2, -0.15, 0.0])
+    dt = 1.7
+    got, theta = dead_reckon(pos, course, speed, u, dt)
+    # reference: many tiny Euler steps
+    p, th = pos.copy(), course.copy()
+    h = dt / 20000
+    for _ in range(20000):
+        p += h * speed[:, None] * np.stack([np.cos(th + 0.5 * u * h), np.sin(th + 0.5 * u * h)], axis=1)
+        th += u * h
+    np.testing.assert_allclose(got, p, atol=1e-6)
+    np.testing.assert_allclose(theta, course + u * dt)
+
+
+def test_dead_reckon_full_circle_returns_home():
+    v, u = 20.0, 0.1
+    got, _ = dead_reckon(np.array([[3.0, 4.0]]), np.array([0.7]), np.array([v]), np.array([u]), 2 * math.pi / u)
+    np.testing.assert_allclose(got, [[3.0, 4.0]], atol=1e-9)
+
+
+def test_dead_reckon_per_aircraft_dt():
+    got, _ = dead_reckon(np.zeros((2, 2)), np.array([0.0, math.pi / 2]), np.array([10.0, 10.0]), np.zeros(2),
+                         np.array([1.0, 2.0]))
+    np.testing.assert_allclose(got, [[10.0, 0.0], [0.0, 20.0]], atol=1e-12)
+
+
+def test_nearest_w_and_lap_alignment():
+    circle = Circle(250.0)                      # clockwise: f(w) = (R sin w, R cos w)
+    w = nearest_w(circle, np.array([260.0 * math.sin(1.0), 260.0 * math.cos(1.0)]))
+    assert w == pytest.approx(1.0, abs=1e-4)
+    # w is never wrapped: pick the lap nearest to the target (section 1)
+    assert lap_aligned(1.0, 1.0 + 4 * math.pi + 0.3, circle.period_w) == pytest.approx(1.0 + 4 * math.pi)
+    assert lap_aligned(1.0, -2 * math.pi, circle.period_w) == pytest.approx(1.0 - 2 * math.pi)
+    assert lap_aligned(1.0, 99.0, None) == 1.0
+
+
+def test_sub_laplacian_isolates_removed_aircraft():
+    lap = ring_graph(4)
+    keep = np.array([True, True, False, True])
+    sub = sub_laplacian(lap, keep).toarray()
+    # ring 0-1-2-3-0 without 2 is the line 3-0-1
+    expected = np.array([[2, -1, 0, -1], [-1, 1, 0, 0], [0, 0, 0, 0], [-1, 0, 0, 1]], dtype=float)
+    np.testing.assert_allclose(sub, expected)
+    np.testing.assert_allclose(sub.sum(axis=1), 0.0)
+    # consensus on the rest ignores the removed node's w entirely
+    w = np.array([0.0, 0.1, 55.0, -0.2])
+    c = -sub @ w
+    assert c[2] == 0.0
+    assert c[0] == pytest.approx(-(0.0 - 0.1) - (0.0 + 0.2))
+
+
+def test_laplacian_edges():
+    edges = laplacian_edges(ring_graph(4))
+    assert sorted(map(tuple, edges.tolist())) == [(0, 1), (0, 3), (1, 2), (2, 3)]
+    assert len(laplacian_edges(sp.csr_matrix((3, 3)))) == 0
+
+
+def test_clock_rate_estimates_speedup():
+    clock = ClockRate(initial=1.0)
+    wall, boot_ms = 1000.0, 5000
+    for _ in range(60):
+        wall += 0.05
+        boot_ms += 500          # 10 s of vehicle time per wall second
+        rate = clock.add(wall, boot_ms)
+    assert rate == pytest.approx(10.0, rel=1e-6)
+    # repeated samples do not change it; a reboot restarts the window
+    assert clock.add(wall + 0.01, boot_ms) == pytest.approx(10.0, rel=1e-6)
+    clock.add(wall + 0.1, 10)
+    assert clock.rate == pytest.approx(10.0, rel=1e-6)

@@ -39,11 +39,12 @@ BANK_MIN_RATE_HZ = 5.0            # SET_ATTITUDE_TARGET times out after 3 s: str
 GCS_HEARTBEAT_VEHICLE_S = 0.5    # extra GCS heartbeats per vehicle time on a sped-up clock (the GCS failsafe
                                  # counts FS_LONG_TIMEOUT in vehicle seconds; the link sends 1 Hz of wall time)
 HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
-TRACKING_LAG_S = 1.0             # the aircraft realises u with roll dynamics and link latency (~0.5-1 s): the
+TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics and link latency (~0.5-1 s): the
                                  # field sees each safety radius grown by V_ground,max·lag (metrics use true r_c)
-SPEED_RESEND_MPS = 0.5           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
+SPEED_RESEND_MPS = 0.25          # ground-speed scheduling: re-send the airspeed on a change larger than this ...
 SPEED_MIN_PERIOD_S = 1.0         # ... at most once per vehicle second
 SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
+SPEED_LEAD_S = 3.0               # the airspeed loop (throttle/TECS) lags by seconds: schedule for the course then
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
 
 
@@ -549,7 +550,7 @@ class GroundStation:
         bank_cmd = bank_for_turn_rate_rad(commands.turn_rate_cmd_rps, airspeed)
         for i in np.flatnonzero(controlled):
             self._send(i, commands, bank_cmd[i], course_dr[i])
-            self._schedule_speed(i, tracks[i], course_dr[i])
+            self._schedule_speed(i, tracks[i], course_dr[i] + SPEED_LEAD_S * turn_rate[i])
 
         metres_per_w = np.array([float(np.hypot(*setup.paths[a.path_index].df(np.array(w_after[i]))))
                                  for i, a in enumerate(setup.aircraft)])

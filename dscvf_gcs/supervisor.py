@@ -47,7 +47,9 @@ class SupervisionLimits:
     """Thresholds of eligibility and staleness (vehicle seconds unless named _wall_s)."""
     min_alt_rel_m: float = 20.0           # airborne: relative altitude above this
     stale_after_s: float = 1.5            # no new position for this long (vehicle time) ...
-    stale_min_wall_s: float = 0.5         # ... and at least this long in wall time (scheduling jitter)
+    stale_min_wall_s: float = 1.0         # ... and at least this long in wall time (a busy 2-core machine
+                                          # delays the receiver thread; on a sped-up clock that is many
+                                          # vehicle seconds)
     engage_retry_wall_s: float = 2.0
     engage_attempts: int = 3
 

@@ -12,8 +12,9 @@ Angles are radians inside; courses are clockwise from north (MAVLink). Airspeeds
 as ArduPlane's AIRSPEED_* parameters and VFR_HUD are.
 
 ArduPlane behaviour modelled (AUTOPILOT_MAVLINK.md):
-- GUIDED with no command: loiter (WP_LOITER_RAD; > 0 clockwise, < 0 anticlockwise) about where GUIDED was entered
-  or about the last reposition point.
+- Loiters (LOITER, RTL, GUIDED without a command) use ArduPlane's L1 loiter (NAVL1_PERIOD, NAVL1_DAMPING) on a
+  radius scaled by (TAS/EAS)^2 as the firmware does (loiter_radius_effective_m); WP_LOITER_RAD > 0 clockwise.
+- GUIDED with no command: loiter about where GUIDED was entered or about the last reposition point.
 - guided_course: MAV_CMD_GUIDED_CHANGE_HEADING; proportional course-error -> turn rate -> bank (first order,
   tau COURSE_TAU_S, no integrator: nothing to reset on a new command), bank limit min(atan(a/g),
   ROLL_LIMIT_DEG); no timeout.
@@ -29,8 +30,8 @@ ArduPlane behaviour modelled (AUTOPILOT_MAVLINK.md):
   stay in an auto mode (AUTO, GUIDED, LOITER, TAKEOFF, RTL), RTL from MANUAL/FBWA/CIRCLE; 1 RTL; 2 glide (FBWA,
   wings level, throttle off, pitch holds AIRSPEED_CRUISE); 3 (parachute, not modelled) and others -> RTL.
   Rig default FS_LONG_ACTN = 1 (ArduPlane's default is 0, which leaves a GUIDED aircraft on its stale course).
-  A returning heartbeat clears the failsafe but, as in ArduPlane, does not restore the previous mode. Only the long GCS failsafe is modelled
-  (FS_SHORT_* are listed for parameter-reading clients but unused; there is no RC link to lose).
+  A returning heartbeat clears the failsafe but, as in ArduPlane, does not restore the previous mode. Only the
+  long GCS failsafe is modelled (FS_SHORT_* are listed for parameter-reading clients but unused; no RC link).
 """
 from __future__ import annotations
 
@@ -53,6 +54,7 @@ ELEVATOR_MAX_RAD = 0.5236
 # inner-loop gains, designed at cruise and scheduled with 1/EAS^2 (Beard and McLain ch. 6.3)
 ROLL_KP, ROLL_KI, ROLL_KD = 1.2, 1.0, 0.06          # aileron per rad, per rad*s, per rad/s
 ROLL_I_ZONE_RAD = math.radians(5.0)
+ROLL_I_RATE_RPS = math.radians(2.0)
 ROLL_SLEW_RPS = math.radians(90.0)    # bank-demand slew (a roll-rate limit, as ArduPlane's roll time constant)
 PITCH_KP, PITCH_KI, PITCH_KD = 3.0, 4.0, 0.45         # elevator per rad, per rad*s, per rad/s
 PITCH_I_ZONE_RAD = math.radians(3.0)
@@ -156,6 +158,7 @@ class Autopilot:
         # demands shared between the loops
         self.roll_cmd_rad = 0.0
         self._roll_slewed_rad = 0.0
+        self._roll_cmd_rate_rps = 0.0
         self.pitch_cmd_rad = 0.0
         self._pitch_cmd_rate_rps = 0.0
         self.throttle = float(sitl.get("trim_throttle", trim_throttle))
@@ -311,7 +314,10 @@ class Autopilot:
             self._takeoff_done = True
             self._course_cmd_rad = None
             self._loiter_here(self.params["WP_LOITER_RAD"])
-        self.roll_cmd_rad = self._lateral(dt_s)
+        roll_cmd = self._lateral()
+        rate = (roll_cmd - self.roll_cmd_rad) / dt_s if dt_s > 0.0 else 0.0
+        self._roll_cmd_rate_rps = _clip(rate, -ROLL_SLEW_RPS, ROLL_SLEW_RPS)
+        self.roll_cmd_rad = roll_cmd
         if self._glide:
             self._glide_longitudinal(dt_s, roll_rad)
         else:
@@ -331,7 +337,8 @@ class Autopilot:
         step = ROLL_SLEW_RPS * dt_s
         self._roll_slewed_rad += _clip(self.roll_cmd_rad - self._roll_slewed_rad, -step, step)
         e_roll = self._roll_slewed_rad - roll_rad
-        if abs(e_roll) < ROLL_I_ZONE_RAD:       # integrate near the setpoint only: no overshoot after a reversal
+        # integrate only near a steady setpoint: the integrator holds trims, it must not learn a ramping demand
+        if abs(e_roll) < ROLL_I_ZONE_RAD and abs(self._roll_cmd_rate_rps) < ROLL_I_RATE_RPS:
             self._i_roll = _clip(self._i_roll + e_roll * dt_s, -0.1 / ROLL_KI, 0.1 / ROLL_KI)
         # + the aileron that balances the yaw-rate rolling moment of a turn (Cl_r r against Cl_da): the
         #   overbanking tendency, which otherwise shows as a bank overshoot after every roll-in
@@ -385,7 +392,7 @@ class Autopilot:
             kind = "RTL"
         self.failsafe_events.append((self.t_s, "gcs", kind))
 
-    def _lateral(self, dt_s: float) -> float:
+    def _lateral(self) -> float:
         """Bank demand (rad) for the current mode."""
         limit = self._roll_limit_rad()
         mode = self.mode
@@ -399,10 +406,10 @@ class Autopilot:
                 return self._roll_guided_rad
             self._roll_guided_rad = None            # timed out: back to normal GUIDED
         if self._course_cmd_rad is not None and mode in ("GUIDED", "TAKEOFF"):
-            return self._course_hold(dt_s, limit)
+            return self._course_hold(limit)
         return self._loiter(limit)
 
-    def _course_hold(self, dt_s: float, limit_rad: float) -> float:
+    def _course_hold(self, limit_rad: float) -> float:
         """Proportional course error -> turn rate (first order, COURSE_TAU_S) -> bank (coordinated turn)."""
         error = _wrap_pi(self._course_cmd_rad - self.course_rad)
         self._nav_course_rad = self._course_cmd_rad

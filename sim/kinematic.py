@@ -126,8 +126,10 @@ def _paths_eval(paths, path_index, w, what):
     return out
 
 
-def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False) -> RunResult:
-    """Fly the scenario for its duration with the real field; return recorded series and continuous metrics."""
+def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False, controller=None) -> RunResult:
+    """Fly the scenario for its duration with the real field (or ``controller``, a callable with the signature of
+    ``dscvf_step``, e.g. a benchmark baseline); return recorded series and continuous metrics."""
+    step = dscvf_step if controller is None else controller
     sc = scenario
     dt = float(sc.dt_s)
     n_steps = int(round(sc.duration_s / dt))
@@ -162,7 +164,7 @@ def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False) -> 
         robots.course_rad = course
         sensed.pos_m = pos
         t0 = time.perf_counter()
-        cmd, memory_next = dscvf_step(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination,
+        cmd, memory_next = step(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination,
                                       sc.options, dt)
         c["compute_s"] += time.perf_counter() - t0
         u = np.asarray(cmd.turn_rate_cmd_rps, dtype=float)

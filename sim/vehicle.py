@@ -20,6 +20,7 @@ REQUIRED_PROFILE_FIELDS = ("name", "jsbsim_model", "cruise_airspeed_mps", "min_a
                            "roll_limit_deg")
 SITL_PROFILE_FIELDS = {"trim_throttle", "turn_pitch_ff_rad", "roll_yaw_ff_s", "climb_rate_max_mps", "sink_rate_max_mps"}
 SETTLE_S = 8.0                   # trim-finding flight before spawn (JSBSim's trim fails on electric models)
+SETTLE_MIN_AGL_M = 100.0         # the settle flight happens at least this high
 CRASH_ALT_M = 0.3                # below this height above home the airframe touches the ground
 
 
@@ -99,10 +100,16 @@ class SimVehicle:
         model, ap, wind = self.model, self.autopilot, self.wind
         lat, lon, ground_m = self.home
         alt_amsl_m = ground_m + alt_agl_m
+        settle_amsl_m = ground_m + max(alt_agl_m, SETTLE_MIN_AGL_M)   # room for the settling transient
         cruise_eas = float(self.profile["cruise_airspeed_mps"])
-        model.init_airborne(lat, lon, alt_amsl_m, cruise_eas, heading_deg, ground_m, 0.05, wind.ned_mps)
-        tas_mps = cruise_eas * model["velocities/vt-fps"] / max(model["velocities/ve-fps"], 1e-6)
-        model.init_airborne(lat, lon, alt_amsl_m, tas_mps, heading_deg, ground_m, 0.05, wind.ned_mps)
+
+        def tas_for_eas(eas_mps: float, at_amsl_m: float) -> float:
+            model.init_airborne(lat, lon, at_amsl_m, eas_mps, heading_deg, ground_m, 0.05, wind.ned_mps)
+            return eas_mps * model["velocities/vt-fps"] / max(model["velocities/ve-fps"], 1e-6)
+
+        tas_per_eas_start = tas_for_eas(cruise_eas, alt_amsl_m) / cruise_eas
+        model.init_airborne(lat, lon, settle_amsl_m, tas_for_eas(cruise_eas, settle_amsl_m), heading_deg, ground_m,
+                            0.05, wind.ned_mps)
         wind.apply(model.fdm)
         self._k = 0
         self._pending = 0.0
@@ -110,10 +117,14 @@ class SimVehicle:
         ap.set_mode("FBWA")
         for _ in range(int(SETTLE_S * STEP_RATE_HZ)):
             self._substep()
+        if self.crashed:
+            raise RuntimeError(f"aircraft '{self.profile['name']}' could not settle into level flight; "
+                               "check the profile's airspeeds against the JSBSim model")
         g = self._get
-        alpha, tas_mps = g["alpha"](), g["vt"]() * M_PER_FT
+        alpha = g["alpha"]()
         ap.init_trim(pitch_trim_rad=alpha, elevator_rad=g["elevator"](), throttle=g["throttle"](),
                      aileron_rad=g["aileron"](), rudder_rad=g["rudder"]())
+        tas_mps = g["ve_eas"]() * M_PER_FT * tas_per_eas_start         # the settled EAS, at the start altitude
         model.init_airborne(lat, lon, alt_amsl_m, tas_mps, heading_deg, ground_m, alpha, wind.ned_mps)
         wind.apply(model.fdm)
         self._set_throttle(ap.throttle)

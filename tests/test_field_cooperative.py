@@ -172,3 +172,36 @@ def test_length_scale_makes_the_field_scale_free():
             options, 0.01, 300)
         runs.append(robots.pos_m / factor)
     assert np.allclose(runs[0], runs[1], atol=1e-9)
+
+
+def test_degenerate_direction_holds_course_and_w_and_turns_at_full_rate():
+    """At ξ = f(w) + f′(w)/k the path field's X_12 = f′ − kφ vanishes: the fallback must take over."""
+    path = Circle(5.0)
+    w = np.array([0.7, 0.7])
+    pos = path.f(w) + path.df(w) / 1.0
+    pos[1] += [0.5, 0.0]                                  # the second robot is regular
+    robots = robots_at(pos, np.array([0.3, 0.3]), 1.0, np.array([1.5, 1.5]))
+    cmd, mem = dscvf_step([path], robots, FieldMemory.initial(w), Obstacles.none(), Sensed.none(),
+                          Coordination(line_graph(2), np.zeros(2)), FieldOptions(), 0.1)
+    assert list(cmd.degenerate) == [True, False]
+    assert cmd.course_cmd_rad[0] == 0.3 and cmd.wdot[0] == 0.0 and mem.w[0] == w[0]
+    assert cmd.turn_rate_cmd_rps[0] == 1.5 and cmd.saturated[0]     # full rate, left with no disc around
+    assert np.all(np.isfinite(cmd.course_cmd_rad)) and mem.w[1] != w[1]
+
+
+def test_feedforward_removes_the_steady_course_lag_of_the_paper_law():
+    """On a circle the paper law needs a course error e = κv/k_θ to turn, which shows as a steady offset
+    φ_n ≈ ‖f′‖·tan(e)/k from the path; the feed-forward law turns with θ̇_d and has (almost) none."""
+    path = Circle(5.0)
+    k_theta, dt = 10.0, 0.02
+    expected_m = 5.0 * np.tan((1.0 / 5.0) / k_theta) / 1.0
+    errors = {}
+    for law in ("paper", "feedforward"):
+        w = np.array([0.0])
+        d1 = path.df(w)
+        robots = robots_at(path.f(w), np.arctan2(d1[:, 1], d1[:, 0]), 1.0, 2.0)
+        cmd, _ = fly([path], robots, FieldMemory.initial(w), Coordination(line_graph(1), np.zeros(1)),
+                     FieldOptions(law=law, k_theta=k_theta), dt, int(30.0 / dt))
+        errors[law] = cmd.path_error_m[0]
+    assert errors["paper"] == pytest.approx(expected_m, rel=0.15)
+    assert errors["feedforward"] < 0.1 * expected_m

@@ -95,10 +95,12 @@ def test_constant_bumps():
 
 def test_smooth_bumps_are_a_continuous_partition():
     gamma, margin = 2.0, 0.2
-    phi = np.linspace(-1.0, 3.0, 4001)
-    cup, cap = bumps_smooth(phi, np.full_like(phi, gamma), margin, 0.1)
+    phi = np.linspace(-1.0, 4.0, 5001)
+    r_q = 1.0
+    top = (1 + margin) ** 2 * (gamma + r_q ** 2) - r_q ** 2        # the exit level (reactive.exit_level)
+    cup, cap = bumps_smooth(phi, np.full_like(phi, gamma), np.full_like(phi, r_q), margin, 0.1)
     assert np.allclose(cup + cap, 1.0)
-    assert np.all(cap[phi <= 0] == 1.0) and np.all(cap[phi >= gamma + margin] == 0.0)
+    assert np.all(cap[phi <= 0] == 1.0) and np.all(cap[phi >= top] == 0.0) and top > gamma
     assert np.all(np.diff(cap) <= 1e-15)                    # zero-out: falls monotonically across the band
     assert np.max(np.abs(np.diff(cap))) < 0.01               # no jump at this resolution (1e-3 in φ)
     assert 0.0 < cap[np.searchsorted(phi, gamma)] < 1.0      # on the latched level the reactive term is on
@@ -116,3 +118,13 @@ def test_paper_law_saturates_at_the_turn_limit():
     u, sat = paper_law(np.array([0.0, 0.5, -3.0]), np.array([0.0, 0.0, 3.0]), 100.0, np.array([1.0, 2.0, 0.5]))
     assert np.allclose(u, [0.0, 2.0, 0.5 * np.sign(wrap_angle(np.array(-6.0)))])
     assert list(sat) == [False, True, True]
+
+
+def test_degenerate_turn_goes_to_the_side_with_more_clearance():
+    from dscvf_gcs.field.compose import degenerate_turn_sign
+    robot = np.array([0, 0, 1, 2])
+    d_plus = np.array([0.5, -0.2, 0.1, 0.3])
+    d_minus = np.array([0.1, 0.4, 0.6, 0.3])
+    # robot 0: worst δ+ = −0.2 < worst δ− = 0.1 → right; robot 1: δ− larger → right; robot 2 tie → left;
+    # robot 3 has no active disc → left
+    assert list(degenerate_turn_sign(4, robot, d_plus, d_minus)) == [-1.0, -1.0, 1.0, 1.0]

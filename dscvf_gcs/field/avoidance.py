@@ -11,7 +11,7 @@ Discs: static obstacles (r_Q = k_s·r_j + r_ci, R3) and sensed moving discs at t
 everybody, side fixed to s = +1 (circulate counter-clockwise around the other = turn right; a head-on pair passes
 left-to-left, rules of the air); `off` — no sensed discs at all. Non-cooperative discs are avoided by all
 (unless `off`) with the δ side rule. A sensed entry with the robot's own priority is the robot itself.
-The obstacle tree is cached on the Obstacles object, keyed by the centres' bytes and ℓ.
+The obstacle tree is memoised by content (the centres' bytes and ℓ), so the caller need not keep anything.
 """
 from __future__ import annotations
 
@@ -42,14 +42,19 @@ def _empty_pairs() -> PairSet:
     return PairSet(none, none, none, np.zeros((0, 2)), np.zeros(0), none, np.zeros(0))
 
 
+_TREE_MEMO: dict = {}
+_TREE_MEMO_SIZE = 16
+
+
 def obstacle_tree(obstacles, scale_m: float) -> cKDTree:
-    """cKDTree of the normalised obstacle centres, built once per obstacle set (memo on the object)."""
-    tag = (scale_m, obstacles.center_m.tobytes())
-    cached = getattr(obstacles, "_tree_memo", None)
-    if cached is None or cached[0] != tag:
-        cached = (tag, cKDTree(obstacles.center_m / scale_m))
-        object.__setattr__(obstacles, "_tree_memo", cached)
-    return cached[1]
+    """cKDTree of the normalised obstacle centres, built once per obstacle set (small memo keyed by content)."""
+    tag = (float(scale_m), obstacles.center_m.shape, obstacles.center_m.tobytes())
+    tree = _TREE_MEMO.get(tag)
+    if tree is None:
+        if len(_TREE_MEMO) >= _TREE_MEMO_SIZE:
+            _TREE_MEMO.pop(next(iter(_TREE_MEMO)))
+        tree = _TREE_MEMO[tag] = cKDTree(obstacles.center_m / scale_m)
+    return tree
 
 
 def _pairs_within(robot_tree: cKDTree, other_tree: cKDTree, max_dist: float):
@@ -75,87 +80,87 @@ def _sensed_allowed(robot_priority, sensed_priority, cooperative, mode):
     return not_self & (~cooperative | (sensed_priority < robot_priority))
 
 
+def _lookup(sorted_ids, order, ids):
+    """Index into the original array of each id (and whether it exists); sorted_ids = ids_all[order]."""
+    if len(sorted_ids) == 0:
+        return np.zeros(len(ids), np.int64), np.zeros(len(ids), bool)
+    at = np.minimum(np.searchsorted(sorted_ids, ids), len(sorted_ids) - 1)
+    return order[at], sorted_ids[at] == ids
+
+
 def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sensed, table, options) -> PairSet:
     """Pairs within reach (step_n: distance flown per step, normalised) plus the active episodes' pairs."""
     scale = options.length_scale_m
     gamma_fixed = options.gamma_fixed
-    n = len(pos_n)
     robot_tree = cKDTree(pos_n)
     obs_center_n = obstacles.center_m / scale
-    obs_rq_base = options.k_s * obstacles.radius_m / scale
+    obs_rq_n = options.k_s * obstacles.radius_m / scale
     sen_pos_n = sensed.pos_m / scale
     sen_rc_n = sensed.radius_m / scale
+    use_sensed = len(sen_pos_n) > 0 and options.avoidance != "off"
 
     # static obstacles within reach (R3 radii)
     ri, oj = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if len(obs_center_n):
-        max_reach = float(np.max(_reach(rho_n.max(), obs_rq_base.max() + rc_n.max(), gamma_fixed, step_n.max())))
+        max_reach = float(_reach(rho_n.max(), obs_rq_n.max() + rc_n.max(), gamma_fixed, step_n.max()))
         ri, oj = _pairs_within(robot_tree, obstacle_tree(obstacles, scale), max_reach)
     # sensed discs within reach and sensing range
     si, sj = np.zeros(0, np.int64), np.zeros(0, np.int64)
-    if len(sen_pos_n) and options.avoidance != "off":
+    if use_sensed:
         rq_max = options.k_s * (rc_n.max() + sen_rc_n.max())
-        max_dist = min(float(np.max(_reach(rho_n.max(), rq_max, gamma_fixed, step_n.max()))), options.sensing_range_m / scale)
+        max_dist = min(float(_reach(rho_n.max(), rq_max, gamma_fixed, step_n.max())),
+                       options.sensing_range_m / scale)
         si, sj = _pairs_within(robot_tree, cKDTree(sen_pos_n), max_dist)
-
     if len(ri) == 0 and len(si) == 0 and len(table) == 0:
         return _empty_pairs()
-    # active episodes are always candidates (mapped back to this step's indices)
+
+    # active episodes are always candidates, mapped back to this step's indices
     e_robot, e_kind, e_target = ep.decode(table.code)
     order = np.argsort(robot_priority)
-    at = np.minimum(np.searchsorted(robot_priority[order], e_robot), n - 1)
-    e_ok = robot_priority[order][at] == e_robot
-    e_idx = order[at]
+    e_idx, e_ok = _lookup(robot_priority[order], order, e_robot)
     e_obs = e_ok & (e_kind == KIND_OBSTACLE) & (e_target < len(obs_center_n))
-    e_sen = e_ok & (e_kind == KIND_SENSED)
-    s_idx = np.zeros(int(e_sen.sum()), np.int64)
-    if len(sen_pos_n) and e_sen.any():
+    if use_sensed:
         s_order = np.argsort(sensed.priority)
-        s_at = np.minimum(np.searchsorted(sensed.priority[s_order], e_target[e_sen]), len(s_order) - 1)
-        s_found = sensed.priority[s_order][s_at] == e_target[e_sen]
-        s_idx = s_order[s_at]
-        keep = np.flatnonzero(e_sen)[s_found]
-        e_sen = np.zeros_like(e_sen)
-        e_sen[keep] = True
-        s_idx = s_idx[s_found]
+        e_sidx, s_found = _lookup(sensed.priority[s_order], s_order, e_target)
+        e_sen = e_ok & (e_kind == KIND_SENSED) & s_found
     else:
-        e_sen[:] = False
+        e_sidx, e_sen = e_target, np.zeros(len(e_target), bool)
 
-    robot = np.concatenate([ri, e_idx[e_obs], si, e_idx[e_sen]])
-    kind = np.concatenate([np.zeros(len(ri) + int(e_obs.sum()), np.int64),
-                           np.ones(len(si) + int(e_sen.sum()), np.int64)])
-    target = np.concatenate([oj, e_target[e_obs], sj, s_idx]).astype(np.int64)
-    is_obs = kind == KIND_OBSTACLE
-    t_obs = np.where(is_obs, target, 0)
-    t_sen = np.where(is_obs, 0, target)
+    # obstacle pairs: new ones must be within reach (exact per-pair test)
+    o_robot = np.concatenate([ri, e_idx[e_obs]])
+    o_target = np.concatenate([oj, e_target[e_obs]])
+    o_rq = obs_rq_n[o_target] + rc_n[o_robot] if len(o_target) else np.zeros(0)
+    o_keep = np.ones(len(o_robot), bool)
+    if len(ri):
+        rel = pos_n[ri] - obs_center_n[oj]
+        o_keep[:len(ri)] = np.hypot(rel[:, 0], rel[:, 1]) <= _reach(rho_n[ri], o_rq[:len(ri)], gamma_fixed,
+                                                                     step_n[ri])
+    # sensed pairs: the rule and the sensing range for all, the reach for new ones
+    s_robot = np.concatenate([si, e_idx[e_sen]])
+    s_target = np.concatenate([sj, e_sidx[e_sen]]).astype(np.int64)
+    s_keep = np.zeros(len(s_robot), bool)
+    s_rq = np.zeros(len(s_robot))
+    if len(s_robot):
+        s_prio = sensed.priority[s_target]
+        s_coop = sensed.cooperative[s_target]
+        s_rq = options.k_s * (rc_n[s_robot] + sen_rc_n[s_target])
+        rel = pos_n[s_robot] - sen_pos_n[s_target]
+        dist_n = np.hypot(rel[:, 0], rel[:, 1])
+        s_keep = _sensed_allowed(robot_priority[s_robot], s_prio, s_coop, options.avoidance)
+        s_keep &= dist_n <= options.sensing_range_m / scale
+        s_keep[:len(si)] &= dist_n[:len(si)] <= _reach(rho_n[si], s_rq[:len(si)], gamma_fixed, step_n[si])
 
-    center_n = np.where(is_obs[:, None], obs_center_n[t_obs] if len(obs_center_n) else 0.0,
-                        sen_pos_n[t_sen] if len(sen_pos_n) else 0.0)
-    repulsive_n = np.where(is_obs, (obs_rq_base[t_obs] if len(obs_center_n) else 0.0) + rc_n[robot],
-                           options.k_s * (rc_n[robot] + (sen_rc_n[t_sen] if len(sen_pos_n) else 0.0)))
-    rel = pos_n[robot] - center_n
-    dist_n = np.hypot(rel[:, 0], rel[:, 1])
-    # exact per-pair tests: reach (new pairs only), sensing range and the avoidance rule (sensed pairs)
-    n_new_obs = len(ri)
-    keep = np.ones(len(robot), bool)
-    keep[:n_new_obs] = dist_n[:n_new_obs] <= _reach(rho_n[ri], repulsive_n[:n_new_obs], gamma_fixed, step_n[ri])
-    new_sen = np.zeros(len(robot), bool)
-    new_sen[n_new_obs + int(e_obs.sum()):n_new_obs + int(e_obs.sum()) + len(si)] = True
-    keep &= ~new_sen | (dist_n <= _reach(rho_n[robot], repulsive_n, gamma_fixed, step_n[robot]))
-    if len(sen_pos_n):
-        sen_prio = sensed.priority[t_sen]
-        coop = sensed.cooperative[t_sen]
-        allowed = _sensed_allowed(robot_priority[robot], sen_prio, coop, options.avoidance)
-        in_range = dist_n <= options.sensing_range_m / scale
-        keep &= is_obs | (allowed & in_range)
-        target_id = np.where(is_obs, target, sen_prio)
-        forced = np.where(~is_obs & coop & (options.avoidance == "symmetric"), 1.0, 0.0)
-    else:
-        target_id = target
-        forced = np.zeros(len(robot))
+    o_sel, s_sel = np.flatnonzero(o_keep), np.flatnonzero(s_keep)
+    robot = np.concatenate([o_robot[o_sel], s_robot[s_sel]])
+    kind = np.concatenate([np.zeros(len(o_sel), np.int64), np.ones(len(s_sel), np.int64)])
+    target = np.concatenate([o_target[o_sel], s_target[s_sel]])
+    target_id = np.concatenate([o_target[o_sel], sensed.priority[s_target[s_sel]].astype(np.int64)])
+    center_n = np.concatenate([obs_center_n[o_target[o_sel]].reshape(-1, 2), sen_pos_n[s_target[s_sel]].reshape(-1, 2)])
+    repulsive_n = np.concatenate([o_rq[o_sel], s_rq[s_sel]])
+    forced = np.zeros(len(robot))
+    if options.avoidance == "symmetric" and len(s_sel):
+        forced[len(o_sel):] = np.where(sensed.cooperative[s_target[s_sel]], 1.0, 0.0)
 
-    code = ep.encode(robot_priority[robot], kind, target_id)[keep]
-    code, first = np.unique(code, return_index=True)
-    sel = np.flatnonzero(keep)[first]
-    return PairSet(robot[sel], kind[sel], target[sel], center_n[sel].reshape(-1, 2), repulsive_n[sel], code,
-                   forced[sel])
+    code, first = np.unique(ep.encode(robot_priority[robot], kind, target_id), return_index=True)
+    return PairSet(robot[first], kind[first], target[first], center_n[first], repulsive_n[first], code,
+                   forced[first])

@@ -183,12 +183,7 @@ def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s)
         _arr("coordination.consensus", coordination.consensus, (n,))
     if not (np.isfinite(dt_s) and dt_s >= 0):
         raise ValueError(f"dt_s must be a finite number >= 0, got {dt_s!r}")
-    if isinstance(obstacles, Obstacles):
-        o = obstacles                       # keep the object: it carries the cached obstacle tree
-        o.center_m, o.radius_m = o_center, o_radius
-    else:
-        o = Obstacles(o_center, o_radius)
-    return r, w, o, s
+    return r, w, Obstacles(o_center, o_radius), s
 
 
 # ---- the field at a state with fixed episodes --------------------------------------------------------------------

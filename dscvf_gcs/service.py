@@ -19,7 +19,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -284,9 +284,6 @@ class AircraftLive:
     last_speed_mps: float | None = None
     last_speed_t_s: float = -math.inf
     speed_in_flight: bool = False
-    commands_sent: int = 0
-    commands_rejected: int = 0
-    final_mode: str | None = None
 
 
 class GroundStation:

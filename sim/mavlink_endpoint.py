@@ -227,7 +227,9 @@ class MavlinkEndpoint:
 
     def base_mode(self) -> int:
         mode = self.autopilot.mode
-        flags = BASE_MODE_CUSTOM | BASE_MODE_ARMED | BASE_MODE_MANUAL_INPUT   # stick mixing on, as the default
+        flags = BASE_MODE_CUSTOM | BASE_MODE_MANUAL_INPUT   # stick mixing on, as the default
+        if getattr(self.vehicle, "armed", True):       # a crashed vehicle reports disarmed
+            flags |= BASE_MODE_ARMED
         if mode != "MANUAL":
             flags |= BASE_MODE_STABILIZE
         if mode in GUIDED_LIKE_MODES:

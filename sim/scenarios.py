@@ -29,8 +29,9 @@ G_MPS2 = 9.80665
 
 # ---------------------------------------------------------------- scales (BENCHMARKS.md "UAV-scale variants")
 SCALES = {
-    # The paper's units: v = 1 m/s, ū = 2 rad/s (ρ = 0.5 m), 5 m loiter, 1 m obstacles (Fig. 4 has r_Q = 1).
-    "paper": {"length_unit_m": 5.0, "speed_mps": 1.0, "turn_limit_rps": 2.0, "safety_radius_m": 0.05,
+    # The paper's units: v = 1 m/s, ū = 2 rad/s (ρ = 0.5 m), 5 m loiter, 1 m obstacles (Fig. 4 has r_Q = 1);
+    # r_c = 0.2 m = 0.4ρ (between Fig. 4's tiny robots and Fig. 5's r_c = 0.6ρ), so S1's offsets D/ρ matter.
+    "paper": {"length_unit_m": 5.0, "speed_mps": 1.0, "turn_limit_rps": 2.0, "safety_radius_m": 0.2,
               "tower_radius_m": 1.0, "k_theta": 10.0, "dt_s": 0.02, "latency_s": 0.06, "lag_tau_s": 0.1},
     # Real units: 20 m/s, 35° roll limit (ū = g·tan φ / V, ρ = 58 m), 250 m loiter, 40 m towers, 10 m safety radius.
     "uav": {"length_unit_m": 250.0, "speed_mps": 20.0, "roll_limit_deg": 35.0, "safety_radius_m": 10.0,
@@ -98,22 +99,23 @@ def _rows(family, params_list, seeds=1, quick=lambda p, s: False, scales=("paper
 
 SUITE: list[ScenarioSpec] = (
     # S0 reproduction: the paper's Fig. 4 and Fig. 5 missions (paper scale) and their UAV counterparts.
-    _rows("S0", [{"mission": "fig4"}, {"mission": "fig5"}], quick=lambda p, s: p["mission"] == "fig4")
+    _rows("S0", [{"mission": "fig4"}, {"mission": "fig5"}], quick=lambda p, s: p["mission"] == "fig4" and s == "paper")
     # S1 head-on: collinear opposing lines, lateral offset D/ρ; mixed ρ (the second aircraft turns at ū/2).
     + _rows("S1", [{"offset_rho": d, "mixed_rho": m} for m in (False, True) for d in (0.0, 0.25, 0.5, 1.0)],
-            quick=lambda p, s: p["offset_rho"] in (0.0, 0.5) and not p["mixed_rho"])
+            quick=lambda p, s: p["offset_rho"] == 0.0 and not p["mixed_rho"])
     # S2 crossing at 30°–150°, both timed to reach the crossing together.
-    + _rows("S2", [{"angle_deg": a} for a in (30, 60, 90, 120, 150)], quick=lambda p, s: p["angle_deg"] == 90)
+    + _rows("S2", [{"angle_deg": a} for a in (30, 60, 90, 120, 150)], quick=lambda p, s: p["angle_deg"] == 90 and s == "paper")
     # S3 overtaking on one path, speed ratio 1.2 (the faster aircraft starts 4ρ behind).
     + _rows("S3", [{"speed_ratio": 1.2}], quick=lambda p, s: s == "paper")
     # S4 antipodal swap on a circle; start angles jittered by the seed.
-    + _rows("S4", [{"n": n} for n in (4, 8, 16, 32, 64, 128, 256)], seeds=3,
-            quick=lambda p, s: p["n"] in (4, 16))
+    + _rows("S4", [{"n": n} for n in (4, 8, 16, 32)], seeds=3,
+            quick=lambda p, s: (p["n"], s) in ((4, "paper"), (16, "uav")))
+    + _rows("S4", [{"n": n} for n in (64, 128, 256)], seeds=1)
     # S5 random obstacle field around a 4-aircraft loiter: radii in [ρ, 3ρ], 5–30 % coverage of the annulus.
     + _rows("S5", [{"coverage": c} for c in (0.05, 0.15, 0.30)], seeds=10,
             quick=lambda p, s: p["coverage"] == 0.15)
     # S6 scaling: N aircraft on a closed path with 20 on-path towers.
-    + _rows("S6", [{"n": n} for n in (10, 100, 1000)], quick=lambda p, s: p["n"] == 10)
+    + _rows("S6", [{"n": n} for n in (10, 100, 1000)], quick=lambda p, s: p["n"] == 10 and s == "uav")
     # S7 robustness: the loiter with an on-path tower plus what a real autopilot adds.
     + _rows("S7", [{"perturb": k} for k in ("none", "noise", "loss", "latency", "lag", "all")], seeds=3,
             quick=lambda p, s: p["perturb"] in ("none", "all") and s == "uav")
@@ -253,7 +255,7 @@ def _s4(spec, sc, seed):
     starts = radius_m * np.stack([np.cos(angle), np.sin(angle)], axis=1)
     paths, robots = _lines(starts, -starts, sc)
     scen = kinematic.Scenario(spec.name, paths, robots, Obstacles.none(), _no_coordination(n), _options(sc),
-                              np.zeros(n), _duration(4.0 * radius_m, sc), 0.0, sc["dt_s"])
+                              np.zeros(n), _duration(3.0 * radius_m, sc), 0.0, sc["dt_s"])
     return Built(scen, spec, seed, goal_progress_m=np.full(n, 2.0 * radius_m))
 
 

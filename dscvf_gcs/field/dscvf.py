@@ -5,7 +5,7 @@ Read top to bottom, `dscvf_step` does:
  2. Cooperative field X_P = X_pf + k_c·[0, 0, c_i], c = −L(w − w*)                  (eqs. 4-8, cooperative.py)
  3. Candidate (robot, disc) pairs: static obstacles and sensed robots, cKDTree-culled  (section 4, avoidance.py)
  4. Per pair: φ_j, ∇φ_j and the limit-circle clearances δ±                          (eqs. 9-12, limit_circles.py)
- 5. Episodes: start on trigger (δ+ ≤ 0, δ− ≤ 0, approaching) or inside Q; latch γ_j and s_j;
+ 5. Episodes: start on trigger (δ± ≤ v·dt/ℓ, approaching) or inside Q; latch γ_j and s_j;
     end beyond the level by a margin or when course and X_P recede                      (R5, R6, R8, episodes.py)
  6. Reactive fields X_Rj = s·E∇φ − k_r(φ − γ)∇φ, bumps ⊔ / ⊓                         (eq. 13, R7, R9, reactive.py)
  7. Composite 𝔛 = (Π⊔)·X̂_P + Σ⊓·[X̂_R, 0]; degenerate fallback                        (R10, compose.py)
@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import episodes as ep
-from .avoidance import candidate_pairs
+from .avoidance import KIND_SENSED, candidate_pairs
 from .compose import composite, degenerate_turn_sign, unit_rows
 from .cooperative import consensus_term, cooperative_field, path_points
 from .heading import feedforward_law, paper_law, wrap_angle
@@ -269,7 +269,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     active, gamma, side, started, ended = ep.update(
         was, gamma_prev, side_prev, phi, inside_q, trigger, radial < 0.0, radial > 0.0,
         np.sum(grad * xp[r, :2], axis=1) >= 0.0, start_gamma(phi, options.gamma), new_side, continuing,
-        exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin))
+        exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin), pairs.kind == KIND_SENSED)
     table = ep.EpisodeTable(pairs.code[active], gamma[active], side[active])
     act = np.flatnonzero(active)
     # 6-7. reactive fields, bumps and the composite (eq. 13, R7, R9, R10)

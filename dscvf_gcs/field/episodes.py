@@ -6,13 +6,15 @@ Key = robot_priority·2^42 + kind·2^41 + target, kind 0 = static obstacle (targ
 (target = its priority). Robots are keyed by priority (their identity), so the table survives reordering.
 
 Start (not active): inside Q_j, or the trigger and approaching (∇φ_j·(cos θ, sin θ) < 0). The trigger is
-δ+ ≤ δ_step and δ− ≤ δ_step (adaptive γ;
-δ_step = v·dt/ℓ, the distance flown before the next sample, so a sampled trigger is never late) or φ_j ≤ γ (fixed γ: the robot enters the fixed reactive region R_j).
-End (active, outside Q_j): φ_j above the exit level (1 + m)²(γ_j + r_Q²) − r_Q² (reactive.exit_level), or receding (∇φ_j·(cos θ, sin θ) > 0 and ∇φ_j·X_P,12 ≥ 0).
-Also end when X_P points away and the robot is outside its level (φ_j > γ_j): without it, a robot whose reactive
-term pulls it back toward the level of a disc moving away at its own speed chases that disc for ever (course
-"approaching", so the R6 receding test never fires); measured in a head-on with mixed turning radii.
-The approaching gate on start and the receding test on end give the hysteresis (no start/stop chattering).
+δ+ ≤ δ_step and δ− ≤ δ_step for adaptive γ (δ_step = v·dt/ℓ, the distance flown before the next sample, so a
+sampled trigger is never late), or φ_j ≤ γ for a fixed γ (the robot enters the fixed reactive region R_j).
+End (active, outside Q_j): φ_j above the exit level (1 + m)²(γ_j + r_Q²) − r_Q² (reactive.exit_level), or
+receding (∇φ_j·(cos θ, sin θ) > 0 and ∇φ_j·X_P,12 ≥ 0).
+For a moving (sensed) disc, also end when X_P points away and the robot is outside its level (φ_j > γ_j): without
+it, a robot whose reactive term pulls it back toward the level of a disc moving away at its own speed chases that
+disc for ever (course "approaching", so the R6 receding test never fires); measured in a head-on, mixed radii.
+The approaching gate on start and the receding test on end give the hysteresis (no start/stop chattering with the
+default latched γ; the literal readings re-trigger near Q's edge, which is what they are kept for comparison).
 """
 from __future__ import annotations
 
@@ -60,10 +62,10 @@ class EpisodeTable:
 
 
 def update(was_active, gamma_prev, side_prev, phi, inside_q, trigger, approaching, receding, field_away,
-           new_gamma, new_side, continuing_gamma, exit_phi):
+           new_gamma, new_side, continuing_gamma, exit_phi, moving):
     """Episode transitions for every candidate pair. Returns (active, γ, s, started, ended)."""
     level_exit = phi > exit_phi
-    ended = was_active & ~inside_q & (level_exit | (field_away & (receding | (phi > gamma_prev))))
+    ended = was_active & ~inside_q & (level_exit | (field_away & (receding | (moving & (phi > gamma_prev)))))
     started = ~was_active & (inside_q | (trigger & approaching))
     kept = was_active & ~ended
     active = kept | started

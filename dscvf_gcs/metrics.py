@@ -3,6 +3,13 @@
 Fed once per control step with arrays over the mission fleet (vehicle time). Separation and obstacle clearance are
 checked continuously between samples: positions are interpolated linearly between two steps and the closest
 approach on that segment is used, so a crossing between samples is not missed.
+
+"Free" figures (issue 4): `path_error_free_m` uses only the settled samples of an aircraft that has no active
+avoidance episode and had none in the previous T_recover seconds; `coordination_error_free` only the settled
+samples when no controlled aircraft of the fleet is avoiding. T_recover is per aircraft, given by the caller (the
+ground station uses one full turn at the turn limit, 2π/ū = 2π·ρ/V_ground,max). A detour around an obstacle on
+the path moves the aircraft off its path by design (DSCVF.md sections 2-3); these keys measure the tracking
+between detours, the original keys measure everything.
 """
 from __future__ import annotations
 
@@ -31,6 +38,11 @@ def stats_rms_p95_max(samples: list[float]) -> dict:
 
 def _min_or_none(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
+
+
+def _max_or_none(values: list) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(max(values)) if values else None
 
 
 @dataclass
@@ -62,11 +74,16 @@ class FleetMetrics:
     edges: np.ndarray                # (E, 2) int: coordination graph edges
     w_star: np.ndarray               # (N,) offsets reference
     settle_time_s: float
+    recover_time_s: np.ndarray | float = 0.0   # (N,) T_recover after an avoidance episode (free metrics)
     _prev: StepSample | None = None
     _engage_t_s: np.ndarray = field(default=None)  # type: ignore[assignment]
     _path_err: list = field(default_factory=list)
     _coord_w: list = field(default_factory=list)
     _coord_m: list = field(default_factory=list)
+    _path_err_free: list = field(default_factory=list)
+    _coord_w_free: list = field(default_factory=list)
+    _coord_m_free: list = field(default_factory=list)
+    _last_avoid_t_s: np.ndarray = field(default=None)  # type: ignore[assignment]
     _min_sep_m: np.ndarray = field(default=None)  # type: ignore[assignment]
     _min_clear_m: np.ndarray = field(default=None)  # type: ignore[assignment]
     _pair_in_violation: np.ndarray = field(default=None)  # type: ignore[assignment]
@@ -96,6 +113,14 @@ class FleetMetrics:
         self._path_err = [[] for _ in range(n)]
         self._coord_w = [[] for _ in range(n)]
         self._coord_m = [[] for _ in range(n)]
+        self._path_err_free = [[] for _ in range(n)]
+        self._coord_w_free = [[] for _ in range(n)]
+        self._coord_m_free = [[] for _ in range(n)]
+        self._last_avoid_t_s = np.full(n, -np.inf)
+        self.recover_time_s = np.broadcast_to(np.asarray(self.recover_time_s, dtype=float), (n,)).copy()
+        if np.any(~np.isfinite(self.recover_time_s)) or np.any(self.recover_time_s < 0):
+            raise ValueError(f"recover_time_s must be finite and >= 0 seconds (got {self.recover_time_s}); "
+                             "pass e.g. 2*pi/turn_limit_rps")
         self._min_sep_m = np.full(n, np.inf)
         self._min_clear_m = np.full(n, np.inf)
         self._pair_in_violation = np.zeros((n, n), dtype=bool)
@@ -135,8 +160,14 @@ class FleetMetrics:
         over_u = np.abs(s.turn_rate_cmd_rps) > s.turn_limit_rps * (1.0 + 1e-9) + 1e-12
         over_bank = np.abs(s.bank_cmd_rad) > s.bank_limit_rad * (1.0 + 1e-9) + 1e-12
         self.curvature_violations += int(np.count_nonzero(c & (over_u | over_bank)))
-        for i in np.flatnonzero(self._settled(s)):
+        settled = self._settled(s)
+        avoiding = c & s.avoiding
+        self._last_avoid_t_s[avoiding] = s.t_s
+        free = settled & ~avoiding & (s.t_s - self._last_avoid_t_s >= self.recover_time_s)
+        for i in np.flatnonzero(settled):
             self._path_err[i].append(float(s.path_error_m[i]))
+        for i in np.flatnonzero(free):
+            self._path_err_free[i].append(float(s.path_error_m[i]))
 
     def _record_coordination(self, s: StepSample) -> None:
         if len(self.edges) == 0:
@@ -149,9 +180,13 @@ class FleetMetrics:
         worst_w = np.full(n, -np.inf)
         np.maximum.at(worst_w, a[live], err_w[live])
         np.maximum.at(worst_w, b[live], err_w[live])
+        fleet_free = not np.any(s.controlled & s.avoiding)
         for i in np.flatnonzero(np.isfinite(worst_w)):
             self._coord_w[i].append(float(worst_w[i]))
             self._coord_m[i].append(float(worst_w[i] * s.metres_per_w[i]))
+            if fleet_free:
+                self._coord_w_free[i].append(float(worst_w[i]))
+                self._coord_m_free[i].append(float(worst_w[i] * s.metres_per_w[i]))
 
     def _record_separation(self, p: StepSample, s: StepSample) -> None:
         n = len(s.w)
@@ -197,6 +232,8 @@ class FleetMetrics:
         steps = int(self._controlled_steps[i])
         coord_w = stats_rms_p95_max(self._coord_w[i])
         coord_m = stats_rms_p95_max(self._coord_m[i])
+        free_w = stats_rms_p95_max(self._coord_w_free[i])
+        free_m = stats_rms_p95_max(self._coord_m_free[i])
         limit = self._min_limit_rps[i]
         return {
             "max_roll_deg_observed": float(np.degrees(self._max_roll_rad[i])),
@@ -205,6 +242,12 @@ class FleetMetrics:
             "path_error_m": stats_rms_p95_max(self._path_err[i]),
             "coordination_error": {"rms": coord_w["rms"], "max": coord_w["max"],
                                    "rms_m": coord_m["rms"], "max_m": coord_m["max"]},
+            "path_error_free_m": stats_rms_p95_max(self._path_err_free[i]),
+            "coordination_error_free": {"rms": free_w["rms"], "max": free_w["max"],
+                                        "rms_m": free_m["rms"], "max_m": free_m["max"]},
+            "free_recover_time_s": float(self.recover_time_s[i]),
+            "path_error_samples": {"settled": len(self._path_err[i]), "free": len(self._path_err_free[i])},
+            "coordination_samples": {"settled": len(self._coord_w[i]), "free": len(self._coord_w_free[i])},
             "min_separation_m": _min_or_none(self._min_sep_m[i]),
             "min_obstacle_clearance_m": _min_or_none(self._min_clear_m[i]),
             "avoidance_active_frac": (self._avoiding_steps[i] / steps) if steps else 0.0,
@@ -212,7 +255,15 @@ class FleetMetrics:
         }
 
     def fleet_summary(self) -> dict:
+        """Fleet keys; the worst aircraft's path-error p95 and coordination max, all and free, for a quick read."""
+        n = len(self.safety_radius_m)
+        worst = lambda key, samples: _max_or_none(  # noqa: E731
+            [stats_rms_p95_max(samples[i])[key] for i in range(n)])
         return {
+            "path_error_p95_m": worst("p95", self._path_err),
+            "path_error_free_p95_m": worst("p95", self._path_err_free),
+            "coordination_error_max": worst("max", self._coord_w),
+            "coordination_error_free_max": worst("max", self._coord_w_free),
             "min_separation_m": _min_or_none(np.min(self._min_sep_m, initial=np.inf)),
             "min_obstacle_clearance_m": _min_or_none(np.min(self._min_clear_m, initial=np.inf)),
             "separation_violations": int(self.separation_violations),

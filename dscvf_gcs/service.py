@@ -67,6 +67,15 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
     return G_MPS2 * np.tan(np.radians(roll_limit_deg)) / np.maximum(v_ground_max, 1e-3)
 
 
+def recover_time_s(setup) -> np.ndarray:
+    """T_recover of the free metrics (metrics.py): one full turn at the turn limit, 2π/ū = 2π·ρ/V_ground,max
+    (R1, at the planned airspeed and the mission wind): after a detour the aircraft needs up to a reversal and
+    a turn back onto the path before its tracking is judged again (19 s for the Aerosonde in 3 m/s wind)."""
+    u_bar = turn_limit_rps([a.roll_limit_deg for a in setup.aircraft], [a.airspeed_mps for a in setup.aircraft],
+                           setup.wind_speed_mps)
+    return 2.0 * np.pi / u_bar
+
+
 def bank_for_turn_rate_rad(turn_rate_rps, airspeed_mps):
     """Coordinated-turn bank φ = atan(u·V_air/g) (DSCVF.md section 5), MAVLink sign: positive rolls right.
 
@@ -316,7 +325,8 @@ class GroundStation:
         self.metrics = FleetMetrics(
             safety_radius_m=np.array([a.safety_radius_m for a in setup.aircraft]),
             obstacle_center_m=setup.obstacle_center_m, obstacle_radius_m=setup.obstacle_radius_m,
-            edges=laplacian_edges(setup.laplacian), w_star=self.w_star, settle_time_s=setup.settle_time_s)
+            edges=laplacian_edges(setup.laplacian), w_star=self.w_star, settle_time_s=setup.settle_time_s,
+            recover_time_s=recover_time_s(setup))
         self.obstacles = fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
                                        radius_m=np.asarray(setup.obstacle_radius_m, dtype=float))
         self._lap_keep: np.ndarray | None = None

@@ -129,8 +129,25 @@ class Instrumented:
 
 
 # ---------------------------------------------------------------- one run
+CLOSED_PROGRESS_FRAC = 0.5    # closed paths: an aircraft that made less than half of v·T round the loop is stuck
+def closed_path_progress_m(path, points_m):
+    """Arc length made along a closed path by a sequence of points (nearest path point per sample, unwrapped by the
+    perimeter): how far round the loop the aircraft really got, whatever its virtual point did."""
+    from scipy.spatial import cKDTree
+    grid = path.f(path.sample_w(4000))
+    seg = np.linalg.norm(np.diff(np.vstack([grid, grid[:1]]), axis=0), axis=1)
+    perimeter = float(seg.sum())
+    s_grid = np.concatenate([[0.0], np.cumsum(seg[:-1])])
+    pts = np.asarray(points_m, float)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    s = s_grid[cKDTree(grid).query(pts)[1]]
+    s = np.unwrap(s * 2.0 * np.pi / perimeter) * perimeter / (2.0 * np.pi)
+    return float(s[-1] - s[0])
+
+
 def _progress_and_error(built, result):
-    """Per robot: distance made along its own open line (None for closed paths) and the final true path error."""
+    """Per robot: distance made along its own path (projection on an open line; arc length round a closed path)
+    and the final true path error."""
     sc = built.scenario
     final = result.pos_m[-1]
     progress = np.full(len(sc.w0), np.nan)
@@ -145,6 +162,7 @@ def _progress_and_error(built, result):
             progress[i] = float(np.dot(final[i] - result.pos_m[0, i], d1))
         else:
             err[i] = metrics.true_path_distance_m(path, final[i][None], result.w[-1, i:i + 1])[0]
+            progress[i] = closed_path_progress_m(path, result.pos_m[:, i])
     return progress, err
 
 
@@ -159,12 +177,11 @@ def run_one(method: str, built, max_duration_s: float | None = None) -> dict:
     s = kinematic.summarize(result)
     f = s["fleet"]
     progress, final_err = _progress_and_error(built, result)
-    back = final_err <= built.back_on_path_m
-    if built.goal_progress_m is not None:
+    if built.goal_progress_m is not None:         # open paths: past the goal and back on the line at the end
         scale = sc.duration_s / full_duration_s
-        reached = (progress >= np.asarray(built.goal_progress_m) * scale) & back
-    else:
-        reached = back
+        reached = (progress >= np.asarray(built.goal_progress_m) * scale) & (final_err <= built.back_on_path_m)
+    else:                                          # closed paths: kept going round (no deadlock, no circling)
+        reached = progress >= CLOSED_PROGRESS_FRAC * np.asarray(sc.robots.speed_mps) * sc.duration_s
     st = wrapped.stats
     violations = f["separation_violations"] + f["obstacle_violations"]
     return {
@@ -223,7 +240,8 @@ def aggregate(runs: list[dict]) -> dict:
 
 
 TABLES = [  # (aggregate key, title, format)
-    ("success_rate", "Success rate (no violation, no curvature violation, every aircraft reached / back on path)",
+    ("success_rate", "Success rate (no violation, no curvature violation, no aircraft stuck: open paths past the "
+                     "goal and back on the line, closed paths ≥ ½·v·T round the loop)",
      "{:.2f}"),
     ("violations", "Violations per run (separation + obstacle entries, continuous check)", "{:.2f}"),
     ("min_separation_m", "Minimum separation (m, disc edge to disc edge; < 0 is a violation)", "{:.3g}"),
@@ -281,6 +299,8 @@ def plot_scenario(results: dict, out_png):
     for ax, name in zip(axes.ravel(), names):
         plots.draw_trajectories(ax, results[name], title=name, show_boundaries=False)
         ax.legend().set_visible(False)
+        if all(p.period_w is None for p in results[name].scenario.paths):
+            ax.set_aspect("auto")               # straight-line encounters: let the lateral deviation show
     for ax in axes.ravel()[len(names):]:
         ax.set_axis_off()
     fig.tight_layout()
@@ -365,7 +385,7 @@ def time_controller(method: str, n: int, steps: int, warmup: int, dt_s: float = 
 
 
 def growth_exponent(rows) -> float | None:
-    """Slope of log(fleet-step time) against log N (1 = linear)."""
+    """Slope of log(fleet-step time) against log N (1 = linear; < 1 while a fixed per-call cost dominates)."""
     if len(rows) < 2:
         return None
     n = np.log([r["n"] for r in rows])
@@ -383,19 +403,22 @@ def run_cost(methods, sizes, steps, warmup) -> dict:
             rows.append(row)
             print(f"{m:>10} {n:>6} {row['median_us_per_aircraft_step']:>18.2f} "
                   f"{row['p99_us_per_aircraft_step']:>15.2f} {row['median_ms_per_fleet_step']:>14.3f}")
-        out[m] = {"rows": rows, "growth_exponent": growth_exponent(rows)}
-        print(f"{m:>10} growth exponent {out[m]['growth_exponent']}")
+        out[m] = {"rows": rows, "growth_exponent": growth_exponent(rows),
+                  "marginal_exponent": growth_exponent(rows[-2:])}
+        print(f"{m:>10} growth exponent {out[m]['growth_exponent']} (last two sizes "
+              f"{out[m]['marginal_exponent']})")
     return out
 
 
 def cost_markdown(cost: dict) -> str:
     sizes = [r["n"] for r in next(iter(cost.values()))["rows"]]
     head = " | ".join(f"N={n} median / p99" for n in sizes)
-    out = [f"| method | {head} | exponent |", "|---|" + "---|" * (len(sizes) + 1)]
+    out = [f"| method | {head} | exponent (all sizes) | exponent (last two) |",
+           "|---|" + "---|" * (len(sizes) + 2)]
     for m, c in cost.items():
         cells = " | ".join(f"{r['median_us_per_aircraft_step']:.2f} / {r['p99_us_per_aircraft_step']:.2f}"
                            for r in c["rows"])
-        exp = "—" if c["growth_exponent"] is None else f"{c['growth_exponent']:.2f}"
+        exp = " | ".join("—" if c[k] is None else f"{c[k]:.2f}" for k in ("growth_exponent", "marginal_exponent"))
         out.append(f"| {m} | {cells} | {exp} |")
     return "\n".join(out)
 

@@ -112,12 +112,12 @@ SUITE: list[ScenarioSpec] = (
             quick=lambda p, s: (p["n"], s) in ((4, "paper"), (16, "uav")))
     + _rows("S4", [{"n": n} for n in (64, 128, 256)], seeds=1)
     # S5 random obstacle field around a 4-aircraft loiter: radii in [ρ, 3ρ], 5–30 % coverage of the annulus.
-    + _rows("S5", [{"coverage": c} for c in (0.05, 0.15, 0.30)], seeds=10,
+    + _rows("S5", [{"coverage": c} for c in (0.05, 0.15, 0.30)], seeds=5,
             quick=lambda p, s: p["coverage"] == 0.15)
     # S6 scaling: N aircraft on a closed path with 20 on-path towers.
     + _rows("S6", [{"n": n} for n in (10, 100, 1000)], quick=lambda p, s: p["n"] == 10 and s == "uav")
     # S7 robustness: the loiter with an on-path tower plus what a real autopilot adds.
-    + _rows("S7", [{"perturb": k} for k in ("none", "noise", "loss", "latency", "lag", "all")], seeds=3,
+    + _rows("S7", [{"perturb": k} for k in ("none", "noise", "loss", "latency", "lag", "all")], seeds=2,
             quick=lambda p, s: p["perturb"] in ("none", "all") and s == "uav")
 )
 

@@ -205,3 +205,13 @@ def test_merge_joins_parallel_runs_into_one_report(tmp_path):
     assert len(doc["runs"]) == 2
     md = (tmp_path / "all" / "tables.md").read_text()
     assert "S1-paper-mixed_rhoF-offset_rho0" in md and "S4-paper-n4" in md
+
+
+def test_closed_path_progress_counts_laps_and_a_circling_aircraft_makes_none():
+    from dscvf_gcs.field.paths import Circle
+    path = Circle(5.0)
+    w = np.linspace(0.0, 3.0 * np.pi, 400)                     # 1.5 laps along increasing w
+    assert bench.closed_path_progress_m(path, path.f(w)) == pytest.approx(1.5 * 2 * np.pi * 5.0, rel=2e-3)
+    a = np.linspace(0.0, 6 * np.pi, 400)                       # three small loops next to the path
+    loops = np.array([5.0, 0.0]) + 0.5 * np.stack([np.cos(a), np.sin(a)], axis=1)
+    assert abs(bench.closed_path_progress_m(path, loops)) < 1.0

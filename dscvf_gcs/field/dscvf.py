@@ -135,6 +135,8 @@ def _ids(name, value, shape):
 
 
 def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s):
+    obstacles = Obstacles.none() if obstacles is None else obstacles
+    sensed = Sensed.none() if sensed is None else sensed
     if not isinstance(options, FieldOptions):
         raise ValueError("options must be a FieldOptions")
     if not paths:

@@ -4,6 +4,11 @@ Every packet names its target_system / target_component explicitly. A sysid mark
 commanded. Course setpoints are re-sent on a change > ~1 deg or at 1 Hz (at most 5 Hz); their ACKs are
 tracked asynchronously: rejections are counted and reported, UNSUPPORTED moves the vehicle down the fallback
 chain heading -> bank -> DO_REPOSITION carrot.
+
+The course rate limits run on `rate_clock`: "vehicle" (default) measures them on the vehicle's own clock
+(time_boot_ms, or the caller's vehicle_time_s), so a sped-up SITL gets the command rate a real aircraft would
+(ARCHITECTURE.md, Time); "wall" measures them on the GCS's monotonic clock. Either falls back to the wall clock
+while the vehicle clock is unknown.
 """
 
 import math
@@ -28,6 +33,7 @@ BANK_CHECK_S = 3.0           # ... gets < 30 % of it for 3 s
 DEFAULT_SPEED_MPS = 20.0
 TIMEOUT_EVENT_PERIOD_S = 10.0   # lost ACKs of streamed setpoints: counted always, reported at most this often
 FALLBACK_CHAIN = ("heading", "bank", "reposition")
+RATE_CLOCKS = ("vehicle", "wall")
 
 
 class CommandRefused(RuntimeError):
@@ -56,9 +62,13 @@ class Commander:
     guided_mode = "GUIDED"
     supports_bank = True
 
-    def __init__(self, link, sysid: int):
+    def __init__(self, link, sysid: int, rate_clock: str = "vehicle"):
+        if rate_clock not in RATE_CLOCKS:
+            raise ValueError(f"rate_clock {rate_clock!r} is not one of {RATE_CLOCKS}; use 'vehicle' (time_boot_ms) "
+                             "or 'wall' (the GCS clock)")
         self._link = link
         self.sysid = sysid
+        self.rate_clock = rate_clock
         self.commands_sent = 0
         self.commands_accepted = 0
         self.commands_rejected = 0
@@ -242,8 +252,13 @@ class Commander:
     def _mode_allows_steering(self) -> bool:
         return self.track.mode == self.guided_mode
 
-    def send_course(self, course_deg_cw_from_north: float, lateral_accel_mps2: float) -> None:
-        """Course setpoint (deg clockwise from north) with the lateral acceleration limit g*tan(phi_max)."""
+    def send_course(self, course_deg_cw_from_north: float, lateral_accel_mps2: float,
+                    vehicle_time_s: float | None = None) -> None:
+        """Course setpoint (deg clockwise from north) with the lateral acceleration limit g*tan(phi_max).
+
+        Call it as often as you like: it is sent when due (change > 1 deg at most 5 Hz, else 1 Hz keep-alive,
+        on `rate_clock`). vehicle_time_s: the caller's estimate of the vehicle's clock now (e.g. time_boot_ms
+        plus the telemetry age); default: the latest time_boot_ms."""
         course = wrap_deg(_finite("course_deg_cw_from_north", course_deg_cw_from_north,
                                   "pass the desired course in degrees clockwise from north"))
         accel = _finite("lateral_accel_mps2", lateral_accel_mps2, "pass g*tan(roll limit) in m/s^2")
@@ -254,40 +269,44 @@ class Commander:
         if not self._mode_allows_steering():
             self.commands_suppressed += 1
             return
+        stamp = self._stamp(self.track, vehicle_time_s)
         if self.steer_stage == "heading":
-            self._course_heading(course, accel)
+            self._course_heading(course, accel, stamp)
         elif self.steer_stage == "bank":
             self._course_bank(course, accel)
         elif self.steer_stage == "reposition":
-            self._course_carrot(course, accel)
+            self._course_carrot(course, accel, stamp)
         else:
             self.commands_suppressed += 1
 
-    def _stamp(self, track) -> tuple[float | None, float]:
-        """(vehicle clock s from time_boot_ms or None, wall monotonic s): rates hold in vehicle time, so a
-        sped-up SITL sees the command rate a real aircraft would (ARCHITECTURE.md, Time)."""
-        vehicle_s = track.time_boot_ms * 1e-3 if track.time_boot_ms is not None else None
+    def _stamp(self, track, vehicle_time_s: float | None = None) -> tuple[float | None, float]:
+        """(vehicle clock s or None, wall monotonic s) of now: the caller's vehicle time, else time_boot_ms."""
+        if vehicle_time_s is not None and math.isfinite(vehicle_time_s):
+            vehicle_s = float(vehicle_time_s)
+        else:
+            vehicle_s = track.time_boot_ms * 1e-3 if track.time_boot_ms is not None else None
         return vehicle_s, time.monotonic()
 
-    def _course_due(self, last, course: float, accel: float, min_period_s: float, keepalive_s: float) -> bool:
+    def _course_due(self, last, course: float, accel: float, min_period_s: float, keepalive_s: float,
+                    stamp: tuple[float | None, float]) -> bool:
         if last is None:
             return True
         last_course, last_accel, (last_vehicle_s, last_wall_s) = last
-        vehicle_s, wall_s = self._stamp(self.track)
-        wall_age_s = wall_s - last_wall_s
-        age_s = wall_age_s
-        if vehicle_s is not None and last_vehicle_s is not None:
+        vehicle_s, wall_s = stamp
+        age_s = wall_s - last_wall_s
+        if self.rate_clock == "vehicle" and vehicle_s is not None and last_vehicle_s is not None:
             age_s = vehicle_s - last_vehicle_s
             if age_s < 0:          # reboot: the vehicle clock started again
                 return True
         change_deg = abs((course - last_course + 180.0) % 360.0 - 180.0)
         changed = change_deg > COURSE_RESEND_DEG or abs(accel - last_accel) > 0.05 * last_accel
-        return age_s >= keepalive_s or wall_age_s >= keepalive_s or (changed and age_s >= min_period_s)
+        wall_age_s = wall_s - last_wall_s   # the keep-alive also holds in wall time (a frozen vehicle clock)
+        return age_s >= keepalive_s or wall_age_s >= keepalive_s or (changed and age_s >= min_period_s - 1e-6)
 
-    def _course_heading(self, course: float, accel: float) -> None:
-        if not self._course_due(self._course_last, course, accel, COURSE_MIN_PERIOD_S, COURSE_KEEPALIVE_S):
+    def _course_heading(self, course: float, accel: float, stamp) -> None:
+        if not self._course_due(self._course_last, course, accel, COURSE_MIN_PERIOD_S, COURSE_KEEPALIVE_S, stamp):
             return
-        self._course_last = (course, accel, self._stamp(self.track))
+        self._course_last = (course, accel, stamp)
         msg = self.heading_message(course, accel)
 
         def build(confirmation):
@@ -342,13 +361,13 @@ class Commander:
         elif now - self._bank_bad_since >= BANK_CHECK_S:
             self._fall_back(f"bank setpoints not followed for {BANK_CHECK_S:.0f} s")
 
-    def _course_carrot(self, course: float, accel: float) -> None:
-        if not self._course_due(self._carrot_last, course, accel, CARROT_PERIOD_S, CARROT_PERIOD_S):
+    def _course_carrot(self, course: float, accel: float, stamp) -> None:
+        if not self._course_due(self._carrot_last, course, accel, CARROT_PERIOD_S, CARROT_PERIOD_S, stamp):
             return
         track = self.track
         if not track.has_position:
             return
-        self._carrot_last = (course, accel, self._stamp(track))
+        self._carrot_last = (course, accel, stamp)
         speed = max(track.groundspeed_mps if math.isfinite(track.groundspeed_mps) else 0.0, DEFAULT_SPEED_MPS)
         radius_m = speed ** 2 / accel
         dist_m = max(CARROT_TURN_RADII * radius_m, CARROT_MIN_M)

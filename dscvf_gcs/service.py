@@ -7,8 +7,8 @@ Each iteration, at the mission's control rate in VEHICLE time (time_boot_ms):
 4. evaluate `dscvf_step` once for the whole fleet, w integrated with the measured vehicle dt (R11); aircraft not
    commanded keep their w frozen and leave the coordination graph; they are sensed as non-cooperative discs
    (stale ones with radius r_c + v_max·age);
-5. send setpoints within the dialect's rate limits: heading (compass course, re-sent on change > 1° at most 5 Hz
-   and at least 1 Hz) or bank (φ = atan(u·V_air/g) every step, ≥ 5 Hz);
+5. send setpoints: heading (compass course; the commander re-sends it on a change > 1° at most 5 Hz and at
+   least 1 Hz, on the vehicle's clock) or bank (φ = atan(u·V_air/g) every step, ≥ 5 Hz);
 6. feed metrics, history and the live status.
 """
 from __future__ import annotations
@@ -32,12 +32,9 @@ from dscvf_gcs.supervisor import (GUIDED, State, SupervisionLimits, Supervisor, 
 log = logging.getLogger("dscvf_gcs.service")
 
 G_MPS2 = 9.80665
-HEADING_RESEND_DEG = 1.0          # AUTOPILOT_MAVLINK.md: re-send on change > ~1° ...
-HEADING_MIN_PERIOD_S = 0.2        # ... at most 5 Hz (vehicle time) ...
-HEADING_MAX_PERIOD_S = 1.0        # ... and at least 1 Hz
 BANK_MIN_RATE_HZ = 5.0            # SET_ATTITUDE_TARGET times out after 3 s: stream at >= 5 Hz
-GCS_HEARTBEAT_VEHICLE_S = 0.5    # extra GCS heartbeats per vehicle time on a sped-up clock (the GCS failsafe
-                                 # counts FS_LONG_TIMEOUT in vehicle seconds; the link sends 1 Hz of wall time)
+GCS_HEARTBEAT_VEHICLE_S = 0.5    # GCS heartbeat period in VEHICLE seconds on a sped-up clock (the GCS failsafe
+                                 # counts FS_LONG_TIMEOUT in vehicle seconds); never slower than 1 Hz wall
 HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
 TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics and link latency (~0.5-1 s): the
                                  # field sees each safety radius grown by V_ground,max·lag (metrics use true r_c)
@@ -65,6 +62,13 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
     """ū = g·tan φ_max / (V_air + |W|) (R1: the ground-speed bound in wind), vectorised."""
     v_ground_max = np.asarray(airspeed_mps, dtype=float) + np.abs(np.asarray(wind_speed_mps, dtype=float))
     return G_MPS2 * np.tan(np.radians(roll_limit_deg)) / np.maximum(v_ground_max, 1e-3)
+
+
+def heartbeat_period_s(clock_rate: float) -> float:
+    """Wall period of the GCS heartbeat for a vehicle clock running clock_rate times the wall clock: 1 s at real
+    time; GCS_HEARTBEAT_VEHICLE_S vehicle seconds (2 per vehicle second) on a sped-up SITL."""
+    rate = max(float(clock_rate), 1e-3)
+    return 1.0 if rate <= 1.2 else min(1.0, GCS_HEARTBEAT_VEHICLE_S / rate)
 
 
 def recover_time_s(setup) -> np.ndarray:
@@ -287,8 +291,6 @@ class AircraftLive:
     clock: ClockRate
     t_now_s: float | None = None           # vehicle time of the last step
     w_ready: bool = False
-    last_heading_deg: float | None = None
-    last_heading_t_s: float = -math.inf
     last_bank_t_s: float = -math.inf
     last_speed_mps: float | None = None
     last_speed_t_s: float = -math.inf
@@ -346,7 +348,6 @@ class GroundStation:
         self.last_commands = None
         self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
                                         for a in setup.aircraft], dtype=float)
-        self._pacer_stop = threading.Event()
 
     # -- events --------------------------------------------------------------------------------------------------
     def _supervisor_event(self, kind: str, **fields) -> None:
@@ -411,6 +412,7 @@ class GroundStation:
                     self.stop_event.wait(min(next_tick - now, 0.05))
                     continue
                 self.step(now)
+                self.pace_heartbeats()
                 self.iterations += 1
                 self.watchdog.kick()
                 period_wall = 1.0 / (self.setup.rate_hz * self._fleet_clock_rate())
@@ -450,29 +452,12 @@ class GroundStation:
         except KeyError:
             return None
 
-    def start_heartbeat_pacer(self) -> None:
-        """Keep >= 2 GCS heartbeats per VEHICLE second when the vehicle clock runs faster than the wall clock
-        (the link's own 1 Hz is wall time; the autopilot's GCS failsafe counts vehicle seconds)."""
-        from dscvf_gcs.link import mav
-
-        msg = mav.mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                    mav.MAV_STATE_ACTIVE, 3)
-
-        def pace():
-            while True:
-                rate = self._fleet_clock_rate()
-                if self._pacer_stop.wait(min(0.5, GCS_HEARTBEAT_VEHICLE_S / max(rate, 1e-3))):
-                    return
-                if rate > 1.2:
-                    try:
-                        self.link.broadcast(msg)
-                    except Exception as exc:      # a closed link at shutdown
-                        log.debug("heartbeat pacer: %s", exc)
-
-        threading.Thread(target=pace, name="gcs-heartbeat-pacer", daemon=True).start()
-
-    def stop_heartbeat_pacer(self) -> None:
-        self._pacer_stop.set()
+    def pace_heartbeats(self) -> None:
+        """GCS heartbeat period of the link: GCS_HEARTBEAT_VEHICLE_S of vehicle time at the measured clock rate
+        (≈ the SITL speed-up), 1 s wall for a real-time fleet (AUTOPILOT_MAVLINK.md)."""
+        period = heartbeat_period_s(self._fleet_clock_rate())
+        if hasattr(self.link, "heartbeat_period_s") and abs(period - self.link.heartbeat_period_s) > 0.01 * period:
+            self.link.heartbeat_period_s = period
 
     def step(self, wall_now: float) -> None:
         """One control iteration (public for tests)."""
@@ -633,14 +618,7 @@ class GroundStation:
             lv.last_bank_t_s = t
             return
         hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, commands.turn_rate_cmd_rps[i])))
-        since = t - lv.last_heading_t_s
-        changed = lv.last_heading_deg is None or abs((hdg - lv.last_heading_deg + 180.0) % 360.0 - 180.0) > \
-            HEADING_RESEND_DEG
-        if (changed and since >= HEADING_MIN_PERIOD_S) or since >= HEADING_MAX_PERIOD_S:
-            _vehicle_time_due(cmd)
-            cmd.send_course(hdg, lv.lateral_accel_mps2)
-            lv.last_heading_deg = hdg
-            lv.last_heading_t_s = t
+        cmd.send_course(hdg, lv.lateral_accel_mps2)   # sent when due, rate limits on the vehicle clock
 
     def _schedule_speed(self, i: int, track, course_rad: float) -> None:
         """Ground-speed scheduling: airspeed setpoints that hold the ground speed at the planned airspeed."""
@@ -772,14 +750,6 @@ class GroundStation:
         return out
 
 
-def _vehicle_time_due(cmd) -> None:
-    """The commander rate-limits courses in WALL time (5 Hz max, 1 Hz keepalive); our limiter above applies the
-    same rule in VEHICLE time, which is what the autopilot sees. Clearing the commander's last-sent record lets a
-    sped-up SITL get the same vehicle-time rate as a real aircraft (a no-op at speed-up 1, where both agree)."""
-    if hasattr(cmd, "_course_last"):
-        cmd._course_last = None
-
-
 def _nearest_label(i, pos_m, known, r_c, setup: ControlSetup, sysids) -> str:
     if not known[i]:
         return "-"
@@ -847,13 +817,14 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                                 log_path=recorder.run_dir / "sitl.log")
             urls = sitl.start()
             recorder.event("sitl_started", urls=urls, ready_line=sitl.ready_line, pid=sitl.proc.pid)
-        link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event)
+        link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
+                         heartbeat_period_s=heartbeat_period_s(opts.speedup if not opts.connect else 1.0),
+                         course_rate_clock="vehicle")
         link.start()
         station = GroundStation(setup, link, recorder.event, opts.duration_s,
                                 clock_rate_hint=opts.speedup,
                                 watchdog_wall_s=opts.watchdog_wall_s,
                                 engage_timeout_wall_s=opts.engage_timeout_wall_s, history=History(setup.sysids))
-        station.start_heartbeat_pacer()
         if stop_event.is_set():
             raise KeyboardInterrupt
         seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
@@ -880,7 +851,6 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
     finally:
         try:
             if station is not None:
-                station.stop_heartbeat_pacer()
                 summary = build_summary(setup, station, opts, time.monotonic() - wall0)
                 recorder.write_summary(summary)
                 if station.history is not None and station.history.t_s:

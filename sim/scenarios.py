@@ -104,7 +104,8 @@ SUITE: list[ScenarioSpec] = (
     + _rows("S1", [{"offset_rho": d, "mixed_rho": m} for m in (False, True) for d in (0.0, 0.25, 0.5, 1.0)],
             quick=lambda p, s: p["offset_rho"] == 0.0 and not p["mixed_rho"])
     # S2 crossing at 30°–150°, both timed to reach the crossing together.
-    + _rows("S2", [{"angle_deg": a} for a in (30, 60, 90, 120, 150)], quick=lambda p, s: p["angle_deg"] == 90 and s == "paper")
+    + _rows("S2", [{"angle_deg": a} for a in (30, 60, 90, 120, 150)],
+            quick=lambda p, s: p["angle_deg"] == 90 and s == "paper")
     # S3 overtaking on one path, speed ratio 1.2 (the faster aircraft starts 4ρ behind).
     + _rows("S3", [{"speed_ratio": 1.2}], quick=lambda p, s: s == "paper")
     # S4 antipodal swap on a circle; start angles jittered by the seed.

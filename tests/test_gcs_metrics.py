@@ -105,3 +105,35 @@ def test_stats_empty_is_null_and_avoidance_fraction():
     m.record(sample(0.0, [[0.0, 0.0], [1000.0, 0.0]], avoiding=True))
     m.record(sample(0.1, [[0.0, 0.0], [1000.0, 0.0]], avoiding=False))
     assert m.aircraft_summary(0)["avoidance_active_frac"] == pytest.approx(0.5)
+
+
+def test_free_path_error_skips_episodes_and_the_recovery_time():
+    m = FleetMetrics(safety_radius_m=np.full(2, 10.0), obstacle_center_m=np.zeros((0, 2)),
+                     obstacle_radius_m=np.zeros(0), edges=np.array([(0, 1)]), w_star=np.zeros(2), settle_time_s=0.0,
+                     recover_time_s=np.array([5.0, 0.0]))
+    for k in range(21):
+        t = float(k)
+        avoiding = np.array([k in (4, 5), False])
+        err = [50.0 if 4 <= k < 10 else 1.0, 1.0]           # aircraft 0 detours at t 4-5 and recovers by t 10
+        s = sample(t, [[0.0, 0.0], [1000.0, 0.0]], w=[0.0, 0.01 if avoiding[0] else 0.0], path_error=err)
+        s.avoiding = avoiding
+        m.record(s)
+    a0 = m.aircraft_summary(0)
+    assert a0["path_error_m"]["max"] == pytest.approx(50.0)             # the original key keeps every sample
+    assert a0["path_error_free_m"]["max"] == pytest.approx(1.0)         # t 4..9 (episode + 5 s) left out
+    assert a0["path_error_samples"] == {"settled": 21, "free": 21 - 6}   # t = 4..9 are not free (10 - 5 >= 5)
+    assert a0["free_recover_time_s"] == pytest.approx(5.0)
+    # coordination: only samples when nobody in the fleet avoids
+    assert a0["coordination_error"]["max"] == pytest.approx(0.01)
+    assert a0["coordination_error_free"]["max"] == pytest.approx(0.0)
+    assert m.aircraft_summary(1)["coordination_samples"] == {"settled": 21, "free": 19}
+    fleet = m.fleet_summary()
+    assert fleet["path_error_free_p95_m"] == pytest.approx(1.0)
+    assert fleet["coordination_error_max"] == pytest.approx(0.01)
+
+
+def test_recover_time_must_be_a_time():
+    with pytest.raises(ValueError, match="recover_time_s"):
+        FleetMetrics(safety_radius_m=np.full(1, 10.0), obstacle_center_m=np.zeros((0, 2)),
+                     obstacle_radius_m=np.zeros(0), edges=np.zeros((0, 2)), w_star=np.zeros(1), settle_time_s=0.0,
+                     recover_time_s=-1.0)

@@ -164,8 +164,9 @@ def test_loop_engages_uses_stricter_roll_limit_and_sends_compass_courses(station
         track_deg = float(compass_course_deg(link.tracks[s].course_rad_enu))
         lead_deg = abs((course_deg - track_deg + 180.0) % 360.0 - 180.0)
         assert lead_deg <= math.degrees(HEADING_LOOP_TAU_S * u_bar) + 1e-6
-    # rate limit in vehicle time: at most 5 Hz over 1.2 s
-    assert len(link.commanders[1].courses) <= 1 + 1.2 * 5 + 1
+    # every step's setpoint goes to the commander, which alone applies the rate limits on the vehicle clock
+    # (tests/test_link.py: test_course_rate_limits_hold_in_vehicle_time)
+    assert len(link.commanders[1].courses) >= 12      # (the engaging step may send one more)
 
 
 def test_takeover_stops_commanding_only_that_aircraft(station):

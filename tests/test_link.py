@@ -306,6 +306,56 @@ def test_course_rate_limits_hold_in_vehicle_time(link, planes):
     assert 12 <= n <= 25                     # ~1 Hz keep-alive in vehicle time (not 2 in 2 wall seconds)
 
 
+def test_course_rate_limits_on_the_vehicle_clock_while_the_course_changes(link, planes):
+    plane = add_plane(planes, link, sysid=14, mode=GUIDED, clock_rate=10.0)    # a SITL at 10x real time
+    link.wait_for_vehicles({14}, 5.0)
+    assert wait_for(lambda: link.vehicle(14).time_boot_ms is not None)
+    cmd = link.commander(14)
+    assert cmd.rate_clock == "vehicle"
+    t0_boot_s = link.vehicle(14).time_boot_ms * 1e-3
+    t_end = time.monotonic() + 2.0
+    k = 0
+    while time.monotonic() < t_end:          # a new course (+5 deg) on every call at ~20 Hz wall
+        cmd.send_course((5.0 * k) % 360.0, 9.8)
+        k += 1
+        time.sleep(0.05)
+    vehicle_s = link.vehicle(14).time_boot_ms * 1e-3 - t0_boot_s
+    n = len(plane.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING))
+    # at most 5 Hz of VEHICLE time (~20 vehicle s here); wall-clock limits would allow only ~10 in 2 s
+    assert 15 <= n <= 5 * vehicle_s + 2
+    assert n <= k
+
+
+def test_course_rate_clock_wall_and_heartbeat_period(tmp_path, planes):
+    gcs = FleetLink(["udpin:127.0.0.1:0"], None, heartbeat_period_s=0.1, course_rate_clock="wall")
+    gcs.start()
+    try:
+        plane = add_plane(planes, gcs, sysid=15, mode=GUIDED, clock_rate=10.0)
+        gcs.wait_for_vehicles({15}, 5.0)
+        assert wait_for(lambda: gcs.vehicle(15).time_boot_ms is not None)
+        cmd = gcs.commander(15)
+        assert cmd.rate_clock == "wall"
+        n_hb0 = len(plane.of_type("HEARTBEAT"))
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:      # 20 vehicle seconds of one course: keep-alive at 1 Hz WALL time
+            cmd.send_course(90.0, 9.8)
+            time.sleep(0.05)
+        assert 2 <= len(plane.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING)) <= 4
+        beats = len(plane.of_type("HEARTBEAT")) - n_hb0
+        assert 14 <= beats <= 24               # 10 Hz for ~2 s
+        gcs.heartbeat_period_s = 1.0           # back to 1 Hz (real aircraft) while running
+        time.sleep(0.2)
+        n_hb1 = len(plane.of_type("HEARTBEAT"))
+        time.sleep(2.1)
+        assert 1 <= len(plane.of_type("HEARTBEAT")) - n_hb1 <= 3
+    finally:
+        gcs.close()
+    with pytest.raises(ValueError, match="heartbeat_period_s"):
+        FleetLink(["udpin:127.0.0.1:0"], None, heartbeat_period_s=0.0)
+    with pytest.raises(ValueError, match="course_rate_clock"):
+        FleetLink(["udpin:127.0.0.1:0"], None, course_rate_clock="gps")
+
+
 def test_course_not_sent_outside_guided(link, planes):
     plane = add_plane(planes, link, sysid=5, mode=FBWA)
     link.wait_for_vehicles({5}, 5.0)

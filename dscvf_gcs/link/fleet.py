@@ -1,7 +1,12 @@
 """FleetLink: the GCS side of one or several MAVLink connections carrying a fleet (AUTOPILOT_MAVLINK.md).
 
 Threads: one receiver per connection (decode -> registry, ACKs -> tracker, every packet -> tlog) and one
-housekeeping thread (GCS HEARTBEAT at 1 Hz, ACK retries, lost-vehicle checks).
+housekeeping thread (GCS HEARTBEAT every heartbeat_period_s, ACK retries, lost-vehicle checks).
+
+heartbeat_period_s: 1 s for real aircraft (AUTOPILOT_MAVLINK.md). The autopilot's GCS failsafe counts its own
+(vehicle) seconds, so a SITL sped up X times needs a period of at most 1/X wall seconds; the period can be
+changed while running (e.g. once the vehicle clock rate has been measured). course_rate_clock: the clock of the
+commanders' course rate limits ("vehicle" or "wall", see commander.py).
 """
 
 import threading
@@ -12,7 +17,7 @@ from typing import Callable
 from dscvf_gcs.link import mav
 from dscvf_gcs.link.acks import AckTracker, RETRY_S
 from dscvf_gcs.link.ardupilot import ArduPlaneCommander
-from dscvf_gcs.link.commander import Commander, CommandRefused
+from dscvf_gcs.link.commander import RATE_CLOCKS, Commander, CommandRefused
 from dscvf_gcs.link.connection import Connection
 from dscvf_gcs.link.px4 import PX4Commander
 from dscvf_gcs.link.registry import VehicleRegistry, VehicleTrack
@@ -21,13 +26,15 @@ from dscvf_gcs.link.tlog import TlogWriter
 mavlink = mav.mavlink
 
 HEARTBEAT_PERIOD_S = 1.0
-HOUSEKEEPING_PERIOD_S = 0.05
+HOUSEKEEPING_PERIOD_S = 0.05       # also the shortest heartbeat period the housekeeping thread can keep
+MIN_HEARTBEAT_PERIOD_S = 0.01
 DIALECTS = {"ardupilot": ArduPlaneCommander, "px4": PX4Commander}
 
 
 class FleetLink:
     def __init__(self, urls: list[str], tlog_path: str | None, allowed_sysids: set[int] | None = None,
-                 on_event: Callable[[dict], None] | None = None, log_sent: bool = True):
+                 on_event: Callable[[dict], None] | None = None, log_sent: bool = True,
+                 heartbeat_period_s: float = HEARTBEAT_PERIOD_S, course_rate_clock: str = "vehicle"):
         if isinstance(urls, str):
             urls = [urls]
         if not urls:
@@ -35,6 +42,12 @@ class FleetLink:
         self.connections = [Connection(url, i) for i, url in enumerate(urls)]   # parses (clear errors) now
         self.tlog_path = tlog_path
         self.allowed_sysids = None if allowed_sysids is None else {int(s) for s in allowed_sysids}
+        if course_rate_clock not in RATE_CLOCKS:
+            raise ValueError(f"course_rate_clock {course_rate_clock!r} is not one of {RATE_CLOCKS}; use 'vehicle' "
+                             "(rate limits on time_boot_ms) or 'wall'")
+        self.course_rate_clock = course_rate_clock
+        self._heartbeat_period_s = HEARTBEAT_PERIOD_S
+        self.heartbeat_period_s = heartbeat_period_s
         self._on_event = on_event
         self._log_sent = log_sent
         self.events: deque = deque(maxlen=2000)
@@ -107,6 +120,18 @@ class FleetLink:
                     unmatched_acks=self.tracker.unmatched_acks,
                     tlog_packets=self._tlog.packets_written if self._tlog is not None else 0)
 
+    @property
+    def heartbeat_period_s(self) -> float:
+        return self._heartbeat_period_s
+
+    @heartbeat_period_s.setter
+    def heartbeat_period_s(self, period_s: float) -> None:
+        period = float(period_s)
+        if not (period >= MIN_HEARTBEAT_PERIOD_S and period <= 10.0):
+            raise ValueError(f"heartbeat_period_s must be within {MIN_HEARTBEAT_PERIOD_S}..10 s (got {period_s!r}); "
+                             "use 1 s for real aircraft, at most 1/X for a SITL sped up X times")
+        self._heartbeat_period_s = period
+
     # -- events ------------------------------------------------------------------------------------------
     def emit(self, event: dict) -> None:
         event.setdefault("wall_s", time.time())
@@ -139,8 +164,10 @@ class FleetLink:
             if dialect is None:
                 raise CommandRefused(f"sysid {sysid}: autopilot flavour {track.autopilot!r} is not supported; "
                                      f"only ArduPilot (HEARTBEAT.autopilot 3) and PX4 (12) can be commanded")
-            self._commanders[sysid] = dialect(self, sysid)
-            return self._commanders[sysid]
+            commander = dialect(self, sysid)
+            commander.rate_clock = self.course_rate_clock
+            self._commanders[sysid] = commander
+            return commander
 
     # -- sending -----------------------------------------------------------------------------------------
     def send(self, sysid: int, msg) -> bool:
@@ -214,18 +241,23 @@ class FleetLink:
     def _housekeeping_loop(self) -> None:
         heartbeat = mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                                                       mav.MAV_STATE_ACTIVE, 3)
-        next_heartbeat = 0.0
+        last_heartbeat = -float("inf")
+        next_check = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
+            period = self._heartbeat_period_s
             try:
-                if now >= next_heartbeat:
-                    next_heartbeat = now + HEARTBEAT_PERIOD_S
+                if now - last_heartbeat >= period - 1e-3:
+                    last_heartbeat = now
                     self.broadcast(heartbeat)
+                if now >= next_check:
+                    next_check = now + HEARTBEAT_PERIOD_S
                     self.registry.check_timeouts()
                 self.tracker.tick()
             except Exception as exc:
                 self._receiver_error(exc)
-            self._stop.wait(HOUSEKEEPING_PERIOD_S)
+            wait = min(HOUSEKEEPING_PERIOD_S, max(0.0, last_heartbeat + period - time.monotonic()))
+            self._stop.wait(max(wait, MIN_HEARTBEAT_PERIOD_S))
 
     def _on_reconnect(self, sysid: int, reason: str) -> None:
         commander = self._commanders.get(sysid)

@@ -7,9 +7,12 @@ Each iteration, at the mission's control rate in VEHICLE time (time_boot_ms):
 4. evaluate `dscvf_step` once for the whole fleet, w integrated with the measured vehicle dt (R11); aircraft not
    commanded keep their w frozen and leave the coordination graph; they are sensed as non-cooperative discs
    (stale ones with radius r_c + v_max·age);
-5. send setpoints: heading (compass course; the commander re-sends it on a change > 1° at most 5 Hz and at
-   least 1 Hz, on the vehicle's clock) or bank (φ = atan(u·V_air/g) every step, ≥ 5 Hz);
-6. feed metrics, history and the live status.
+5. send setpoints: heading (compass course θ + τ·ψ̇; the commander re-sends it on a change > 1° at most 5 Hz and
+   at least 1 Hz, on the vehicle's clock) or bank (φ = atan(ψ̇·V_air/g) every step, ≥ 5 Hz), where ψ̇ = u·V_g/V_air
+   is the heading rate that turns the ground course at the field's u in wind (R1);
+6. hold the ground speed the field assumes constant (section 5): airspeed from the wind triangle plus a PI on the
+   measured ground speed (gusts), plus a bounded spacing term from the consensus c_i (the aircraft's own lag);
+7. feed metrics, history and the live status; keep the link's GCS heartbeat at 2 per vehicle second.
 """
 from __future__ import annotations
 
@@ -38,10 +41,18 @@ GCS_HEARTBEAT_VEHICLE_S = 0.5    # GCS heartbeat period in VEHICLE seconds on a 
 HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
 TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics and link latency (~0.5-1 s): the
                                  # field sees each safety radius grown by V_ground,max·lag (metrics use true r_c)
-SPEED_RESEND_MPS = 0.25          # ground-speed scheduling: re-send the airspeed on a change larger than this ...
-SPEED_MIN_PERIOD_S = 1.0         # ... at most once per vehicle second
+SPEED_RESEND_MPS = 0.1           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
+SPEED_MIN_PERIOD_S = 0.5         # ... at most twice per vehicle second
 SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
 SPEED_LEAD_S = 3.0               # the airspeed loop (throttle/TECS) lags by seconds: schedule for the course then
+GROUND_SPEED_KP = 2.5            # ground-speed hold on top of the wind-triangle schedule: gusts (turbulence, an
+GROUND_SPEED_KI_PS = 0.5         # imperfect wind estimate, EAS vs TAS) change V_g for tens of seconds, which the
+GROUND_SPEED_FILTER_S = 1.0      # constant-speed field (section 5) can only absorb with path errors; PI on the
+GROUND_SPEED_INT_MAX_MPS = 4.0   # low-passed measured V_g. Measured (no tower, light turbulence): path-error p95
+                                 # 28-49 m with the triangle alone, 5-15 m with Kp 2.5 / Ki 0.5 (9-19 m: 0.8 / 0.15)
+SPACING_TIME_S = 10.0            # speed coordination: an aircraft Δs metres behind its neighbours (c_i/deg_i·|f'|)
+SPACING_SPEED_MAX_MPS = 3.0      # flies Δs/SPACING_TIME_S faster, at most this much: V_g stays near the design
+                                 # V_air + |W| of R1 (measured: ±5 m/s cut the tower clearance from 14 m to 8 m)
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
 
 
@@ -78,6 +89,15 @@ def recover_time_s(setup) -> np.ndarray:
     u_bar = turn_limit_rps([a.roll_limit_deg for a in setup.aircraft], [a.airspeed_mps for a in setup.aircraft],
                            setup.wind_speed_mps)
     return 2.0 * np.pi / u_bar
+
+
+def course_to_heading_rate_rps(course_rate_rps, ground_speed_mps, airspeed_mps, turn_limit):
+    """Heading rate ψ̇ that turns the ground course at χ̇ in wind: χ̇ = ψ̇·V_air·cos(ψ − χ)/V_g ≈ ψ̇·V_air/V_g, so
+    ψ̇ = χ̇·V_g/V_air (the crab term cos(ψ − χ) ≥ cos 8° at 3 m/s is left out), clipped to ±ū (R1)."""
+    ratio = np.clip(np.asarray(ground_speed_mps, dtype=float) / np.maximum(np.asarray(airspeed_mps, dtype=float), 1.0),
+                    0.5, 2.0)
+    limit = np.asarray(turn_limit, dtype=float)
+    return np.clip(np.asarray(course_rate_rps, dtype=float) * ratio, -limit, limit)
 
 
 def bank_for_turn_rate_rad(turn_rate_rps, airspeed_mps):
@@ -295,6 +315,9 @@ class AircraftLive:
     last_speed_mps: float | None = None
     last_speed_t_s: float = -math.inf
     speed_in_flight: bool = False
+    ground_speed_filt_mps: float | None = None   # low-passed measured ground speed
+    ground_speed_int_mps: float = 0.0            # integral of the ground-speed error (anti-windup clamped)
+    ground_speed_t_s: float | None = None
 
 
 class GroundStation:
@@ -539,13 +562,18 @@ class GroundStation:
         self.last_commands = commands
         self.t_ctrl_s += dt_s
 
-        bank_cmd = bank_for_turn_rate_rad(commands.turn_rate_cmd_rps, airspeed)
-        for i in np.flatnonzero(controlled):
-            self._send(i, commands, bank_cmd[i], course_dr[i])
-            self._schedule_speed(i, tracks[i], course_dr[i] + SPEED_LEAD_S * turn_rate[i])
-
+        # wind (R1): the autopilot's bank turns the HEADING at g·tanφ/V_air; the course turns V_air/V_g of that
+        heading_rate = course_to_heading_rate_rps(commands.turn_rate_cmd_rps, speed, airspeed, u_bar)
+        bank_cmd = np.clip(bank_for_turn_rate_rad(heading_rate, airspeed), -np.radians(roll_limit),
+                           np.radians(roll_limit))
         metres_per_w = np.array([float(np.hypot(*setup.paths[a.path_index].df(np.array(w_after[i]))))
                                  for i, a in enumerate(setup.aircraft)])
+        speed_target = self._ground_speed_targets(commands.coordination_error, metres_per_w)
+        for i in np.flatnonzero(controlled):
+            self._send(i, heading_rate[i], bank_cmd[i], course_dr[i])
+            self._schedule_speed(i, tracks[i], course_dr[i] + SPEED_LEAD_S * turn_rate[i], speed[i],
+                                 speed_target[i])
+
         sample = StepSample(
             t_s=self.t_ctrl_s, pos_m=np.where(known[:, None], pos_dr, 0.0), measured=known & ~stale,
             controlled=controlled, w=w_after, path_error_m=np.asarray(commands.path_error_m, dtype=float),
@@ -608,7 +636,7 @@ class GroundStation:
                                cooperative=controlled[idx])
 
     # -- setpoints -----------------------------------------------------------------------------------------------
-    def _send(self, i: int, commands, bank_rad: float, course_now_rad: float) -> None:
+    def _send(self, i: int, heading_rate_rps: float, bank_rad: float, course_now_rad: float) -> None:
         lv = self.live[i]
         sysid = self.sysids[i]
         cmd = self.link.commander(sysid)
@@ -617,17 +645,40 @@ class GroundStation:
             cmd.send_bank(float(bank_rad))      # every step: the control rate is >= BANK_MIN_RATE_HZ
             lv.last_bank_t_s = t
             return
-        hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, commands.turn_rate_cmd_rps[i])))
+        hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, heading_rate_rps)))
         cmd.send_course(hdg, lv.lateral_accel_mps2)   # sent when due, rate limits on the vehicle clock
 
-    def _schedule_speed(self, i: int, track, course_rad: float) -> None:
-        """Ground-speed scheduling: airspeed setpoints that hold the ground speed at the planned airspeed."""
+    def _ground_speed_targets(self, consensus, metres_per_w) -> np.ndarray:
+        """Planned ground speed plus the spacing term: c_i/deg_i is the mean w-lag on the graph edges."""
+        degree = np.maximum(np.asarray(self._lap_sub.diagonal()).ravel(), 1.0)
+        lag_m = np.asarray(consensus, dtype=float) / degree * metres_per_w
+        planned = np.array([a.airspeed_mps for a in self.setup.aircraft], dtype=float)
+        return planned + np.clip(lag_m / SPACING_TIME_S, -SPACING_SPEED_MAX_MPS, SPACING_SPEED_MAX_MPS)
+
+    def _schedule_speed(self, i: int, track, course_rad: float, ground_speed_mps: float,
+                        target_mps: float) -> None:
+        """Ground-speed hold: airspeed setpoints that keep the ground speed at target_mps (the planned airspeed
+        plus the spacing term) — the wind triangle for the coming course, plus a PI on the measured ground speed
+        for what the triangle misses (gusts, the wind estimate, EAS vs TAS)."""
         lv, a = self.live[i], self.setup.aircraft[i]
-        if lv.speed_in_flight or lv.t_now_s is None:
+        if lv.t_now_s is None:
             return
+        lo, hi = a.min_airspeed_mps + SPEED_MARGIN_MPS, a.max_airspeed_mps - SPEED_MARGIN_MPS
         wind = self._wind_vector(track)
-        v_cmd = float(np.clip(airspeed_for_ground_speed_mps(a.airspeed_mps, course_rad, wind),
-                              a.min_airspeed_mps + SPEED_MARGIN_MPS, a.max_airspeed_mps - SPEED_MARGIN_MPS))
+        v_sched = float(airspeed_for_ground_speed_mps(target_mps, course_rad, wind))
+        dt = 0.0 if lv.ground_speed_t_s is None else float(np.clip(lv.t_now_s - lv.ground_speed_t_s, 0.0, 1.0))
+        lv.ground_speed_t_s = lv.t_now_s
+        if lv.ground_speed_filt_mps is None:
+            lv.ground_speed_filt_mps = float(ground_speed_mps)
+        lv.ground_speed_filt_mps += dt / (GROUND_SPEED_FILTER_S + dt) * (ground_speed_mps - lv.ground_speed_filt_mps)
+        error = target_mps - lv.ground_speed_filt_mps
+        v_raw = v_sched + GROUND_SPEED_KP * error + lv.ground_speed_int_mps
+        if lo < v_raw < hi or error * (v_raw - 0.5 * (lo + hi)) < 0:      # anti-windup: not pushing a limit
+            lv.ground_speed_int_mps = float(np.clip(lv.ground_speed_int_mps + GROUND_SPEED_KI_PS * error * dt,
+                                                    -GROUND_SPEED_INT_MAX_MPS, GROUND_SPEED_INT_MAX_MPS))
+        if lv.speed_in_flight:
+            return
+        v_cmd = float(np.clip(v_raw, lo, hi))
         if lv.last_speed_mps is not None and (abs(v_cmd - lv.last_speed_mps) <= SPEED_RESEND_MPS
                                               or lv.t_now_s - lv.last_speed_t_s < SPEED_MIN_PERIOD_S):
             return

@@ -6,12 +6,22 @@ origin: {lat_deg: -35.3632621, lon_deg: 149.1652374, alt_amsl_m: 584}
 path: {type: circle, radius_m: 250, center_m: [0, 0], clockwise: true}
 field:
   length_scale_m: auto     # extent / 5 = 50 m: the circle is 5 normalised units, as in the paper's Fig. 4
+  # Gains for an aircraft, not the paper's unicycle (measured in the SITL, issue 4): the autopilot realises a turn
+  # rate ~0.8 s late (roll-in), so the heading law's crossover must stay near 1 rad/s (phase margin ~45 deg):
+  # k_theta = 1 with the feed-forward law (section 5), which supplies the path's own turn rate. The path gains set
+  # the convergence time R / (k1 v) = 250 m / (2 x 22 m/s) = 5.7 s, ~3x the heading loop's, fast enough that light
+  # turbulence (gusts of ~2 m/s for ~20 s) moves the aircraft by less than 10 m.
+  law: feedforward
+  k_theta: 1.0
+  k1: 2.0
+  k2: 2.0
 coordination: {graph: ring, offsets: even}
 obstacles:
   # On the circle at 45 deg (between the first two starts): f(pi/4) = (176.78, 176.78).
   - {name: tower, center_m: [176.78, 176.78], radius_m: 40}
 # Starts on the circle at w = w*_i (0, pi/2, pi, 3pi/2) with the clockwise tangent course (course_deg is CCW from
-# east); w0 defaults to the nearest path point.
+# east); w0 defaults to the nearest path point. With four evenly spaced starts the tower in the middle of a gap is
+# as far from every start as it can be: 2 x 250 m x sin 22.5 deg = 191 m = 2.5 rho (aircraft 1 meets it first).
 vehicles:
   - {sysid: 1, type: aerosonde, start: {pos_m: [0, 250], course_deg: 0}}
   - {sysid: 2, type: aerosonde, start: {pos_m: [250, 0], course_deg: -90}}

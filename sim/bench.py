@@ -130,19 +130,32 @@ class Instrumented:
 
 # ---------------------------------------------------------------- one run
 CLOSED_PROGRESS_FRAC = 0.5    # closed paths: an aircraft that made less than half of v·T round the loop is stuck
-def closed_path_progress_m(path, points_m):
-    """Arc length made along a closed path by a sequence of points (nearest path point per sample, unwrapped by the
-    perimeter): how far round the loop the aircraft really got, whatever its virtual point did."""
+def closed_path_progress_m(path, points_m, samples: int = 4000):
+    """Arc length made along a closed path by sampled positions (T, 2) or (T, N, 2): the nearest path point is
+    tracked along the curve (searched only near the previous one, so self-crossing paths such as the Lissajous
+    figure do not jump branches) and unwrapped by the perimeter — how far round the loop the aircraft really got,
+    whatever its virtual point did."""
     from scipy.spatial import cKDTree
-    grid = path.f(path.sample_w(4000))
+    grid = path.f(path.sample_w(samples))
     seg = np.linalg.norm(np.diff(np.vstack([grid, grid[:1]]), axis=0), axis=1)
-    perimeter = float(seg.sum())
     s_grid = np.concatenate([[0.0], np.cumsum(seg[:-1])])
     pts = np.asarray(points_m, float)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-    s = s_grid[cKDTree(grid).query(pts)[1]]
-    s = np.unwrap(s * 2.0 * np.pi / perimeter) * perimeter / (2.0 * np.pi)
-    return float(s[-1] - s[0])
+    single = pts.ndim == 2
+    pts = pts[:, None, :] if single else pts
+    pts = pts[np.all(np.isfinite(pts), axis=(1, 2))]
+    step = np.max(np.linalg.norm(np.diff(pts, axis=0), axis=2), initial=0.0)
+    half = int(min(samples // 4, 3 * step / max(seg.min(), 1e-12) + 20))
+    offsets = np.arange(-half, half + 1)
+    idx = cKDTree(grid).query(pts[0])[1]                     # (N,) start: the global nearest point
+    unwrapped = idx.astype(np.int64)
+    for p in pts[1:]:
+        cand = (unwrapped[:, None] + offsets[None, :]) % samples
+        d = np.linalg.norm(grid[cand] - p[:, None, :], axis=2)
+        unwrapped = unwrapped + offsets[np.argmin(d, axis=1)]
+    laps, rem = np.divmod(unwrapped, samples)
+    first = idx
+    progress = laps * seg.sum() + s_grid[rem] - s_grid[first]
+    return float(progress[0]) if single else progress
 
 
 def _progress_and_error(built, result):
@@ -162,7 +175,11 @@ def _progress_and_error(built, result):
             progress[i] = float(np.dot(final[i] - result.pos_m[0, i], d1))
         else:
             err[i] = metrics.true_path_distance_m(path, final[i][None], result.w[-1, i:i + 1])[0]
-            progress[i] = closed_path_progress_m(path, result.pos_m[:, i])
+    for p_idx in np.unique(sc.robots.path_index):             # closed paths: all robots of one path at once
+        path = sc.paths[int(p_idx)]
+        sel = np.flatnonzero(sc.robots.path_index == p_idx)
+        if path.period_w is not None:
+            progress[sel] = closed_path_progress_m(path, result.pos_m[:, sel])
     return progress, err
 
 
@@ -495,13 +512,20 @@ def write_report(doc: dict, out: FsPath) -> str:
 
 
 def merge_main(argv=None) -> int:
-    """`python -m sim.bench merge OUT IN1 IN2 ...`: one report from several bench.json (e.g. parallel runs)."""
+    """`python -m sim.bench merge OUT IN1 IN2 ...`: one report from several bench.json (e.g. parallel runs); a later
+    input replaces an earlier one's results for the same (method, scenario)."""
     out, *inputs = argv
     docs = [json.loads((FsPath(d) / "bench.json").read_text()) for d in inputs]
     methods = list(dict.fromkeys(m for d in docs for m in d["methods"]))
+    scen = {s["name"]: s for d in docs for s in d["scenarios"]}
+    agg = {(a["method"], a["scenario"]): a for d in docs for a in d["aggregate"]}
+    runs = {}
+    for d in docs:
+        replaced = {(a["method"], a["scenario"]) for a in d["aggregate"]}
+        runs = {k: r for k, r in runs.items() if k[:2] not in replaced}
+        runs.update({(r["method"], r["scenario"], r["seed"]): r for r in d["runs"]})
     merged = {"benchmark": "control quality", "quick": any(d["quick"] for d in docs), "methods": methods,
-              "scenarios": [s for d in docs for s in d["scenarios"]],
-              "aggregate": [a for d in docs for a in d["aggregate"]], "runs": [r for d in docs for r in d["runs"]],
+              "scenarios": list(scen.values()), "aggregate": list(agg.values()), "runs": list(runs.values()),
               "wall_time_s": sum(d["wall_time_s"] for d in docs), "merged_from": [str(d) for d in inputs]}
     FsPath(out).mkdir(parents=True, exist_ok=True)
     write_report(merged, FsPath(out))

@@ -215,3 +215,26 @@ def test_closed_path_progress_counts_laps_and_a_circling_aircraft_makes_none():
     a = np.linspace(0.0, 6 * np.pi, 400)                       # three small loops next to the path
     loops = np.array([5.0, 0.0]) + 0.5 * np.stack([np.cos(a), np.sin(a)], axis=1)
     assert abs(bench.closed_path_progress_m(path, loops)) < 1.0
+
+
+def test_merge_lets_a_later_run_replace_a_method(tmp_path):
+    name = "S4-paper-n4"
+    for k, methods in enumerate([["gvf-only", "cbf"], ["cbf"]]):
+        assert bench.main(["--quick", "--scenarios", name, "--methods", *methods, "--max-duration", str(1 + k),
+                           "--no-plots", "--out", str(tmp_path / f"p{k}")]) == 0
+    assert bench.main(["merge", str(tmp_path / "m"), str(tmp_path / "p0"), str(tmp_path / "p1")]) == 0
+    doc = json.loads((tmp_path / "m" / "bench.json").read_text())
+    assert doc["methods"] == ["gvf-only", "cbf"]
+    assert sorted(r["method"] for r in doc["runs"]) == ["cbf", "gvf-only"]
+    new = json.loads((tmp_path / "p1" / "bench.json").read_text())["runs"][0]
+    assert [r for r in doc["runs"] if r["method"] == "cbf"][0] == new
+
+
+def test_closed_path_progress_follows_a_self_crossing_path_without_jumping_branches():
+    from dscvf_gcs.field.paths import Lissajous
+    path = Lissajous(amplitude_m=[0.6, 0.6], frequency=[3, 2], phase_rad=[0, 0], center_m=[1, 1])
+    grid = path.f(path.sample_w(4000))
+    perimeter = np.linalg.norm(np.diff(np.vstack([grid, grid[:1]]), axis=0), axis=1).sum()
+    w = np.linspace(0.3, 0.3 + 2.5 * 2 * np.pi, 3000)           # 2.5 laps through every self-crossing
+    both = np.stack([path.f(w), path.f(w + 1.0)], axis=1)      # (T, N, 2): two aircraft at once
+    assert bench.closed_path_progress_m(path, both) == pytest.approx([2.5 * perimeter] * 2, rel=2e-3)

@@ -206,3 +206,23 @@ def test_watchdog_releases_a_stalled_loop(station):
     link.block.clear()
     runner.join(timeout=5.0)
     assert not runner.is_alive()
+
+
+def test_ground_speed_hold_raises_the_airspeed_of_a_slow_aircraft(station):
+    st, link, events = station
+    engage_all(st, link)
+    sent = {s: [] for s in st.sysids}
+    for s, c in link.commanders.items():
+        c.set_airspeed = (lambda v, timeout_s=3.0, s=s: sent[s].append(v) or True)
+    link.tracks[3].vn_mps *= 18.0 / 22.0          # aircraft 3 makes only 18 m/s over ground (a gust, say)
+    link.tracks[3].ve_mps *= 18.0 / 22.0
+    for _ in range(40):                           # 4 vehicle seconds
+        link.advance(0.1)
+        st.step(time.monotonic())
+    time.sleep(0.2)                               # the airspeed transactions run on worker threads
+    planned = st.setup.aircraft[0].airspeed_mps
+    assert sent[3] and sent[3][-1] > planned + 2.0          # PI on V_g: asks for more than the wind triangle
+    others = [v for s in (1, 2, 4) for v in sent[s][-1:]]
+    assert all(v < sent[3][-1] for v in others)
+    top = st.setup.aircraft[2].max_airspeed_mps
+    assert max(sent[3]) <= top - 1.0                        # inside AIRSPEED_MAX with the margin

@@ -3,7 +3,10 @@
 Each test runs the real `dscvf-gcs` process on missions/loiter.yaml, sped up 10×:
 - a flight with a pilot taking one aircraft back from ANOTHER pymavlink client mid-run (DO_SET_MODE FBWA);
 - Ctrl-C (SIGINT) mid-run: every aircraft released to LOITER, run folder complete, exit 0;
-- one aircraft's telemetry cut for a while by a UDP relay between the rig and the GCS (--connect).
+- one aircraft's telemetry cut for a while by a UDP relay between the rig and the GCS (--connect);
+- the acceptance physics of issue 4 where a short flight allows it: zero violations in every flight, and, on the
+  same circle, wind and turbulence without the tower, a settled path-error p95 within 10 m (the free tracking).
+  (With the tower ON the circle the detours make 10 m impossible by design; measured values are in the report.)
 """
 import json
 import math
@@ -32,22 +35,25 @@ SPEEDUP = 10
 AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_deg_observed",
                  "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
                  "min_separation_m", "min_obstacle_clearance_m", "avoidance_active_frac", "commands_sent",
-                 "commands_rejected", "final_mode"}
+                 "commands_rejected", "final_mode", "path_error_free_m", "coordination_error_free",
+                 "free_recover_time_s"}
 FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violations", "obstacle_violations",
-              "curvature_violations", "failsafe_events"}
+              "curvature_violations", "failsafe_events", "path_error_p95_m", "path_error_free_p95_m",
+              "coordination_error_max", "coordination_error_free_max"}
+PATH_ERROR_P95_MAX_M = 10.0                   # issue 4 acceptance: settled path-error p95
 TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def gcs_command(out_dir, *extra):
-    return [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(MISSION), "--speedup", str(SPEEDUP),
+def gcs_command(out_dir, *extra, mission=MISSION):
+    return [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission), "--speedup", str(SPEEDUP),
             "--out", str(out_dir), "-q", *extra]
 
 
-def start_gcs(out_dir, *extra):
+def start_gcs(out_dir, *extra, mission=MISSION):
     env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0")
-    return subprocess.Popen(gcs_command(out_dir, *extra), cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.Popen(gcs_command(out_dir, *extra, mission=mission), cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
 def read_events(out_dir):
@@ -97,8 +103,10 @@ def load_summary(out_dir):
     assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
     for a in summary["aircraft"]:
         assert AIRCRAFT_KEYS <= set(a), AIRCRAFT_KEYS - set(a)
-        assert {"rms", "p95", "max"} <= set(a["path_error_m"])
-        assert {"rms", "max"} <= set(a["coordination_error"])
+        assert {"rms", "p95", "max"} <= set(a["path_error_m"]) and {"rms", "p95", "max"} <= set(a["path_error_free_m"])
+        assert {"rms", "max"} <= set(a["coordination_error"]) and {"rms", "max"} <= set(a["coordination_error_free"])
+        # T_recover is one full turn at the turn limit: 2π·ρ/V_ground,max (metrics.py, service.recover_time_s)
+        assert a["free_recover_time_s"] == pytest.approx(360.0 / a["turn_rate_limit_dps"], rel=1e-6)
     return summary
 
 
@@ -363,3 +371,32 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     # (the others may stop their own w: the silent aircraft is a disc r_c + v_max·age they stay out of)
     assert ctrl[-1, 2]                                          # and it was commanded again afterwards
     assert math.isfinite(summary["aircraft"][2]["min_separation_m"])
+
+
+def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
+    """The loiter mission's circle, fleet, wind and light turbulence without the tower: 120 vehicle seconds, the
+    last 60 settled. Acceptance (issue 4): zero violations and a settled path-error p95 of at most 10 m."""
+    import yaml
+
+    mission = yaml.safe_load(MISSION.read_text())
+    mission["obstacles"] = []
+    mission["name"] = "loiter-no-tower"
+    mission_path = tmp_path / "loiter_no_tower.yaml"
+    mission_path.write_text(yaml.safe_dump(mission))
+    out = tmp_path / "run"
+    proc = start_gcs(out, "--duration", "120", "--no-plots", mission=mission_path)
+    try:
+        rc, _, err = finish(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 0, err[-3000:]
+    summary = load_summary(out)
+    assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= 120.0
+    assert_safe(summary)
+    for a in summary["aircraft"]:
+        assert a["avoidance_active_frac"] == 0.0
+        assert a["path_error_samples"]["settled"] >= 0.9 * 60 * summary["control_rate_hz"]["target"]
+        # nothing to avoid: every settled sample is free, and the two keys agree
+        assert a["path_error_free_m"] == a["path_error_m"]
+        assert a["path_error_free_m"]["p95"] <= PATH_ERROR_P95_MAX_M, a

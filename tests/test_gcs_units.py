@@ -10,9 +10,10 @@ from hypothesis import strategies as st
 
 from dscvf_gcs.field import ring_graph
 from dscvf_gcs.field.paths import Circle
-from dscvf_gcs.service import (G_MPS2, ClockRate, bank_for_turn_rate_rad, compass_course_deg, dead_reckon,
-                               lap_aligned, laplacian_edges, nearest_w, sub_laplacian, turn_limit_rps,
-                               turn_rate_from_roll_rps, wrap_pi)
+from dscvf_gcs.service import (G_MPS2, ClockRate, bank_for_turn_rate_rad, compass_course_deg,
+                               course_to_heading_rate_rps, dead_reckon, heartbeat_period_s, lap_aligned,
+                               laplacian_edges, nearest_w, sub_laplacian, turn_limit_rps, turn_rate_from_roll_rps,
+                               wrap_pi)
 
 
 def test_compass_course_cardinal_directions():
@@ -122,3 +123,23 @@ def test_clock_rate_estimates_speedup():
     assert clock.add(wall + 0.01, boot_ms) == pytest.approx(10.0, rel=1e-6)
     clock.add(wall + 0.1, 10)
     assert clock.rate == pytest.approx(10.0, rel=1e-6)
+
+
+def test_course_rate_becomes_heading_rate_in_wind():
+    # a coordinated turn turns the heading at ψ̇; the ground course turns at ψ̇·V_air/V_g (R1): in a tailwind
+    # (V_g > V_air) the heading must turn faster than the course, in a headwind slower, in calm equally
+    u_bar = np.full(3, 0.5)
+    rate = course_to_heading_rate_rps(np.full(3, 0.1), [25.0, 19.0, 22.0], [22.0, 22.0, 22.0], u_bar)
+    np.testing.assert_allclose(rate, [0.1 * 25 / 22, 0.1 * 19 / 22, 0.1])
+    # never beyond ū, whatever the wind
+    assert float(course_to_heading_rate_rps(0.45, 30.0, 20.0, 0.5)) == pytest.approx(0.5)
+    assert float(course_to_heading_rate_rps(-0.45, 30.0, 20.0, 0.5)) == pytest.approx(-0.5)
+
+
+def test_heartbeat_period_keeps_two_beats_per_vehicle_second():
+    # the autopilot's GCS failsafe counts vehicle seconds (FS_SHORT_TIMEOUT 1.5 s): 1 Hz wall at real time,
+    # 2 per vehicle second on a sped-up clock, i.e. a period <= 1/X wall seconds at speed-up X
+    assert heartbeat_period_s(1.0) == 1.0
+    for speedup in (2.0, 10.0, 50.0):
+        assert heartbeat_period_s(speedup) * speedup == pytest.approx(0.5)
+        assert heartbeat_period_s(speedup) <= 1.0 / speedup

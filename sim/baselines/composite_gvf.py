@@ -2,10 +2,11 @@
 
 Per (robot, disc) pair, normalised units (R2):
 - repulsive boundary Q: ‖ξ − o‖ = r_Q (R3); the reactive path the robot circulates on: ‖ξ − o‖ = r_M = r_Q + ρ;
-  the reactive boundary R: ‖ξ − o‖ = r_R = r_Q + 3ρ. Fixed: no adaptive γ, no limit-circle trigger.
+  the reactive boundary R: ‖ξ − o‖ = r_R = r_Q + 2ρ. Fixed: no adaptive γ, no limit-circle trigger.
 - X_R = s·E∇φ − k_r·(φ − γ_M)·∇φ with φ = ‖ξ − o‖² − r_Q², γ_M = r_M² − r_Q² (eq. 13 with R7's level).
-- Smooth zero-in/one-out weight λ(φ) = h(φ_R − φ)/(h(φ_R − φ) + h(φ − φ_M)), h(x) = exp(−l/x) for x > 0
-  (Yao TAC 2022 bumps; λ = 1 inside R_M, 0 outside R).
+- Smooth zero-in/one-out weight λ(φ) = h(φ_R − φ)/(h(φ_R − φ) + h(φ)), h(x) = exp(−l/x) for x > 0
+  (Yao TAC 2022 bumps; λ = 1 on Q, 0 outside R). On the reactive path λ < 1, so where the path field points
+  away from the disc the blend turns outward and the robot leaves (a λ = 1 plateau out to r_M would trap it).
 - 𝔛 = Π_j(1 − λ_j)·X̂_P + Σ_j λ_j·[X̂_Rj, 0] (R10's composition with smooth bumps); θ_d and ẇ as in R11, R12.
 - Side s latched while the robot is inside R (entered): s = +1 (counter-clockwise) when the disc is on the robot's
   left at entry, −1 otherwise, so the robot keeps the disc on the side where it first saw it.
@@ -18,7 +19,7 @@ import numpy as np
 from .common import (BaselineMemory, clip_turn, commands, cooperative, course_demand, disc_pairs, lookup)
 
 MARGIN_RHO = 1.0      # r_M = r_Q + 1·ρ: the reactive path
-BOUNDARY_RHO = 3.0    # r_R = r_Q + 3·ρ: the reactive boundary
+BOUNDARY_RHO = 2.0    # r_R = r_Q + 2·ρ: the reactive boundary
 BUMP_L = 0.1          # smoothness l of the bumps, as a fraction of the band φ_R − φ_M
 
 
@@ -27,7 +28,7 @@ def _h(x):
 
 
 def smooth_weight(phi, phi_m, phi_r, l=BUMP_L):
-    """λ: 1 for φ ≤ φ_M, 0 for φ ≥ φ_R, C∞ in between."""
+    """λ: 1 for φ ≤ φ_m, 0 for φ ≥ φ_r, C∞ in between (the step uses φ_m = 0, the repulsive boundary)."""
     band = np.maximum(phi_r - phi_m, 1e-12)
     a = _h((phi_r - phi) / (l * band))
     b = _h((phi - phi_m) / (l * band))
@@ -55,7 +56,7 @@ def composite_gvf_step(paths, robots, memory, obstacles, sensed, coordination, o
     th = np.asarray(robots.course_rad, float)[r]
     cross = np.cos(th) * (-rel[:, 1]) - np.sin(th) * (-rel[:, 0])   # heading × (o − ξ): > 0 disc on the left
     side = np.where(had, side_prev, np.where(cross > 0.0, 1.0, -1.0))
-    lam = np.where(inside_r, smooth_weight(phi, r_m ** 2 - r_q ** 2, r_r ** 2 - r_q ** 2), 0.0)
+    lam = np.where(inside_r, smooth_weight(phi, 0.0, r_r ** 2 - r_q ** 2), 0.0)
     grad = 2.0 * rel
     level_err = phi - (r_m ** 2 - r_q ** 2)
     xr = np.stack([-side * grad[:, 1] - options.k_r * level_err * grad[:, 0],

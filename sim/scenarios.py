@@ -315,13 +315,17 @@ def _s6(spec, sc, seed):
     robots = _fleet(path.f(w_star), np.arctan2(tangent[:, 1], tangent[:, 0]), sc, path_index=np.zeros(n, int))
     tree = cKDTree(robots.pos_m)
     centers = []
+    keep_out_m = sc["tower_radius_m"] + sc["safety_radius_m"] + 2.0 * sc["rho_m"]   # as S5: no start doomed
     while len(centers) < 20:                     # 20 towers on the path (±0.12 L), none near a start
         c = path.f(rng.uniform(0, path.period_w)) * (1.0 + rng.uniform(-0.12, 0.12) * big_l / path.radius_m)
-        if tree.query(c)[0] >= 0.32 * big_l:
+        if tree.query(c)[0] >= keep_out_m:
             centers.append(c)
     obstacles = Obstacles(np.array(centers), np.full(20, sc["tower_radius_m"]))
+    # ℓ from the path size (R2: extent/5, as sim.bench_field): with ℓ = L/5 on a 100× bigger circle the normalised
+    # f′ is huge and a few metres of error make ẇ run away for every method
+    options = dataclasses.replace(_options(sc), length_scale_m=path.extent_m() / 5.0)
     scen = kinematic.Scenario(spec.name, [path], robots, obstacles, Coordination(ring_graph(n), w_star),
-                              _options(sc), w_star.copy(), _duration(5.0 * big_l, sc), 0.0, sc["dt_s"])
+                              options, w_star.copy(), _duration(5.0 * big_l, sc), 0.0, sc["dt_s"])
     return Built(scen, spec, seed)
 
 

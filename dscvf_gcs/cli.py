@@ -4,7 +4,9 @@
     dscvf-gcs validate FILE
 
 No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
-Ctrl-C or the end of --duration: every aircraft is released (LOITER, confirmed), the run folder is written, exit 0.
+Ctrl-C (SIGINT, SIGTERM, SIGHUP) or the end of --duration: every aircraft is released (LOITER, confirmed), the run
+folder is written, exit 0. A second Ctrl-C during startup stops waiting; once aircraft may be engaged further
+signals are recorded and ignored until the hand-back is done (it is bounded).
 Exit codes: 0 normal end, 1 fatal error during the flight (aircraft released), 2 bad input.
 """
 from __future__ import annotations
@@ -82,19 +84,27 @@ def main(argv: list[str] | None = None) -> int:
                    connect=args.connect or "embedded")
 
     stop_event = threading.Event()
+    teardown_event = threading.Event()      # set by run_mission once aircraft may be engaged
 
     def on_signal(signum, _frame):
-        if stop_event.is_set():      # a second Ctrl-C: stop waiting politely (release is still attempted)
-            raise KeyboardInterrupt
-        recorder.event("signal", signal=signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if stop_event.is_set():
+            if not teardown_event.is_set():  # a second Ctrl-C during startup: stop waiting (e.g. for the SITL)
+                raise KeyboardInterrupt
+            # during the flight or the hand-back: never cut the release short (it is bounded; SIGKILL still works)
+            recorder.event("signal_ignored", signal=name, reason="releasing the aircraft")
+            print("dscvf-gcs: handing the aircraft back (LOITER), please wait", file=sys.stderr)
+            return
+        recorder.event("signal", signal=name)
         stop_event.set()
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP too: a closed terminal must release the aircraft like Ctrl-C, not kill the GCS mid-flight
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         opts = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
                              speedup=args.speedup, plots=not args.no_plots,
                              status=not args.quiet and sys.stderr.isatty())
-        code = run_mission(setup, recorder, opts, stop_event)
+        code = run_mission(setup, recorder, opts, stop_event, teardown_event)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

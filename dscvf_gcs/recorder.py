@@ -60,7 +60,8 @@ class RunRecorder:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.plots_dir = self.run_dir / "plots"
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()    # re-entrant: a signal handler (cli.py) may record an event while the
+                                          # main thread it interrupted is inside event()
         self._events = open(self.run_dir / "events.jsonl", "a", encoding="utf-8")
         self.event_counts: dict[str, int] = {}
 

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 
 from dscvf_gcs.metrics import FleetMetrics, StepSample
 from dscvf_gcs.mission.frame import course_rad_to_heading_deg, wind_velocity_mps
-from dscvf_gcs.supervisor import (GUIDED, State, SupervisionLimits, Supervisor, Watchdog,
+from dscvf_gcs.supervisor import (GUIDED, State, SupervisionLimits, Supervisor, Watchdog, is_stale,
                                   telemetry_age_s)
 
 log = logging.getLogger("dscvf_gcs.service")
@@ -54,6 +54,9 @@ SPACING_TIME_S = 10.0            # speed coordination: an aircraft Δs metres be
 SPACING_SPEED_MAX_MPS = 3.0      # flies Δs/SPACING_TIME_S faster, at most this much: V_g stays near the design
                                  # V_air + |W| of R1 (measured: ±5 m/s cut the tower clearance from 14 m to 8 m)
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
+RELEASE_WAIT_WALL_S = 20.0       # the hand-back waits at most this long (2 LOITER attempts + a DO_REPOSITION)
+EVENT_REPEAT_WALL_S = 5.0        # a repeated per-aircraft problem (bad telemetry, a failed setpoint) is recorded
+                                 # at most this often
 
 
 # ------------------------------------------------------------------------------------------------ pure helpers
@@ -331,7 +334,8 @@ class GroundStation:
         self.fld = fld
         self.setup = setup
         self.link = link
-        self.event = on_event
+        self._on_event = on_event
+        self._event_last_wall_s: dict[tuple, float] = {}
         self.duration_s = duration_s
         self.history = history
         self.status = status
@@ -365,6 +369,9 @@ class GroundStation:
         self._release_lock = threading.Lock()
         self._workers = ThreadPoolExecutor(max_workers=max(2, min(8, n)), thread_name_prefix="gcs-txn")
         self.watchdog = Watchdog(watchdog_wall_s, self._on_stall)
+        self.step_failure_wall_s = float(watchdog_wall_s)   # a control step failing this long is fatal
+        self._step_failing_since: float | None = None
+        self._release_threads: list[threading.Thread] = []
         self.wall_start_s = time.monotonic()
         self.wall_first_engage_s: float | None = None
         self.rows: list[dict] = []              # live status rows (read by the status display)
@@ -373,6 +380,23 @@ class GroundStation:
                                         for a in setup.aircraft], dtype=float)
 
     # -- events --------------------------------------------------------------------------------------------------
+    def event(self, kind: str, **fields) -> None:
+        """Record an event; a failing sink (disk full, a closed file) is logged, never raised: recording must not
+        stop the control loop or the hand-back."""
+        try:
+            self._on_event(kind, **fields)
+        except Exception as exc:
+            log.error("event %s not recorded: %s: %s", kind, type(exc).__name__, exc)
+
+    def event_limited(self, kind: str, **fields) -> None:
+        """`event` for a problem that may repeat every step: at most once per EVENT_REPEAT_WALL_S per kind and
+        sysid."""
+        now = time.monotonic()
+        key = (kind, fields.get("sysid"))
+        if now - self._event_last_wall_s.get(key, -math.inf) >= EVENT_REPEAT_WALL_S:
+            self._event_last_wall_s[key] = now
+            self.event(kind, **fields)
+
     def _supervisor_event(self, kind: str, **fields) -> None:
         fields.setdefault("vehicle_time_s", round(self.t_ctrl_s, 3))
         self.event(kind, **fields)
@@ -399,12 +423,17 @@ class GroundStation:
         rate = float(self.setup.rate_hz)
         streams = {"GLOBAL_POSITION_INT": rate, "ATTITUDE": rate, "VFR_HUD": 4.0, "SYS_STATUS": 1.0,
                    "WIND": 1.0}
-        for i, sysid in enumerate(self.sysids):
+        usable = set()
+        for sysid in self.sysids:
             if sysid not in seen:
                 continue
-            cmd = self.link.commander(sysid)
-            cmd.request_streams(streams)
-        futures = {s: self._workers.submit(self._read_limits, i, s) for i, s in enumerate(self.sysids) if s in seen}
+            try:
+                self.link.commander(sysid).request_streams(streams)
+                usable.add(sysid)
+            except Exception as exc:    # e.g. an unsupported autopilot: that aircraft is left alone, not the fleet
+                self.event("vehicle_refused", sysid=sysid, reason=f"{type(exc).__name__}: {exc}")
+        futures = {s: self._workers.submit(self._read_limits, i, s) for i, s in enumerate(self.sysids)
+                   if s in usable}
         for f in futures.values():
             f.result()
         return set(seen)
@@ -434,7 +463,10 @@ class GroundStation:
                 if now < next_tick:
                     self.stop_event.wait(min(next_tick - now, 0.05))
                     continue
-                self.step(now)
+                if not self._guarded_step(now):      # the loop is alive: not a stall
+                    self.watchdog.kick()
+                    next_tick = now + 1.0 / (self.setup.rate_hz * self._fleet_clock_rate())
+                    continue
                 self.pace_heartbeats()
                 self.iterations += 1
                 self.watchdog.kick()
@@ -453,11 +485,34 @@ class GroundStation:
             self.release_all(self.stop_reason or "end")
             self._workers.shutdown(wait=True, cancel_futures=False)
 
+    def _guarded_step(self, now: float) -> bool:
+        """One step; an exception (one bad input the per-aircraft checks missed) skips the step - the autopilots
+        hold their last setpoints - and is fatal only when steps keep failing for step_failure_wall_s."""
+        try:
+            self.step(now)
+        except Exception as exc:
+            first = self._step_failing_since is None
+            if first:
+                self._step_failing_since = now
+                log.exception("control step failed")
+            failing_s = now - self._step_failing_since
+            if failing_s > self.step_failure_wall_s:
+                raise RuntimeError(f"control step failing for {failing_s:.1f} s wall; last error: "
+                                   f"{type(exc).__name__}: {exc}") from exc
+            self.event_limited("step_failed", error=f"{type(exc).__name__}: {exc}")
+            return False
+        if self._step_failing_since is not None:
+            self.event("step_recovered", failed_wall_s=round(now - self._step_failing_since, 3))
+            self._step_failing_since = None
+        return True
+
     def _check_end(self, now: float) -> None:
         if self.duration_s is not None and self.t_ctrl_s >= self.duration_s:
             self.request_stop("duration")
         if not self.supervisor.any_engaged_ever() and now - self.wall_start_s > self.engage_timeout_wall_s:
-            self.fatal = f"no aircraft engaged within {self.engage_timeout_wall_s:.0f} s wall"
+            why = "; ".join(f"{s}: {a.reason or a.state.value}" for s, a in self.supervisor.aircraft.items())
+            self.fatal = (f"no aircraft engaged within {self.engage_timeout_wall_s:.0f} s wall ({why}). Fix: fly "
+                          "them armed and airborne in LOITER, CIRCLE or AUTO before starting the GCS")
             self.event("fatal", error=self.fatal)
             self.request_stop("fatal")
         handback = [a for a in self.supervisor.aircraft.values()
@@ -498,16 +553,13 @@ class GroundStation:
         for i, tr in enumerate(tracks):
             if tr is None or tr.time_boot_ms is None or not tr.has_position:
                 continue
-            rate = self.live[i].clock.add(tr.last_position_wall_s, tr.time_boot_ms)
-            age_s[i], _ = telemetry_age_s(tr, wall_epoch, rate)
-            t_now[i] = tr.time_boot_ms * 1e-3 + age_s[i]
-            e, nth, _ = tr.enu_m(setup.origin)
-            pos[i] = (e, nth)
-            course[i] = tr.course_rad_enu if math.isfinite(tr.course_rad_enu) else 0.0
-            speed[i] = math.hypot(tr.vn_mps, tr.ve_mps) if math.isfinite(tr.vn_mps) else 0.0
-            if math.isfinite(tr.airspeed_mps) and tr.airspeed_mps > 1.0:
-                airspeed[i] = tr.airspeed_mps
-            roll[i] = tr.roll_rad if math.isfinite(tr.roll_rad) else 0.0
+            try:
+                m = self._measure(i, tr, wall_epoch)
+            except Exception as exc:    # one aircraft's absurd sample: it is left out of this step, the rest fly
+                self.event_limited("telemetry_rejected", sysid=self.sysids[i], reason=f"{type(exc).__name__}: {exc}")
+                continue
+            age_s[i], t_now[i], pos[i], course[i], speed[i], roll[i] = m[:6]
+            airspeed[i] = m[6] if m[6] is not None else airspeed[i]
             known[i] = True
 
         # Supervision (may submit GUIDED transactions).
@@ -515,9 +567,16 @@ class GroundStation:
             rate = self.live[i].clock.rate
             if self.supervisor.update(sysid, tracks[i], wall_epoch, rate):
                 self._workers.submit(self._engage, i, sysid)
+        for sysid in self.supervisor.take_pending_releases():      # stale too long: LOITER, sent blind
+            self._workers.submit(self._release_one, sysid)
         states = [self.supervisor.state(s) for s in self.sysids]
         engaged = np.array([st is State.ENGAGED for st in states]) & known
-        stale = np.array([st is State.STALE for st in states]) & known
+        # stale: by the supervisor, or by the age of the data for aircraft it does not command (taken over, not
+        # engaged, released): every old sample is a disc r_c + v_max·age at its last position, never extrapolated
+        old_data = np.array([tracks[i] is not None and known[i]
+                             and is_stale(tracks[i], wall_epoch, self.live[i].clock.rate, self.supervisor.limits)
+                             for i in range(n)], dtype=bool)
+        stale = (np.array([st is State.STALE for st in states]) | old_data) & known
 
         # Latency compensation: dead-reckon each sample to the vehicle's current time.
         turn_rate = turn_rate_from_roll_rps(roll, airspeed)
@@ -556,7 +615,8 @@ class GroundStation:
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
                                                coordination, setup.options, dt_s)
         w_after = np.array(memory.w, dtype=float)
-        w_after[~controlled] = w_before[~controlled]      # frozen: not commanded, stale, taken over
+        frozen = ~controlled | ~np.isfinite(w_after)       # frozen: not commanded, stale, taken over (R11)
+        w_after[frozen] = w_before[frozen]
         memory.w = w_after
         self.memory = memory
         self.last_commands = commands
@@ -569,10 +629,20 @@ class GroundStation:
         metres_per_w = np.array([float(np.hypot(*setup.paths[a.path_index].df(np.array(w_after[i]))))
                                  for i, a in enumerate(setup.aircraft)])
         speed_target = self._ground_speed_targets(commands.coordination_error, metres_per_w)
+        finite = np.isfinite(heading_rate) & np.isfinite(bank_cmd) & np.isfinite(course_dr)
         for i in np.flatnonzero(controlled):
-            self._send(i, heading_rate[i], bank_cmd[i], course_dr[i])
-            self._schedule_speed(i, tracks[i], course_dr[i] + SPEED_LEAD_S * turn_rate[i], speed[i],
-                                 speed_target[i])
+            sysid = self.sysids[i]
+            if not self.supervisor.commanded(sysid):     # taken over or released since this step's snapshot
+                continue
+            if not finite[i]:
+                self.event_limited("setpoint_rejected", sysid=sysid, reason="non-finite field output")
+                continue
+            try:
+                self._send(i, heading_rate[i], bank_cmd[i], course_dr[i])
+                self._schedule_speed(i, tracks[i], course_dr[i] + SPEED_LEAD_S * turn_rate[i], speed[i],
+                                     speed_target[i])
+            except Exception as exc:                     # one aircraft's setpoint never stops the others'
+                self.event_limited("setpoint_failed", sysid=sysid, error=f"{type(exc).__name__}: {exc}")
 
         sample = StepSample(
             t_s=self.t_ctrl_s, pos_m=np.where(known[:, None], pos_dr, 0.0), measured=known & ~stale,
@@ -586,6 +656,24 @@ class GroundStation:
                                 commands.path_error_m, commands.coordination_error, commands.gamma,
                                 np.degrees(roll), np.degrees(bank_cmd), w_after)
         self._update_rows(tracks, states, pos_dr, commands, age_s, known)
+
+    def _measure(self, i: int, tr, wall_epoch: float) -> tuple:
+        """(age_s, vehicle time now, ENU (e, n), course, ground speed, roll, airspeed or None) of one aircraft;
+        ValueError when a value the field needs is not finite (it would make dscvf_step refuse the whole fleet)."""
+        rate = self.live[i].clock.add(tr.last_position_wall_s, tr.time_boot_ms)
+        age_s, _ = telemetry_age_s(tr, wall_epoch, rate)
+        e, nth, _ = tr.enu_m(self.setup.origin)
+        course = tr.course_rad_enu if math.isfinite(tr.course_rad_enu) else 0.0
+        speed = math.hypot(tr.vn_mps, tr.ve_mps) if math.isfinite(tr.vn_mps) else 0.0
+        airspeed = float(tr.airspeed_mps) if math.isfinite(tr.airspeed_mps) and tr.airspeed_mps > 1.0 else None
+        roll = tr.roll_rad if math.isfinite(tr.roll_rad) else 0.0
+        values = dict(age_s=age_s, time_boot_ms=tr.time_boot_ms, east_m=e, north_m=nth, course_rad=course,
+                      ground_speed_mps=speed, roll_rad=roll)
+        bad = [k for k, v in values.items() if not math.isfinite(float(v))]
+        if bad:
+            raise ValueError(f"non-finite {', '.join(bad)} in the telemetry of sysid {tr.sysid}")
+        return (float(age_s), tr.time_boot_ms * 1e-3 + float(age_s), (float(e), float(nth)), float(course),
+                float(speed), float(roll), airspeed)
 
     def _virtual_points(self) -> np.ndarray:
         """f_i(w_i): a stand-in position for an aircraft not heard yet (it is not commanded)."""
@@ -646,7 +734,8 @@ class GroundStation:
             lv.last_bank_t_s = t
             return
         hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, heading_rate_rps)))
-        cmd.send_course(hdg, lv.lateral_accel_mps2)   # sent when due, rate limits on the vehicle clock
+        cmd.send_course(hdg, lv.lateral_accel_mps2, vehicle_time_s=t)   # sent when due: rate limits on the
+                                                                        # vehicle clock (both dialects)
 
     def _ground_speed_targets(self, consensus, metres_per_w) -> np.ndarray:
         """Planned ground speed plus the spacing term: c_i/deg_i is the mean w-lag on the graph edges."""
@@ -706,21 +795,32 @@ class GroundStation:
     # -- transactions (worker threads) ---------------------------------------------------------------------------
     def _engage(self, i: int, sysid: int) -> None:
         a = self.setup.aircraft[i]
+        if self._released.is_set():     # queued before the release began: never engage after it
+            self.supervisor.engage_result(sysid, False, "not sent: the release has begun", time.monotonic())
+            return
+        guided_mode = None
         try:
             cmd = self.link.commander(sysid)
+            guided_mode = getattr(cmd, "guided_mode", GUIDED)   # the dialect's name: OFFBOARD on PX4
             result = cmd.set_mode(GUIDED, timeout_s=5.0)
-            ok = bool(result)
-            detail = _describe(result)
-            if ok:
-                track = self._snapshot(sysid)
-                alt_rel = a.altitude_m + self._home_offset_m(track)
+            ok, detail = bool(result), _describe(result)
+        except Exception as exc:
+            ok, detail = False, f"{type(exc).__name__}: {exc}"
+        if ok and self._released.is_set():
+            # the release raced this transaction (its LOITER may have landed first): hand it back again
+            self.event("engage_after_release", sysid=sysid)
+            self._release_one(sysid)
+            return
+        if ok:      # GUIDED is confirmed: the aircraft is ours to command (and to hand back) whatever follows
+            try:
+                alt_rel = a.altitude_m + self._home_offset_m(self._snapshot(sysid))
                 r_alt = cmd.set_altitude(alt_rel)
                 r_spd = cmd.set_airspeed(a.airspeed_mps)
                 self.event("setpoints", sysid=sysid, alt_rel_m=round(alt_rel, 2), altitude=_describe(r_alt),
                            airspeed_mps=a.airspeed_mps, airspeed=_describe(r_spd))
-        except Exception as exc:
-            ok, detail = False, f"{type(exc).__name__}: {exc}"
-        self.supervisor.engage_result(sysid, ok, detail, time.monotonic())
+            except Exception as exc:
+                self.event("setpoints_failed", sysid=sysid, error=f"{type(exc).__name__}: {exc}")
+        self.supervisor.engage_result(sysid, ok, detail, time.monotonic(), guided_mode=guided_mode)
         if ok and self.wall_first_engage_s is None:
             self.wall_first_engage_s = time.monotonic()
 
@@ -731,18 +831,46 @@ class GroundStation:
         return 0.0
 
     def release_all(self, reason: str) -> None:
-        """Hand every aircraft the GCS is responsible for back to LOITER, confirmed; once, from any thread."""
+        """Hand every aircraft the GCS is responsible for back to LOITER, confirmed; once, from any thread.
+
+        The hand-back runs in its own threads and is waited for (RELEASE_WAIT_WALL_S at most) even through a
+        KeyboardInterrupt (a second Ctrl-C): closing the link under it would cancel the LOITER requests."""
         with self._release_lock:
             if self._released.is_set():
                 return
             self._released.set()
-            sysids = self.supervisor.begin_release()
-            self.event("release_all", reason=reason, sysids=sysids)
-            threads = [threading.Thread(target=self._release_one, args=(s,), daemon=True) for s in sysids]
+            sysids = self.supervisor.begin_release(self._guided_but_not_engaged())
+            threads = [threading.Thread(target=self._release_one, args=(s,), name=f"gcs-release-{s}", daemon=True)
+                       for s in sysids]
             for th in threads:
                 th.start()
-            for th in threads:
-                th.join(timeout=15.0)
+            self._release_threads = threads
+            self.event("release_all", reason=reason, sysids=sysids)
+        self.wait_released(RELEASE_WAIT_WALL_S)
+
+    def _guided_but_not_engaged(self) -> list[int]:
+        """Aircraft whose engagement was tried but not confirmed (ACK or heartbeat late) and that show the guided
+        mode now: our request went through after all, so they are ours to hand back."""
+        out = []
+        for sysid, a in self.supervisor.aircraft.items():
+            if a.state not in (State.WAITING, State.FAILED) or a.engage_attempts == 0:
+                continue
+            track = self._snapshot(sysid)
+            if track is not None and track.mode in (GUIDED, "OFFBOARD"):
+                out.append(sysid)
+        return out
+
+    def wait_released(self, timeout_wall_s: float = RELEASE_WAIT_WALL_S) -> bool:
+        """Wait for the hand-back threads; a KeyboardInterrupt meanwhile is recorded and does not stop the wait.
+        True when every release transaction finished."""
+        deadline = time.monotonic() + timeout_wall_s
+        for th in list(self._release_threads):
+            while th.is_alive() and time.monotonic() < deadline:
+                try:
+                    th.join(timeout=min(0.2, max(0.0, deadline - time.monotonic())))
+                except KeyboardInterrupt:
+                    self.event("interrupt_ignored", phase="release")
+        return not any(th.is_alive() for th in self._release_threads)
 
     def _release_one(self, sysid: int) -> None:
         ok, detail = False, "not attempted"
@@ -843,18 +971,23 @@ class FlightOptions:
     sitl_args: list[str] = field(default_factory=list)
 
 
-def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event) -> int:
+def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
+                teardown_event: threading.Event | None = None) -> int:
     """Fly one mission into the run folder; always releases, writes the summary, stops the embedded SITL.
 
-    Returns the exit code: 0 for a normal end (duration, Ctrl-C), 1 for a fatal error."""
+    teardown_event (optional) is set from the start of the flight loop on: from then on a caller's signal handler
+    must not raise KeyboardInterrupt (cli.py) - the hand-back, the run folder and the SITL stop are bounded and
+    must not be cut short. Returns the exit code: 0 for a normal end (duration, Ctrl-C), 1 for a fatal error."""
     from dscvf_gcs.embedded_sitl import EmbeddedSitl
     from dscvf_gcs.link import FleetLink
-    from dscvf_gcs.recorder import History, write_plots
+    from dscvf_gcs.recorder import History
     from dscvf_gcs.status import LiveStatus
 
     wall0 = time.monotonic()
+    teardown = teardown_event if teardown_event is not None else threading.Event()
     sitl = link = station = None
     exit_code = 0
+    fatal = None
 
     def link_event(ev: dict) -> None:
         ev = dict(ev)
@@ -887,40 +1020,72 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
         watcher = threading.Thread(target=_forward_stop, args=(stop_event, station), daemon=True)
         watcher.start()
         station.wall_start_s = time.monotonic()
+        teardown.set()            # aircraft may be engaged from here on: no KeyboardInterrupt any more
         with LiveStatus(station, opts.duration_s, enabled=opts.status, title=setup.name):
             station.run()
         if station.fatal:
             exit_code = 1
     except KeyboardInterrupt:
-        recorder.event("interrupted", phase="startup")
+        recorder.event("interrupted", phase="flight" if teardown.is_set() else "startup")
     except Exception as exc:
         log.exception("flight failed")
-        recorder.event("fatal", error=f"{type(exc).__name__}: {exc}")
+        fatal = f"{type(exc).__name__}: {exc}"
+        recorder.event("fatal", error=fatal)
         exit_code = 1
-        if station is not None:
-            station.release_all("fatal")
     finally:
+        teardown.set()
         try:
             if station is not None:
-                summary = build_summary(setup, station, opts, time.monotonic() - wall0)
-                recorder.write_summary(summary)
-                if station.history is not None and station.history.t_s:
-                    station.history.save(recorder.run_dir / "history.npz")
-                if opts.plots and station.history is not None:
-                    try:
-                        write_plots(recorder.plots_dir, station.history, _path_points(setup),
-                                    setup.obstacle_center_m, setup.obstacle_radius_m,
-                                    setup.options.k_s * setup.obstacle_radius_m
-                                    + max(a.safety_radius_m for a in setup.aircraft))
-                    except Exception as exc:   # plots are a convenience: never lose the summary for them
-                        recorder.event("plots_failed", error=f"{type(exc).__name__}: {exc}")
+                station.release_all("fatal" if fatal else "exit")   # once: a no-op after the loop's own release
+                station.wait_released()
+            _write_run_folder(setup, station, opts, recorder, time.monotonic() - wall0, fatal)
         finally:
-            if link is not None:
-                link.close()
-            if sitl is not None:
-                code = sitl.stop()
-                recorder.event("sitl_stopped", exit_code=code)
+            try:
+                if link is not None:
+                    link.close()
+            finally:
+                if sitl is not None:
+                    code = sitl.stop()
+                    recorder.event("sitl_stopped", exit_code=code)
     return exit_code
+
+
+def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorder, wall_time_s: float,
+                      fatal: str | None) -> None:
+    """summary.json (always: a short one when the flight never started or the full one cannot be built), then
+    history.npz and the plots; each part on its own, so one failure never loses the others."""
+    from dscvf_gcs.recorder import write_plots
+
+    summary = None
+    if station is not None:
+        try:
+            summary = build_summary(setup, station, opts, wall_time_s)
+            if fatal and not summary.get("fatal"):
+                summary["fatal"], summary["stop_reason"] = fatal, summary.get("stop_reason") or "fatal"
+        except Exception as exc:
+            log.exception("summary failed")
+            recorder.event("summary_failed", error=f"{type(exc).__name__}: {exc}")
+            fatal = fatal or f"summary failed: {type(exc).__name__}: {exc}"
+    if summary is None:
+        summary = {"mission": setup.name, "sim_time_s": station.t_ctrl_s if station is not None else 0.0,
+                   "wall_time_s": wall_time_s, "speedup": opts.speedup,
+                   "control_rate_hz": {"target": setup.rate_hz, "achieved": 0.0}, "aircraft": [], "fleet": {},
+                   "stop_reason": ((station.stop_reason if station is not None else None)
+                                   or ("fatal" if fatal else "interrupted")),
+                   "fatal": fatal or (station.fatal if station is not None else None), "command": setup.command,
+                   "connect": list(opts.connect) or "embedded"}
+    recorder.write_summary(summary)
+    if station is None or station.history is None:
+        return
+    try:
+        if station.history.t_s:
+            station.history.save(recorder.run_dir / "history.npz")
+        if opts.plots:
+            write_plots(recorder.plots_dir, station.history, _path_points(setup), setup.obstacle_center_m,
+                        setup.obstacle_radius_m,
+                        setup.options.k_s * setup.obstacle_radius_m + max(a.safety_radius_m for a in setup.aircraft))
+    except Exception as exc:   # history and plots are a convenience: the summary is already written
+        recorder.event("plots_failed", error=f"{type(exc).__name__}: {exc}")
 
 
 def _wait_vehicles(link, sysids, timeout_wall_s: float, stop_event: threading.Event) -> set[int]:

@@ -6,8 +6,14 @@ One small state machine per sysid, fed with link snapshots (VehicleTrack) by the
        ^                     |  (ACK + heartbeat)          |  \\--telemetry stops----^
        +------ failed -------+                             +--mode changed, not by us--> TAKEN_OVER (never again)
     any commanded state --release--> RELEASING --> RELEASED (final mode recorded)
+    STALE for release_stale_after_s --> RELEASING (LOITER sent blind: a heading setpoint never times out)
 
-Only ENGAGED aircraft are commanded. Decisions are pure functions of the snapshot and the clocks, so they are unit
+Only ENGAGED aircraft are commanded. A take-over is final: an aircraft whose mode was changed away from the
+guided mode by someone else (pilot, fence, RC failsafe) is never commanded again, even if it later shows the
+guided mode again - a ground station must not take an aircraft back from its pilot silently (restart the GCS to
+fly it again). Aircraft are engaged only from ENGAGE_FROM_MODES, never once the release has begun. The guided
+mode is the dialect's (GUIDED on ArduPlane, OFFBOARD on PX4), recorded when the engagement is confirmed.
+Decisions are pure functions of the snapshot and the clocks, so they are unit
 tested without a link; the blocking MAVLink transactions (set_mode) are run by the service in worker threads.
 """
 from __future__ import annotations
@@ -21,6 +27,10 @@ from typing import Callable
 
 GUIDED = "GUIDED"
 RELEASE_MODE = "LOITER"
+# Modes an aircraft is engaged from: autonomous flight the operator handed over (ArduPlane; PX4 names). Never from
+# a pilot's mode (MANUAL, FBWA, ...: someone is flying it), a failsafe or landing mode (RTL, QLAND, AUTO.RTL, ...)
+# or a take-off: the GCS must not override any of them.
+ENGAGE_FROM_MODES = ("LOITER", "CIRCLE", "AUTO", "GUIDED", "AUTO.LOITER", "AUTO.MISSION", "OFFBOARD")
 
 
 class State(str, Enum):
@@ -52,6 +62,8 @@ class SupervisionLimits:
                                           # vehicle seconds)
     engage_retry_wall_s: float = 2.0
     engage_attempts: int = 3
+    release_stale_after_s: float = 30.0   # stale this long (vehicle time): hand it back (LOITER), never again ...
+    release_stale_min_wall_s: float = 5.0  # ... and at least this long in wall time
 
 
 @dataclass
@@ -66,6 +78,7 @@ class Aircraft:
     engaged_wall_s: float | None = None
     final_mode: str | None = None
     release_result: str | None = None
+    guided_mode: str = GUIDED            # the mode the heartbeat shows while the GCS commands it (dialect's)
 
 
 def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits) -> str:
@@ -76,6 +89,8 @@ def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits) -> st
         return f"duplicate sysid ({track.duplicate_reason})"
     if not track.armed:
         return "disarmed"
+    if track.mode not in ENGAGE_FROM_MODES:
+        return f"mode {track.mode or 'unknown'} (engaged only from {', '.join(ENGAGE_FROM_MODES)})"
     if track.time_boot_ms is None or not math.isfinite(track.alt_rel_m):
         return "no position yet"
     if track.alt_rel_m <= limits.min_alt_rel_m:
@@ -106,6 +121,8 @@ class Supervisor:
         self._on_event = on_event
         self._lock = threading.RLock()
         self.failsafe_events = 0
+        self.releasing = False           # set by begin_release: nothing is engaged afterwards
+        self._pending_release: list[int] = []
 
     # -- queries -------------------------------------------------------------------------------------------------
     def state(self, sysid: int) -> State:
@@ -126,7 +143,7 @@ class Supervisor:
             if a.state is State.WAITING:
                 return self._maybe_engage(a, track, wall_now_s)
             if a.state in (State.ENGAGED, State.STALE) and track is not None:
-                if track.mode != GUIDED:
+                if track.mode != a.guided_mode:
                     self._taken_over(a, track)
                     return False
                 stale = is_stale(track, wall_now_s, clock_rate, self.limits)
@@ -139,13 +156,30 @@ class Supervisor:
                 elif a.state is State.STALE and not stale:
                     a.state = State.ENGAGED
                     self._on_event("telemetry_resumed", sysid=sysid)
+                elif a.state is State.STALE and self._stale_too_long(track, wall_now_s, clock_rate):
+                    # its last heading setpoint never times out: it would fly straight on for ever
+                    a.state = State.RELEASING
+                    self._pending_release.append(sysid)
+                    age_s, wall_age_s = telemetry_age_s(track, wall_now_s, clock_rate)
+                    self._on_event("stale_release", sysid=sysid, age_s=round(age_s, 2),
+                                   wall_age_s=round(wall_age_s, 2))
             return False
+
+    def _stale_too_long(self, track, wall_now_s: float, clock_rate: float) -> bool:
+        age_s, wall_age_s = telemetry_age_s(track, wall_now_s, clock_rate)
+        return age_s > self.limits.release_stale_after_s and wall_age_s > self.limits.release_stale_min_wall_s
+
+    def take_pending_releases(self) -> list[int]:
+        """Sysids moved to RELEASING by `update` (telemetry lost too long); the caller runs their release."""
+        with self._lock:
+            out, self._pending_release = self._pending_release, []
+            return out
 
     def _maybe_engage(self, a: Aircraft, track, wall_now_s: float) -> bool:
         why_not = eligibility(track, a.min_airspeed_mps, self.limits)
         if why_not != a.reason:
             a.reason = why_not
-        if why_not or wall_now_s < a.next_attempt_wall_s:
+        if why_not or wall_now_s < a.next_attempt_wall_s or self.releasing:
             return False
         a.state = State.ENGAGING
         a.engage_attempts += 1
@@ -160,8 +194,10 @@ class Supervisor:
         self.failsafe_events += 1
         self._on_event("takeover", sysid=a.sysid, mode=track.mode, custom_mode=getattr(track, "custom_mode", None))
 
-    def engage_result(self, sysid: int, ok: bool, detail: str, wall_now_s: float | None = None) -> None:
-        """Outcome of the GUIDED transaction (confirmed by ACK and heartbeat)."""
+    def engage_result(self, sysid: int, ok: bool, detail: str, wall_now_s: float | None = None,
+                      guided_mode: str | None = None) -> None:
+        """Outcome of the GUIDED transaction (confirmed by ACK and heartbeat); guided_mode: the mode name the
+        heartbeat shows while guided (the dialect's: GUIDED on ArduPlane, OFFBOARD on PX4)."""
         wall_now_s = time.monotonic() if wall_now_s is None else wall_now_s
         with self._lock:
             a = self.aircraft[sysid]
@@ -169,6 +205,7 @@ class Supervisor:
                 return
             if ok:
                 a.state = State.ENGAGED
+                a.guided_mode = guided_mode or a.guided_mode
                 a.engaged_wall_s = wall_now_s
                 a.reason = ""
                 self._on_event("engage", sysid=sysid, result=detail, attempt=a.engage_attempts)
@@ -182,10 +219,13 @@ class Supervisor:
                 a.next_attempt_wall_s = wall_now_s + self.limits.engage_retry_wall_s
 
     # -- release -------------------------------------------------------------------------------------------------
-    def begin_release(self) -> list[int]:
-        """Mark every aircraft the GCS is responsible for as RELEASING; returns their sysids (once each)."""
+    def begin_release(self, also: list[int] | tuple = ()) -> list[int]:
+        """Mark every aircraft the GCS is responsible for as RELEASING (and the WAITING / FAILED ones in `also`:
+        an engagement that was not confirmed but went through); returns their sysids (once each)."""
         with self._lock:
-            sysids = [s for s, a in self.aircraft.items() if a.state in HANDBACK_STATES]
+            self.releasing = True
+            sysids = [s for s, a in self.aircraft.items()
+                      if a.state in HANDBACK_STATES or (s in also and a.state in (State.WAITING, State.FAILED))]
             for s in sysids:
                 self.aircraft[s].state = State.RELEASING
             return sysids

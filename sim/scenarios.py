@@ -308,18 +308,23 @@ def _s5(spec, sc, seed):
 def _s6(spec, sc, seed):
     n, big_l = int(spec.params["n"]), sc["length_unit_m"]
     rng = np.random.default_rng(seed)
-    spacing_m = 0.8 * big_l
+    spacing_m = 1.0 * big_l                      # > 2·(r_Q + ρ) at both scales: room for the towers
     path = Circle(max(n * spacing_m / (2.0 * np.pi), 1.6 * big_l))
     w_star = even_offsets(n, path.period_w)
     tangent = path.df(w_star)
     robots = _fleet(path.f(w_star), np.arctan2(tangent[:, 1], tangent[:, 0]), sc, path_index=np.zeros(n, int))
     tree = cKDTree(robots.pos_m)
     centers = []
-    keep_out_m = sc["tower_radius_m"] + sc["safety_radius_m"] + 2.0 * sc["rho_m"]   # as S5: no start doomed
-    while len(centers) < 20:                     # 20 towers on the path (±0.12 L), none near a start
+    keep_out_m = sc["tower_radius_m"] + sc["safety_radius_m"] + sc["rho_m"]   # r_Q + ρ: a limit circle is clear
+    for _ in range(100000):                      # 20 towers on the path (±0.12 L), none near a start
         c = path.f(rng.uniform(0, path.period_w)) * (1.0 + rng.uniform(-0.12, 0.12) * big_l / path.radius_m)
         if tree.query(c)[0] >= keep_out_m:
             centers.append(c)
+        if len(centers) == 20:
+            break
+    if len(centers) < 20:
+        raise ValueError(f"{spec.name}: no room for 20 towers {keep_out_m:.0f} m from every start. "
+                         "Fix: fewer aircraft or a wider spacing")
     obstacles = Obstacles(np.array(centers), np.full(20, sc["tower_radius_m"]))
     # ℓ from the path size (R2: extent/5, as sim.bench_field): with ℓ = L/5 on a 100× bigger circle the normalised
     # f′ is huge and a few metres of error make ẇ run away for every method

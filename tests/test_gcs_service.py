@@ -46,7 +46,7 @@ class FakeTrack:
 class FakeCommander:
     def __init__(self, link, sysid):
         self.link, self.sysid = link, sysid
-        self.courses, self.banks, self.modes = [], [], []
+        self.courses, self.banks, self.modes, self.vehicle_times_s = [], [], [], []
         self.commands_sent = self.commands_rejected = 0
 
     def request_streams(self, rates_hz):
@@ -69,9 +69,10 @@ class FakeCommander:
     def set_airspeed(self, airspeed_mps, timeout_s=3.0):
         return True
 
-    def send_course(self, course_deg, accel_mps2):
+    def send_course(self, course_deg, accel_mps2, vehicle_time_s=None):
         self.commands_sent += 1
         self.courses.append((course_deg, accel_mps2))
+        self.vehicle_times_s.append(vehicle_time_s)
 
     def send_bank(self, roll_rad):
         self.commands_sent += 1

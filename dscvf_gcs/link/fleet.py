@@ -164,8 +164,7 @@ class FleetLink:
             if dialect is None:
                 raise CommandRefused(f"sysid {sysid}: autopilot flavour {track.autopilot!r} is not supported; "
                                      f"only ArduPilot (HEARTBEAT.autopilot 3) and PX4 (12) can be commanded")
-            commander = dialect(self, sysid)
-            commander.rate_clock = self.course_rate_clock
+            commander = dialect(self, sysid, rate_clock=self.course_rate_clock)
             self._commanders[sysid] = commander
             return commander
 

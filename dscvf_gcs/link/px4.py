@@ -34,8 +34,8 @@ class PX4Commander(Commander):
     guided_mode = "OFFBOARD"
     supports_bank = False
 
-    def __init__(self, link, sysid: int):
-        super().__init__(link, sysid)
+    def __init__(self, link, sysid: int, rate_clock: str = "vehicle"):
+        super().__init__(link, sysid, rate_clock)
         self._offboard_last_s = 0.0
 
     def mode_request(self, mode: str) -> tuple[list[float], int]:
@@ -48,11 +48,14 @@ class PX4Commander(Commander):
     def _mode_allows_steering(self) -> bool:
         return self.track.mode not in ("", "MANUAL", "STABILIZED", "ACRO", "ALTCTL", "POSCTL")
 
-    def send_course(self, course_deg_cw_from_north: float, lateral_accel_mps2: float) -> None:
+    def send_course(self, course_deg_cw_from_north: float, lateral_accel_mps2: float,
+                    vehicle_time_s: float | None = None) -> None:
+        """As the base (rate limits on `rate_clock`, vehicle_time_s forwarded); in OFFBOARD a position target is
+        streamed instead (at most 10 Hz, OFFBOARD_MIN_PERIOD_S)."""
         if self.track.mode == "OFFBOARD" and self.steer_stage == "heading":
             self._offboard_course(course_deg_cw_from_north)
             return
-        super().send_course(course_deg_cw_from_north, lateral_accel_mps2)
+        super().send_course(course_deg_cw_from_north, lateral_accel_mps2, vehicle_time_s)
 
     def set_mode(self, mode: str, timeout_s: float = 5.0) -> AckResult:
         """As the base; OFFBOARD (alias GUIDED) is preceded by ~1 s of setpoints along the current course."""

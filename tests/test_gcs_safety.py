@@ -466,8 +466,13 @@ def test_px4_commander_takes_rate_clock_and_forwards_vehicle_time(px4_link):
     cmd.send_course(90.0, 5.0, vehicle_time_s=500.5)    # same course, 0.5 vehicle s later: not due
     cmd.send_course(90.0, 5.0, vehicle_time_s=501.2)    # keep-alive due on the VEHICLE clock (1 s)
     assert wait_until(lambda: headings() == 2)
-    time.sleep(0.3)
-    assert headings() == 2
+    cmd.send_course(100.0, 5.0, vehicle_time_s=501.19)  # a new course, the caller's clock a little back (jitter
+    time.sleep(0.3)                                     # of its latency estimate): still within the 0.2 s minimum
+    assert headings() == 2                              # (it used to count as a reboot and send at once)
+    cmd.send_course(100.0, 5.0, vehicle_time_s=501.45)  # 0.25 s after the last send: due
+    assert wait_until(lambda: headings() == 3)
+    cmd.send_course(100.0, 5.0, vehicle_time_s=20.0)    # the vehicle clock restarted (a reboot): due at once
+    assert wait_until(lambda: headings() == 4)
 
 
 # ------------------------------------------------------------------------------------------------ the real rig

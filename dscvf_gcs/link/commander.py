@@ -31,6 +31,7 @@ HEADING_TAU_S = 2.5          # the autopilot's heading loop time constant (AUTOP
 BANK_CHECK_MIN_DEG = 10.0    # bank fallback judged ineffective if a >= 10 deg command ...
 BANK_CHECK_S = 3.0           # ... gets < 30 % of it for 3 s
 DEFAULT_SPEED_MPS = 20.0
+REBOOT_BACK_S = 1.0          # the vehicle clock going back by more than this is a reboot (registry.py)
 TIMEOUT_EVENT_PERIOD_S = 10.0   # lost ACKs of streamed setpoints: counted always, reported at most this often
 FALLBACK_CHAIN = ("heading", "bank", "reposition")
 RATE_CLOCKS = ("vehicle", "wall")
@@ -296,8 +297,10 @@ class Commander:
         age_s = wall_s - last_wall_s
         if self.rate_clock == "vehicle" and vehicle_s is not None and last_vehicle_s is not None:
             age_s = vehicle_s - last_vehicle_s
-            if age_s < 0:          # reboot: the vehicle clock started again
+            if age_s < -REBOOT_BACK_S:     # reboot: the vehicle clock started again
                 return True
+            age_s = max(age_s, 0.0)        # a caller's estimate of "now" (time_boot_ms + latency) may step back
+                                           # a little: that is no reason to send at once
         change_deg = abs((course - last_course + 180.0) % 360.0 - 180.0)
         changed = change_deg > COURSE_RESEND_DEG or abs(accel - last_accel) > 0.05 * last_accel
         wall_age_s = wall_s - last_wall_s   # the keep-alive also holds in wall time (a frozen vehicle clock)

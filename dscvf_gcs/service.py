@@ -638,7 +638,7 @@ class GroundStation:
                 self.event_limited("setpoint_rejected", sysid=sysid, reason="non-finite field output")
                 continue
             try:
-                self._send(i, heading_rate[i], bank_cmd[i], course_dr[i])
+                self._send(i, heading_rate[i], bank_cmd[i], course_dr[i], tracks[i].time_boot_ms * 1e-3)
                 self._schedule_speed(i, tracks[i], course_dr[i] + SPEED_LEAD_S * turn_rate[i], speed[i],
                                      speed_target[i])
             except Exception as exc:                     # one aircraft's setpoint never stops the others'
@@ -724,7 +724,12 @@ class GroundStation:
                                cooperative=controlled[idx])
 
     # -- setpoints -----------------------------------------------------------------------------------------------
-    def _send(self, i: int, heading_rate_rps: float, bank_rad: float, course_now_rad: float) -> None:
+    def _send(self, i: int, heading_rate_rps: float, bank_rad: float, course_now_rad: float,
+              sample_vehicle_s: float) -> None:
+        """Bank every step, or the course θ + τ·u; sample_vehicle_s (the time_boot_ms of this step's sample) is
+        the course's stamp on the vehicle clock for the commander's rate limits, both dialects (ARCHITECTURE.md
+        Time). The sample's own stamp, not time_boot_ms + age: that estimate jitters with the receive latency
+        times the speed-up (measured in the SITL: 15 % fewer commands sent, 104 against 122 in 20 vehicle s)."""
         lv = self.live[i]
         sysid = self.sysids[i]
         cmd = self.link.commander(sysid)
@@ -734,8 +739,7 @@ class GroundStation:
             lv.last_bank_t_s = t
             return
         hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, heading_rate_rps)))
-        cmd.send_course(hdg, lv.lateral_accel_mps2, vehicle_time_s=t)   # sent when due: rate limits on the
-                                                                        # vehicle clock (both dialects)
+        cmd.send_course(hdg, lv.lateral_accel_mps2, vehicle_time_s=sample_vehicle_s)   # sent when due
 
     def _ground_speed_targets(self, consensus, metres_per_w) -> np.ndarray:
         """Planned ground speed plus the spacing term: c_i/deg_i is the mean w-lag on the graph edges."""

@@ -333,9 +333,8 @@ def test_service_passes_the_vehicle_time_with_the_course(station):
         st.step(time.monotonic())
     times = link.commanders[1].vehicle_times_s
     assert times and all(t is not None for t in times)
-    boot_s = link.tracks[1].time_boot_ms * 1e-3
-    assert times[-1] == pytest.approx(boot_s, abs=0.2)  # time_boot_ms plus the (wall) age of the sample
-    assert times[-1] - times[-11] == pytest.approx(1.0, abs=0.2)
+    assert times[-1] == link.tracks[1].time_boot_ms * 1e-3   # the stamp of the sample the course is made of
+    assert times[-1] - times[-11] == pytest.approx(1.0)      # 10 steps of 0.1 vehicle s
 
 
 def test_a_flight_that_cannot_start_still_writes_its_summary(tmp_path):

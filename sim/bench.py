@@ -383,19 +383,8 @@ def run_suite(specs, methods, seeds=None, quick=False, max_duration_s=None, out_
 def time_controller(method: str, n: int, steps: int, warmup: int, dt_s: float = 0.1) -> dict:
     """µs per aircraft-step of one controller on sim.bench_field's fleet (UAV scale, 20 towers, avoidance on)."""
     from sim import bench_field
-    paths, robots, memory, obstacles, sensed, coordination, options = bench_field.make_fleet(n, "paper")
-    step = METHODS[method]
-    per_step = []
-    for k in range(warmup + steps):
-        sensed.pos_m = robots.pos_m
-        t0 = time.perf_counter()
-        cmd, memory = step(paths, robots, memory, obstacles, sensed, coordination, options, dt_s)
-        elapsed = time.perf_counter() - t0
-        if k >= warmup:
-            per_step.append(elapsed)
-        robots.pos_m, robots.course_rad = kinematic.arc_step(robots.pos_m, robots.course_rad, robots.speed_mps,
-                                                             cmd.turn_rate_cmd_rps, dt_s)
-    us = 1e6 * np.asarray(per_step) / n
+    per_step, _, _ = bench_field.time_steps(METHODS[method], n, steps, warmup, "paper", dt_s)
+    us = 1e6 * per_step / n
     return {"method": method, "n": n, "steps": steps, "median_us_per_aircraft_step": float(np.median(us)),
             "p99_us_per_aircraft_step": float(np.percentile(us, 99)),
             "median_ms_per_fleet_step": float(np.median(per_step) * 1e3)}

@@ -70,25 +70,32 @@ def make_fleet(n: int, avoidance: str, seed: int = 0):
     return [path], robots, FieldMemory.initial(w0), obstacles, sensed, coordination, options
 
 
-def bench_size(n: int, steps: int, warmup_steps: int, avoidance: str, dt_s: float = 0.1) -> dict:
+def time_steps(step, n: int, steps: int, warmup_steps: int, avoidance: str = "paper", dt_s: float = 0.1):
+    """Fly make_fleet(n) with `step` (dscvf_step's signature); (wall seconds per timed step, avoiding fraction per
+    timed step, obstacle count). Shared by this benchmark and sim.bench's per-method cost."""
     paths, robots, memory, obstacles, sensed, coordination, options = make_fleet(n, avoidance)
     per_step_s = []
     avoiding = []
     for k in range(warmup_steps + steps):
         sensed.pos_m = robots.pos_m
         t0 = time.perf_counter()
-        cmd, memory = dscvf_step(paths, robots, memory, obstacles, sensed, coordination, options, dt_s)
+        cmd, memory = step(paths, robots, memory, obstacles, sensed, coordination, options, dt_s)
         elapsed = time.perf_counter() - t0
         if k >= warmup_steps:
             per_step_s.append(elapsed)
             avoiding.append(float(np.mean(cmd.avoiding)))
         robots.pos_m, robots.course_rad = arc_step(robots.pos_m, robots.course_rad, robots.speed_mps,
                                                    cmd.turn_rate_cmd_rps, dt_s)
-    us = 1e6 * np.asarray(per_step_s) / n
+    return np.asarray(per_step_s), np.asarray(avoiding), int(obstacles.radius_m.size)
+
+
+def bench_size(n: int, steps: int, warmup_steps: int, avoidance: str, dt_s: float = 0.1) -> dict:
+    per_step_s, avoiding, n_obstacles = time_steps(dscvf_step, n, steps, warmup_steps, avoidance, dt_s)
+    us = 1e6 * per_step_s / n
     return {"n": n, "steps": steps, "median_us_per_robot_step": float(np.median(us)),
             "p99_us_per_robot_step": float(np.percentile(us, 99)),
             "median_ms_per_fleet_step": float(np.median(per_step_s) * 1e3),
-            "avoiding_frac": float(np.mean(avoiding)), "obstacles": int(obstacles.radius_m.size),
+            "avoiding_frac": float(np.mean(avoiding)), "obstacles": n_obstacles,
             "avoidance": avoidance}
 
 

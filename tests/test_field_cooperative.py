@@ -9,6 +9,7 @@ from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles,
                              ring_graph)
 from dscvf_gcs.field.cooperative import cooperative_field
 from dscvf_gcs.field.paths import Circle
+from sim.kinematic import arc_step   # the simulator's exact arc (tested against RK4 there)
 
 
 class Lissajous2:
@@ -24,14 +25,6 @@ class Lissajous2:
         return np.stack([1.8 * np.cos(3 * w), 1.2 * np.cos(2 * w)], axis=-1)
 
 
-def arc_step(pos, course, speed, u, dt):
-    """Exact arc of a unicycle with the turn rate u held over dt."""
-    course_next = course + u * dt
-    straight = np.abs(u) < 1e-12
-    u_safe = np.where(straight, 1.0, u)
-    dx = np.where(straight, speed * dt * np.cos(course), speed / u_safe * (np.sin(course_next) - np.sin(course)))
-    dy = np.where(straight, speed * dt * np.sin(course), -speed / u_safe * (np.cos(course_next) - np.cos(course)))
-    return pos + np.stack([dx, dy], axis=1), course_next
 
 
 def robots_at(pos, course, speed, turn_limit, n_paths_index=None):

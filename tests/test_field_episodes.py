@@ -8,6 +8,7 @@ import pytest
 from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
                              ring_graph)
 from dscvf_gcs.field.paths import Circle
+from sim.kinematic import arc_step   # the simulator's exact arc (tested against RK4 there)
 
 R_C_M = 0.05
 OBSTACLE = Obstacles(np.array([[5.0, 0.0]]), np.array([1.0 - R_C_M]))      # r_Q = k_s·r_j + r_c = 1 (R3)
@@ -15,13 +16,6 @@ PATH = Circle(5.0)
 W_OBSTACLE = np.pi / 2 + 2 * np.pi                                          # f(w) = (5, 0)
 
 
-def arc_step(pos, course, speed, u, dt):
-    course_next = course + u * dt
-    straight = np.abs(u) < 1e-12
-    u_safe = np.where(straight, 1.0, u)
-    dx = np.where(straight, speed * dt * np.cos(course), speed / u_safe * (np.sin(course_next) - np.sin(course)))
-    dy = np.where(straight, speed * dt * np.sin(course), -speed / u_safe * (np.cos(course_next) - np.cos(course)))
-    return pos + np.stack([dx, dy], axis=1), course_next
 
 
 DT_S = 0.004             # k_θ·dt = 0.2 with k_θ = 50 (DSCVF.md section 6 keeps k_θ·dt ≤ 0.2)

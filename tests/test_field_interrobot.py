@@ -12,6 +12,7 @@ import pytest
 
 from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
                              edges_graph)
+from sim.kinematic import arc_step   # the simulator's exact arc (tested against RK4 there)
 
 R_C_M = 0.5
 DT_S = 0.01
@@ -32,13 +33,6 @@ class Line:
         return np.broadcast_to(self.d, np.shape(w) + (2,)).copy()
 
 
-def arc_step(pos, course, speed, u, dt):
-    course_next = course + u * dt
-    straight = np.abs(u) < 1e-12
-    u_safe = np.where(straight, 1.0, u)
-    dx = np.where(straight, speed * dt * np.cos(course), speed / u_safe * (np.sin(course_next) - np.sin(course)))
-    dy = np.where(straight, speed * dt * np.sin(course), -speed / u_safe * (np.cos(course_next) - np.cos(course)))
-    return pos + np.stack([dx, dy], axis=1), course_next
 
 
 def head_on(options, offset_m=0.0, turn_limits=(1.0, 1.0), half_gap_m=15.0, duration_s=32.0):

@@ -28,7 +28,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from dscvf_gcs.metrics import FleetMetrics, StepSample
-from dscvf_gcs.mission.frame import course_rad_to_heading_deg, wind_velocity_mps
+from dscvf_gcs.link.frame import geodetic_to_enu_m
+from dscvf_gcs.mission.frame import course_rad_to_heading_deg, heading_deg_to_course_rad, wind_velocity_mps
+from dscvf_gcs.silent import Failsafe, SilentTrack
 from dscvf_gcs.supervisor import (GUIDED, State, SupervisionLimits, Supervisor, Watchdog, is_stale,
                                   telemetry_age_s)
 
@@ -53,6 +55,7 @@ GROUND_SPEED_INT_MAX_MPS = 4.0   # low-passed measured V_g. Measured (no tower, 
 SPACING_TIME_S = 10.0            # speed coordination: an aircraft Δs metres behind its neighbours (c_i/deg_i·|f'|)
 SPACING_SPEED_MAX_MPS = 3.0      # flies Δs/SPACING_TIME_S faster, at most this much: V_g stays near the design
                                  # V_air + |W| of R1 (measured: ±5 m/s cut the tower clearance from 14 m to 8 m)
+FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
 RELEASE_WAIT_WALL_S = 20.0       # the hand-back waits at most this long (2 LOITER attempts + a DO_REPOSITION)
 EVENT_REPEAT_WALL_S = 5.0        # a repeated per-aircraft problem (bad telemetry, a failed setpoint) is recorded
@@ -321,6 +324,9 @@ class AircraftLive:
     ground_speed_filt_mps: float | None = None   # low-passed measured ground speed
     ground_speed_int_mps: float = 0.0            # integral of the ground-speed error (anti-windup clamped)
     ground_speed_t_s: float | None = None
+    failsafe_params: dict = field(default_factory=dict)   # FS_* / RTL_RADIUS read at start (silent.py)
+    silent: object | None = None                 # silent.SilentTrack while its telemetry is lost
+    silent_sample: int | None = None             # the time_boot_ms it was built from
 
 
 class GroundStation:
@@ -440,11 +446,15 @@ class GroundStation:
 
     def _read_limits(self, i: int, sysid: int) -> None:
         names = ["ROLL_LIMIT_DEG", "AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX"]
+        cmd = self.link.commander(sysid)
+        if getattr(cmd, "dialect", "") == "ardupilot":
+            names += FAILSAFE_PARAMS          # what it does on its own if it stops hearing us (silent.py)
         try:
-            params = self.link.commander(sysid).read_params(names, timeout_s=5.0)
+            params = cmd.read_params(names, timeout_s=5.0)
         except Exception as exc:  # a vehicle that does not answer keeps the profile's limits
             params = {}
             log.warning("sysid %s: parameter read failed: %s", sysid, exc)
+        self.live[i].failsafe_params = {k: float(params[k]) for k in FAILSAFE_PARAMS if k in params}
         profile_deg = self.setup.aircraft[i].roll_limit_deg
         ap_deg = params.get("ROLL_LIMIT_DEG")
         roll_deg = min(profile_deg, float(ap_deg)) if ap_deg and ap_deg > 0 else profile_deg
@@ -604,12 +614,13 @@ class GroundStation:
         roll_limit = np.array([lv.roll_limit_deg for lv in self.live])
         v_cmd = np.maximum(airspeed, np.array([a.airspeed_mps for a in setup.aircraft]))
         u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
+        silent_extra_m = self._silent_discs(tracks, states, stale, pos, course, speed, u_bar, wind, age_s, pos_dr)
         robots = self.fld.RobotStates(
             pos_m=np.where(known[:, None], pos_dr, self._virtual_points()),
             course_rad=course_dr, speed_mps=np.maximum(speed, 1.0), turn_limit_rps=u_bar,
             safety_radius_m=self.field_radius_m,
             priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
-        sensed = self._sensed(pos_dr, known, controlled, stale, age_s)
+        sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m)
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
@@ -713,13 +724,66 @@ class GroundStation:
             self._lap_sub = sub_laplacian(self.setup.laplacian, controlled)
         return self._lap_sub
 
-    def _sensed(self, pos_m, known, controlled, stale, age_s):
-        """Every aircraft with a known position: cooperative when commanded; others (not engaged, taken over,
-        stale with r_c + v_max·age) are non-cooperative discs everybody avoids."""
+    def _silent_discs(self, tracks, states, stale, pos, course, speed, u_bar, wind, age_s, pos_dr) -> np.ndarray:
+        """Silent aircraft the GCS was steering (State.STALE): dead-reckoned on the course setpoint they hold,
+        with a disc growing at a physical rate and covering their own GCS failsafe (silent.py). Moves their row of
+        pos_dr to the disc's centre; returns the extra radius (NaN for every other aircraft)."""
+        extra = np.full(self.n, np.nan)
+        for i, st in enumerate(states):
+            lv = self.live[i]
+            if st is not State.STALE or not stale[i]:
+                if lv.silent is not None and st is State.ENGAGED and not stale[i]:
+                    self._check_silent(i, lv, tracks[i], pos[i])
+                lv.silent = None
+                continue
+            if lv.silent is None or lv.silent_sample != tracks[i].time_boot_ms:
+                lv.silent = self._silent_track(i, tracks[i], pos[i], course[i], speed[i], u_bar[i], wind[i])
+                lv.silent_sample = tracks[i].time_boot_ms
+            centre, extra[i] = lv.silent.disc(age_s[i])
+            pos_dr[i] = centre
+        return extra
+
+    def _check_silent(self, i, lv, track, pos_m) -> None:
+        """On resume: was the aircraft inside the disc the others avoided? (the model's own evidence)"""
+        silent_s = (track.time_boot_ms - lv.silent_sample) * 1e-3
+        centre, extra_m = lv.silent.disc(silent_s)
+        error_m = float(np.hypot(*(np.asarray(pos_m, float) - centre)))
+        self.event("silent_model_check", sysid=self.sysids[i], silent_s=round(silent_s, 2),
+                   error_m=round(error_m, 1), radius_m=round(float(extra_m), 1), inside=bool(error_m <= extra_m),
+                   mode=track.mode)
+
+    def _silent_track(self, i, track, pos_m, course_rad, speed_mps, u_bar_rps, wind_mps) -> SilentTrack:
+        held = self.link.commander(self.sysids[i]).held_course_deg
+        a = self.setup.aircraft[i]
+        v_max = a.max_airspeed_mps + wind_mps
+        home = None
+        if track.home is not None:
+            e, nth, _ = geodetic_to_enu_m(self.setup.origin, *track.home)
+            home = (float(e), float(nth))
+        if held is None:      # steered by bank or carrot: what it flies after their timeouts is not modelled
+            fs = Failsafe(after_s=0.0, rtl=False)
+        else:
+            fs = Failsafe.from_ardupilot(self.live[i].failsafe_params, home, track.mode)
+        sp = None if held is None else float(heading_deg_to_course_rad(held))
+        airspeed = track.airspeed_mps if math.isfinite(track.airspeed_mps) and track.airspeed_mps > 1.0 else speed_mps
+        track_ = SilentTrack(pos_m, course_rad, airspeed, u_bar_rps, sp, self.live[i].last_speed_mps,
+                             self._wind_vector(track), fs, v_max, HEADING_LOOP_TAU_S)
+        self.event("silent_model", sysid=a.sysid, course_setpoint_deg=held,
+                   airspeed_setpoint_mps=self.live[i].last_speed_mps, failsafe_after_s=fs.after_s,
+                   failsafe_rtl=fs.rtl, home_known=home is not None, growth_mps=round(track_.growth_mps, 2))
+        return track_
+
+    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m=None):
+        """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
+        everybody avoids: silent ones the GCS steered with their dead-reckoned disc (silent.py), the rest (not
+        engaged, taken over, old data) with r_c + v_max·age at their last position."""
         idx = np.flatnonzero(known)
         r_c = self.field_radius_m
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
-        radius = r_c + np.where(stale, v_max * age_s, 0.0)
+        blind = np.where(stale, v_max * age_s, 0.0)
+        if silent_extra_m is not None:
+            blind = np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)
+        radius = r_c + blind
         return self.fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
                                cooperative=controlled[idx])
 

@@ -57,9 +57,10 @@ class SupervisionLimits:
     """Thresholds of eligibility and staleness (vehicle seconds unless named _wall_s)."""
     min_alt_rel_m: float = 20.0           # airborne: relative altitude above this
     stale_after_s: float = 1.5            # no new position for this long (vehicle time) ...
-    stale_min_wall_s: float = 1.0         # ... and at least this long in wall time (a busy 2-core machine
-                                          # delays the receiver thread; on a sped-up clock that is many
-                                          # vehicle seconds)
+    stale_min_wall_s: float = 0.3         # ... and at least this long in wall time (a busy 2-core machine
+                                          # delays the receiver thread). Short: on a 10x clock 1 s wall was
+                                          # 10 vehicle s of steering a dead-reckoned guess (issue 4 note); a
+                                          # false alarm only holds w and models the aircraft as silent.py's disc
     engage_retry_wall_s: float = 2.0
     engage_attempts: int = 3
     release_stale_after_s: float = 30.0   # stale this long (vehicle time): hand it back (LOITER), never again ...

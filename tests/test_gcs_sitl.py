@@ -41,6 +41,8 @@ FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violat
               "curvature_violations", "failsafe_events", "path_error_p95_m", "path_error_free_p95_m",
               "coordination_error_max", "coordination_error_free_max"}
 PATH_ERROR_P95_MAX_M = 10.0                   # issue 4 acceptance: settled path-error p95
+SAFETY_RADIUS_M = 10.0                        # the Aerosonde profile's safety radius r_c
+SILENT_BLIND_MPS = 30.0 + 3.0                 # its AIRSPEED_MAX plus the mission's wind: the old blind growth
 TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
 
 
@@ -369,16 +371,32 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     assert np.all(ctrl[gap][:, [0, 1, 3]])
     w3 = hist["w"][gap, 2]
     assert np.all(w3 == w3[0])                                  # held, not reset (R11)
-    # (the others may stop their own w: the silent aircraft is a disc r_c + v_max·age they stay out of)
     assert ctrl[-1, 2]                                          # and it was commanded again afterwards
     assert math.isfinite(summary["aircraft"][2]["min_separation_m"])
+    # the silent aircraft was where the others were told it could be: inside its dead-reckoned disc (silent.py)
+    checks = [e for e in events if e["event"] == "silent_model_check" and e["sysid"] == 3]
+    assert checks and all(e["inside"] for e in checks), checks
+    assert all(e["radius_m"] < 0.8 * SILENT_BLIND_MPS * e["silent_s"] for e in checks), checks
+    # separation from the loss on: no sampled pair of commanded aircraft closer than the sum of safety radii (a
+    # necessary condition; the summary's continuous check covers the whole flight)
+    t = hist["t_s"]
+    first_ctrl3 = np.flatnonzero(ctrl[:, 2])[0]
+    t_loss = t[np.flatnonzero(gap & (np.arange(len(t)) > first_ctrl3))[0]]
+    pos = hist["pos_m"]
+    after = t >= t_loss
+    for i in range(4):
+        for j in range(i + 1, 4):
+            both = after & ctrl[:, i] & ctrl[:, j]
+            d = np.hypot(*(pos[both, i] - pos[both, j]).T)
+            assert np.all(d >= 2 * SAFETY_RADIUS_M), (i + 1, j + 1, float(d.min()))
     if summary["fleet"]["separation_violations"]:
-        # KNOWN SAFETY GAP (issue 4, open): the silent aircraft is a disc r_c + v_max·age (~380 m after 10 vehicle
-        # s) that covers the circle and pushes the others into crossing encounters, which the field's inter-robot
-        # avoidance does not resolve (docs/RESULTS.md, S2). Seen in about 1 run in 3. Reported, not hidden: this
-        # marks the run XFAIL with the measured separations; every other assertion above still holds.
+        # KNOWN GAP (issue 4/5, open), not the telemetry loss: the rig is started before the GCS, so the aircraft
+        # have drifted off their slots when it engages, and converging to the circle they cross each other;
+        # DSCVF's inter-robot avoidance does not resolve crossing encounters (docs/RESULTS.md, S2). Every
+        # violation happened before the loss (asserted above for after it). Reported as XFAIL with the numbers.
         seps = [round(a["min_separation_m"], 1) for a in summary["aircraft"]]
-        pytest.xfail(f"known gap: separation violation under telemetry loss, min separations {seps} m")
+        pytest.xfail(f"known gap: separation violation while joining (before the loss at t = {t_loss:.1f} s), "
+                     f"min separations {seps} m")
 
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):

@@ -250,6 +250,14 @@ class Commander:
                                timeout_s)
 
     # -- steering ----------------------------------------------------------------------------------------
+    @property
+    def held_course_deg(self) -> float | None:
+        """The course setpoint the autopilot holds now (deg clockwise from north): the last GUIDED_CHANGE_HEADING
+        sent, which never times out; None when steering by bank or carrot, or before the first one."""
+        if self.steer_stage != "heading" or self._course_last is None:
+            return None
+        return float(self._course_last[0])
+
     def _mode_allows_steering(self) -> bool:
         return self.track.mode == self.guided_mode
 

@@ -78,6 +78,10 @@ class FakeCommander:
         self.commands_sent += 1
         self.banks.append(roll_rad)
 
+    @property
+    def held_course_deg(self):
+        return self.courses[-1][0] if self.courses else None
+
 
 class FakeLink:
     """Aircraft flying the loiter circle at their w*, ageing clocks by `advance`."""

@@ -1069,10 +1069,13 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                                 log_path=recorder.run_dir / "sitl.log")
             urls = sitl.start()
             recorder.event("sitl_started", urls=urls, ready_line=sitl.ready_line, pid=sitl.proc.pid)
-        link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
-                         heartbeat_period_s=heartbeat_period_s(opts.speedup if not opts.connect else 1.0),
-                         course_rate_clock="vehicle")
-        link.start()
+        try:
+            link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
+                             heartbeat_period_s=heartbeat_period_s(opts.speedup if not opts.connect else 1.0),
+                             course_rate_clock="vehicle")
+            link.start()
+        except ValueError as exc:          # a bad --connect (URL, device, baud): the message names it and the fix
+            raise SetupError(str(exc)) from None
         station = GroundStation(setup, link, recorder.event, opts.duration_s,
                                 clock_rate_hint=opts.speedup,
                                 watchdog_wall_s=opts.watchdog_wall_s,
@@ -1095,6 +1098,11 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             exit_code = 1
     except KeyboardInterrupt:
         recorder.event("interrupted", phase="flight" if teardown.is_set() else "startup")
+    except SetupError as exc:             # the user's to fix: the message, no traceback
+        log.error("%s", exc)
+        fatal = f"SetupError: {exc}"
+        recorder.event("fatal", error=fatal)
+        exit_code = 2
     except Exception as exc:
         log.exception("flight failed")
         fatal = f"{type(exc).__name__}: {exc}"
@@ -1116,6 +1124,10 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                     code = sitl.stop()
                     recorder.event("sitl_stopped", exit_code=code)
     return exit_code
+
+
+class SetupError(Exception):
+    """A problem with what the user asked for (e.g. a --connect URL), found before any aircraft is engaged."""
 
 
 def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorder, wall_time_s: float,

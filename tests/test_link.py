@@ -185,8 +185,8 @@ def events_of(link, name: str) -> list[dict]:
 
 # ---------------------------------------------------------------------------------------------------------
 def test_url_errors_name_the_url_and_the_fix():
-    with pytest.raises(ValueError, match="serial:/dev/ttyUSB0.*udpin:HOST:PORT"):
-        FleetLink(["serial:/dev/ttyUSB0"], None)
+    with pytest.raises(ValueError, match="ws://gcs:5760.*udpin:HOST:PORT.*serial:DEVICE:BAUD"):
+        FleetLink(["ws://gcs:5760"], None)
     with pytest.raises(ValueError, match="port 'abc' is not a number"):
         FleetLink(["udpin:127.0.0.1:abc"], None)
     with pytest.raises(ValueError, match="urls is empty"):

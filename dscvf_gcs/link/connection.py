@@ -1,10 +1,13 @@
-"""One MAVLink transport from a pymavlink-style URL: udpin / udp, udpout, tcp (client, reconnecting), tcpin.
+"""One MAVLink transport from a pymavlink-style URL: udpin / udp, udpout, tcp (client, reconnecting), tcpin, and
+serial (a telemetry radio or an autopilot's USB port: serial:DEVICE:BAUD, or pymavlink's DEVICE,BAUD; reopened when
+the device comes back after an unplug; POSIX only).
 
 Unlike pymavlink's mavudp, every packet is returned with the address it came from and parsed by a parser of
 its own per peer (needed for duplicate-sysid detection, AUTOPILOT_MAVLINK.md Identity), and a packet can be
 sent to one peer only (the one a vehicle was heard from) instead of every peer.
 """
 
+import os
 import select
 import socket
 import time
@@ -13,9 +16,13 @@ from dataclasses import dataclass
 from dscvf_gcs.link.mav import new_parser
 
 _KINDS = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin"}
-_URL_HELP = "use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or tcpin:HOST:PORT (pymavlink syntax)"
+_URL_HELP = ("use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or serial:DEVICE:BAUD "
+             "(pymavlink syntax; DEVICE,BAUD also works)")
 PEER_ALIVE_S = 10.0       # a udpin peer silent for longer gets no broadcasts
 TCP_RETRY_S = 1.0
+SERIAL_RETRY_S = 1.0
+SERIAL_DEFAULT_BAUD = 57600    # SiK telemetry radios
+SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
 
 
 @dataclass(frozen=True)
@@ -26,8 +33,29 @@ class LinkUrl:
     text: str
 
 
+def _parse_serial(url: str) -> LinkUrl:
+    text = str(url)
+    body = text[len("serial:"):] if text.startswith("serial:") else text
+    device, sep, baud_text = body.rpartition("," if "," in body else ":")
+    if not sep:
+        device, baud_text = body, str(SERIAL_DEFAULT_BAUD)
+    if not device:
+        raise ValueError(f"connection URL {url!r}: no serial device; {_URL_HELP}")
+    try:
+        baud = int(baud_text)
+    except ValueError:
+        raise ValueError(f"connection URL {url!r}: baud rate {baud_text!r} is not a number; {_URL_HELP}") from None
+    if baud not in SERIAL_BAUDS:
+        raise ValueError(f"connection URL {url!r}: baud rate {baud} is not one of {SERIAL_BAUDS} "
+                         f"(a SiK radio's default is {SERIAL_DEFAULT_BAUD})")
+    return LinkUrl(kind="serial", host=device, port=baud, text=text)
+
+
 def parse_url(url: str) -> LinkUrl:
-    parts = str(url).split(":")
+    text = str(url)
+    if text.startswith("serial:") or text.startswith("/dev/") or text.upper().startswith("COM"):
+        return _parse_serial(text)
+    parts = text.split(":")
     if len(parts) != 3 or parts[0] not in _KINDS:
         raise ValueError(f"connection URL {url!r} is not supported: {_URL_HELP}")
     try:
@@ -51,6 +79,8 @@ class Connection:
         self._parsers: dict[tuple, object] = {}
         self.peers_last_rx: dict[tuple, float] = {}
         self._tcp_next_try_s = 0.0
+        self._serial_fd: int | None = None
+        self._serial_next_try_s = 0.0
         self.connects = 0        # successful (re)connections of a tcp client
         self.closed = False
 
@@ -65,6 +95,8 @@ class Connection:
             self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._udp.bind(("0.0.0.0", 0))
             self.peers_last_rx[(socket.gethostbyname(host), port)] = 0.0
+        elif kind == "serial":
+            self._try_serial_open(first=True)
         elif kind == "tcpin":
             self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -72,6 +104,58 @@ class Connection:
             self._listen.listen(8)
         else:
             self._try_tcp_connect()
+
+    def _try_serial_open(self, first: bool = False) -> None:
+        """Open the device raw at the URL's baud rate; a missing device is retried (a radio plugged in later)."""
+        now = time.monotonic()
+        if self._serial_fd is not None or (now < self._serial_next_try_s and not first):
+            return
+        self._serial_next_try_s = now + SERIAL_RETRY_S
+        try:
+            import termios
+            import tty
+        except ImportError:
+            raise ValueError(f"connection URL {self.url.text!r}: serial links need a POSIX system (termios)") from None
+        try:
+            fd = os.open(self.url.host, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            if first and not os.path.exists(self.url.host):
+                raise ValueError(f"connection URL {self.url.text!r}: no device {self.url.host}; plug the radio in "
+                                 "or fix the name (e.g. /dev/ttyUSB0 for a SiK radio, /dev/ttyACM0 for an "
+                                 "autopilot's USB port)") from None
+            if first:
+                raise ValueError(f"connection URL {self.url.text!r}: cannot open {self.url.host}: {exc.strerror}; "
+                                 "check the device name and that you may read and write it (e.g. the dialout "
+                                 "group)") from None
+            return
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{self.url.port}")
+            attrs[4] = attrs[5] = speed            # ispeed, ospeed
+            attrs[2] &= ~(termios.CRTSCTS if hasattr(termios, "CRTSCTS") else 0)   # no hardware flow control
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, AttributeError, OSError) as exc:
+            os.close(fd)
+            raise ValueError(f"connection URL {self.url.text!r}: {self.url.host} is not a serial device or does "
+                             f"not take {self.url.port} baud ({exc})") from None
+        self._serial_fd = fd
+        self._parsers.pop(self._serial_addr, None)
+        self.connects += 1
+
+    @property
+    def _serial_addr(self) -> tuple:
+        return (self.url.host, self.url.port)
+
+    def _drop_serial(self) -> None:
+        if self._serial_fd is not None:
+            try:
+                os.close(self._serial_fd)
+            except OSError:
+                pass
+        self._serial_fd = None
+        self._parsers.pop(self._serial_addr, None)
 
     def local_port(self) -> int:
         sock = self._udp or self._listen
@@ -86,6 +170,7 @@ class Connection:
                 except OSError:
                     pass
         self._tcp.clear()
+        self._drop_serial()
 
     def _try_tcp_connect(self) -> None:
         now = time.monotonic()
@@ -120,6 +205,8 @@ class Connection:
             return []
         if self.url.kind == "tcp":
             self._try_tcp_connect()
+        if self.url.kind == "serial":
+            return self._receive_serial(timeout_s)
         socks = [s for s in [self._udp, self._listen, *self._tcp.values()] if s is not None]
         if not socks:
             time.sleep(min(timeout_s, 0.1))
@@ -133,6 +220,25 @@ class Connection:
             for addr, data in self._read(sock):
                 out.extend((addr, msg) for msg in self._parse(addr, data))
         return out
+
+    def _receive_serial(self, timeout_s: float) -> list:
+        self._try_serial_open()
+        fd = self._serial_fd
+        if fd is None:
+            time.sleep(min(timeout_s, 0.1))
+            return []
+        try:
+            ready, _, _ = select.select([fd], [], [], timeout_s)
+            data = os.read(fd, 65535) if ready else b""
+        except BlockingIOError:
+            return []
+        except OSError:                     # unplugged (EIO / ENXIO): reopen later
+            self._drop_serial()
+            return []
+        if ready and not data:              # end of file: the other side of a pty closed; a radio went away
+            self._drop_serial()
+            return []
+        return list((self._serial_addr, msg) for msg in self._parse(self._serial_addr, data)) if data else []
 
     def _read(self, sock) -> list[tuple[tuple, bytes]]:
         try:
@@ -173,6 +279,8 @@ class Connection:
 
     # -- send --------------------------------------------------------------------------------------------
     def peers(self) -> list[tuple]:
+        if self.url.kind == "serial":
+            return [self._serial_addr] if self._serial_fd is not None else []
         if self.url.kind in ("tcp", "tcpin"):
             return list(self._tcp)
         if self.url.kind == "udpout":
@@ -186,13 +294,28 @@ class Connection:
         sent = False
         for target in targets:
             try:
-                if self._udp is not None:
+                if self.url.kind == "serial":
+                    if self._serial_fd is None:
+                        continue
+                    view = memoryview(buf)
+                    deadline = time.monotonic() + 0.5
+                    while view:                      # a slow radio: wait for room, at most 0.5 s per packet
+                        try:
+                            view = view[os.write(self._serial_fd, view):]
+                        except BlockingIOError:
+                            if time.monotonic() > deadline:
+                                break
+                            select.select([], [self._serial_fd], [], 0.05)
+                    sent = sent or not view
+                elif self._udp is not None:
                     self._udp.sendto(buf, target)
                     sent = True
                 elif target in self._tcp:
                     self._tcp[target].sendall(buf)
                     sent = True
             except OSError:
+                if self.url.kind == "serial":
+                    self._drop_serial()
                 if target in self._tcp:
                     self._drop_tcp(target)
         return sent

@@ -25,7 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")      # single-thread benchmarks (p
 
 import numpy as np  # noqa: E402
 
-from dscvf_gcs.field import Sensed, dscvf_step, wrap_angle  # noqa: E402
+from dscvf_gcs.field import Sensed, dscvf_step, with_robot_velocities, wrap_angle  # noqa: E402
 from sim import kinematic, metrics, scenarios  # noqa: E402
 from sim.baselines.cbf_filter import cbf_filter_step  # noqa: E402
 from sim.baselines.composite_gvf import composite_gvf_step  # noqa: E402
@@ -34,15 +34,24 @@ from sim.baselines.orca import orca_step  # noqa: E402
 
 
 # ---------------------------------------------------------------- methods
+SAFETY_RADIUS = object()     # a dscvf_variant value: the fleet's largest safety radius r_c (metres)
+
+
 def dscvf_variant(**changes):
     """`dscvf_step` with FieldOptions changed (the DSCVF.md options: γ ≡ 1, γ ≡ 2, literal eq. 13, ...)."""
     cache = {}
 
     def step(paths, robots, memory, obstacles, sensed, coordination, options, dt_s):
-        if options not in cache:
-            cache[options] = dataclasses.replace(options, **changes)
-        return dscvf_step(paths, robots, memory, obstacles, sensed, coordination, cache[options], dt_s)
-    step.__name__ = "dscvf_" + "_".join(f"{k}_{v}" for k, v in changes.items())
+        r_c = float(np.max(robots.safety_radius_m, initial=0.0))
+        key = (options, r_c)
+        if key not in cache:
+            cache[key] = dataclasses.replace(options, **{k: r_c if v is SAFETY_RADIUS else v
+                                                         for k, v in changes.items()})
+        options = cache[key]
+        if options.trigger == "relative":        # the fleet's sensed discs move: v·(cos θ, sin θ) as seen
+            sensed = with_robot_velocities(sensed, robots)
+        return dscvf_step(paths, robots, memory, obstacles, sensed, coordination, options, dt_s)
+    step.__name__ = "dscvf_" + "_".join(f"{k}_{'r_c' if v is SAFETY_RADIUS else v}" for k, v in changes.items())
     return step
 
 
@@ -53,6 +62,12 @@ METHODS = {
     "gamma=2": dscvf_variant(gamma=2.0),
     "literal": dscvf_variant(reactive="literal"),
     "unlatched": dscvf_variant(gamma="adaptive-unlatched"),
+    # beyond DSCVF.md (field options, off by default): the relative-motion trigger for moving discs and a latched-γ
+    # margin of one safety radius r_c (0.2 m at paper scale, 10 m at UAV scale)
+    "dscvf-rel": dscvf_variant(trigger="relative"),
+    "dscvf-rel-sym": dscvf_variant(trigger="relative", avoidance="symmetric"),
+    "dscvf-margin": dscvf_variant(gamma_margin_m=SAFETY_RADIUS),
+    "dscvf-rel-margin": dscvf_variant(trigger="relative", gamma_margin_m=SAFETY_RADIUS),
     "gvf-only": gvf_only_step,
     "composite": composite_gvf_step,
     "cbf": cbf_filter_step,

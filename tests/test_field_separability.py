@@ -26,7 +26,8 @@ def single(i, robots, mem, sensed, w_star, options, dt):
     coordination = Coordination(sp.csr_matrix((1, 1)), w_star[[i]], consensus=c_i)
     gap = np.hypot(*(sensed.pos_m - robots.pos_m[i]).T)
     near = gap <= options.sensing_range_m
-    sensed_i = Sensed(sensed.pos_m[near], sensed.radius_m[near], sensed.priority[near], sensed.cooperative[near])
+    sensed_i = Sensed(sensed.pos_m[near], sensed.radius_m[near], sensed.priority[near], sensed.cooperative[near],
+                      sensed.vel_mps[near])
     one = RobotStates(robots.pos_m[[i]], robots.course_rad[[i]], robots.speed_mps[[i]], robots.turn_limit_rps[[i]],
                       robots.safety_radius_m[[i]], robots.priority[[i]], robots.path_index[[i]])
     return dscvf_step(PATHS, one, mem.select([i], robots.priority[[i]]), OBSTACLES, sensed_i, coordination,
@@ -41,7 +42,10 @@ FLAGS = ("saturated", "avoiding", "degenerate")
     FieldOptions(k_s=1.5, k_theta=20.0, sensing_range_m=4.0),
     FieldOptions(k_s=2.0, k_theta=20.0, avoidance="symmetric", sensing_range_m=3.0, gamma="adaptive-unlatched"),
     FieldOptions(k_theta=5.0, law="feedforward", bump="smooth", gamma=1.0, length_scale_m=5.0),
-], ids=["paper", "symmetric-unlatched", "feedforward-smooth-fixed"])
+    FieldOptions(k_s=1.5, k_theta=20.0, sensing_range_m=4.0, trigger="relative", gamma_margin_m=0.1),
+    FieldOptions(k_s=2.0, k_theta=20.0, avoidance="symmetric", trigger="relative", trigger_horizon_turns=1.0,
+                 gamma="adaptive-unlatched", gamma_margin_m=0.2, law="feedforward"),
+], ids=["paper", "symmetric-unlatched", "feedforward-smooth-fixed", "relative-margin", "relative-symmetric-ff"])
 def test_vectorised_step_equals_per_robot_steps(options):
     rng = np.random.default_rng(11)
     w_star = even_offsets(N, 2 * np.pi)

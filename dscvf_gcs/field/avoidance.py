@@ -12,6 +12,9 @@ everybody, side fixed to s = +1 (circulate counter-clockwise around the other = 
 left-to-left, rules of the air); `off` — no sensed discs at all. Non-cooperative discs are avoided by all
 (unless `off`) with the δ side rule. A sensed entry with the robot's own priority is the robot itself.
 The obstacle tree is memoised by content (the centres' bytes and ℓ), so the caller need not keep anything.
+Options beyond DSCVF.md: `gamma_margin_m` (m/ℓ normalised) grows every reach by m (the trigger is against r_Q + m); with
+`trigger: relative` a sensed disc moving at |v_j| is a candidate out to the reach plus |v_j|·(T + dt), the distance
+it can close during the look-ahead T (encounter.py) and one step (``lookahead_s`` per robot, from the caller).
 """
 from __future__ import annotations
 
@@ -35,11 +38,12 @@ class PairSet:
     repulsive_n: np.ndarray  # (P,) r_Q, normalised
     code: np.ndarray         # (P,) episode key, sorted unique
     forced_side: np.ndarray  # (P,) +1 where the symmetric rule fixes the side, else 0
+    vel_n: np.ndarray        # (P, 2) disc velocity, normalised per second (zeros for static obstacles)
 
 
 def _empty_pairs() -> PairSet:
     none = np.zeros(0, np.int64)
-    return PairSet(none, none, none, np.zeros((0, 2)), np.zeros(0), none, np.zeros(0))
+    return PairSet(none, none, none, np.zeros((0, 2)), np.zeros(0), none, np.zeros(0), np.zeros((0, 2)))
 
 
 _TREE_MEMO: dict = {}
@@ -88,27 +92,33 @@ def _lookup(sorted_ids, order, ids):
     return order[at], sorted_ids[at] == ids
 
 
-def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sensed, table, options) -> PairSet:
-    """Pairs within reach (step_n: distance flown per step, normalised) plus the active episodes' pairs."""
+def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sensed, table, options,
+                    lookahead_s=None) -> PairSet:
+    """Pairs within reach (step_n: distance flown per step, normalised) plus the active episodes' pairs.
+    lookahead_s (N,): per robot, the relative trigger's horizon plus one step (None: static trigger)."""
     scale = options.length_scale_m
     gamma_fixed = options.gamma_fixed
+    margin = options.gamma_margin_m / scale
     robot_tree = cKDTree(pos_n)
     obs_center_n = obstacles.center_m / scale
     obs_rq_n = options.k_s * obstacles.radius_m / scale
     sen_pos_n = sensed.pos_m / scale
     sen_rc_n = sensed.radius_m / scale
+    sen_vel_n = sensed.vel_mps / scale
+    sen_speed_n = np.hypot(sen_vel_n[:, 0], sen_vel_n[:, 1])
     use_sensed = len(sen_pos_n) > 0 and options.avoidance != "off"
 
     # static obstacles within reach (R3 radii)
     ri, oj = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if len(obs_center_n):
-        max_reach = float(_reach(rho_n.max(), obs_rq_n.max() + rc_n.max(), gamma_fixed, step_n.max()))
+        max_reach = float(_reach(rho_n.max(), obs_rq_n.max() + rc_n.max() + margin, gamma_fixed, step_n.max()))
         ri, oj = _pairs_within(robot_tree, obstacle_tree(obstacles, scale), max_reach)
     # sensed discs within reach and sensing range
     si, sj = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if use_sensed:
-        rq_max = options.k_s * (rc_n.max() + sen_rc_n.max())
-        max_dist = min(float(_reach(rho_n.max(), rq_max, gamma_fixed, step_n.max())),
+        rq_max = options.k_s * (rc_n.max() + sen_rc_n.max()) + margin
+        closing = 0.0 if lookahead_s is None else float(sen_speed_n.max() * lookahead_s.max())
+        max_dist = min(float(_reach(rho_n.max(), rq_max, gamma_fixed, step_n.max() + closing)),
                        options.sensing_range_m / scale)
         si, sj = _pairs_within(robot_tree, cKDTree(sen_pos_n), max_dist)
     if len(ri) == 0 and len(si) == 0 and len(table) == 0:
@@ -133,8 +143,8 @@ def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sense
     o_keep = np.ones(len(o_robot), bool)
     if len(ri):
         rel = pos_n[ri] - obs_center_n[oj]
-        o_keep[:len(ri)] = np.hypot(rel[:, 0], rel[:, 1]) <= _reach(rho_n[ri], o_rq[:len(ri)], gamma_fixed,
-                                                                     step_n[ri])
+        o_keep[:len(ri)] = np.hypot(rel[:, 0], rel[:, 1]) <= _reach(rho_n[ri], o_rq[:len(ri)] + margin,
+                                                                     gamma_fixed, step_n[ri])
     # sensed pairs: the rule and the sensing range for all, the reach for new ones
     s_robot = np.concatenate([si, e_idx[e_sen]])
     s_target = np.concatenate([sj, e_sidx[e_sen]]).astype(np.int64)
@@ -148,7 +158,8 @@ def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sense
         dist_n = np.hypot(rel[:, 0], rel[:, 1])
         s_keep = _sensed_allowed(robot_priority[s_robot], s_prio, s_coop, options.avoidance)
         s_keep &= dist_n <= options.sensing_range_m / scale
-        s_keep[:len(si)] &= dist_n[:len(si)] <= _reach(rho_n[si], s_rq[:len(si)], gamma_fixed, step_n[si])
+        new_step = step_n[si] if lookahead_s is None else step_n[si] + sen_speed_n[sj] * lookahead_s[si]
+        s_keep[:len(si)] &= dist_n[:len(si)] <= _reach(rho_n[si], s_rq[:len(si)] + margin, gamma_fixed, new_step)
 
     o_sel, s_sel = np.flatnonzero(o_keep), np.flatnonzero(s_keep)
     robot = np.concatenate([o_robot[o_sel], s_robot[s_sel]])
@@ -157,10 +168,11 @@ def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sense
     target_id = np.concatenate([o_target[o_sel], sensed.priority[s_target[s_sel]].astype(np.int64)])
     center_n = np.concatenate([obs_center_n[o_target[o_sel]].reshape(-1, 2), sen_pos_n[s_target[s_sel]].reshape(-1, 2)])
     repulsive_n = np.concatenate([o_rq[o_sel], s_rq[s_sel]])
+    vel_n = np.concatenate([np.zeros((len(o_sel), 2)), sen_vel_n[s_target[s_sel]].reshape(-1, 2)])
     forced = np.zeros(len(robot))
     if options.avoidance == "symmetric" and len(s_sel):
         forced[len(o_sel):] = np.where(sensed.cooperative[s_target[s_sel]], 1.0, 0.0)
 
     code, first = np.unique(ep.encode(robot_priority[robot], kind, target_id), return_index=True)
     return PairSet(robot[first], kind[first], target[first], center_n[first], repulsive_n[first], code,
-                   forced[first])
+                   forced[first], vel_n[first])

@@ -14,6 +14,10 @@ Read top to bottom, `dscvf_step` does:
 10. w ← w + ẇ·dt in the returned memory; the caller applies u to its robots.
 
 No loop over robots or pairs: everything is flat numpy arrays (pairs merged with the episode table by integer key).
+Options beyond DSCVF.md (defaults off = the paper's, bit for bit): `trigger: relative` judges sensed discs in the
+frame moving with them (δ± over a look-ahead, approach / recede on the relative velocity; encounter.py; their
+velocities come from Sensed.vel_mps) and `gamma_margin_m` triggers against r_Q + m and floors the latched γ there
+(reactive.py).
 """
 from __future__ import annotations
 
@@ -27,9 +31,10 @@ from .avoidance import KIND_SENSED, candidate_pairs
 from .compose import composite, degenerate_turn_sign, unit_rows
 from .cooperative import consensus_term, cooperative_field, path_points
 from .heading import feedforward_law, paper_law, wrap_angle
+from .encounter import clearance_bound, relative_clearance
 from .limit_circles import limit_circle_clearance
 from .options import FieldOptions
-from .reactive import (bumps_constant, bumps_smooth, choose_side, exit_level, level, reactive_field,
+from .reactive import (bumps_constant, bumps_smooth, choose_side, exit_level, level, margin_level, reactive_field,
                        start_gamma)
 
 FD_STEP_N = 1e-6   # feed-forward finite-difference displacement, normalised units
@@ -63,6 +68,7 @@ class Sensed:
     radius_m: np.ndarray         # (K,) safety radius
     priority: np.ndarray         # (K,) int, unique; equal to robot i's priority = robot i itself
     cooperative: np.ndarray      # (K,) bool
+    vel_mps: np.ndarray | None = None   # (K, 2) ground velocity (ENU); None = zeros. Used by `trigger: relative`
 
     @classmethod
     def none(cls) -> "Sensed":
@@ -70,9 +76,31 @@ class Sensed:
 
     @classmethod
     def from_robots(cls, robots: RobotStates) -> "Sensed":
-        """Every controlled robot as a cooperative sensed disc (the usual fleet case)."""
+        """Every controlled robot as a cooperative sensed disc (the usual fleet case), velocity v·(cos θ, sin θ)."""
         return cls(np.asarray(robots.pos_m, float).copy(), np.asarray(robots.safety_radius_m, float).copy(),
-                   np.asarray(robots.priority).astype(np.int64), np.ones(len(robots.priority), bool))
+                   np.asarray(robots.priority).astype(np.int64), np.ones(len(robots.priority), bool),
+                   robot_velocities(robots))
+
+
+def robot_velocities(robots: RobotStates) -> np.ndarray:
+    """(N, 2) ground velocity v_i·(cos θ_i, sin θ_i) of the robots (m/s)."""
+    speed = np.asarray(robots.speed_mps, float)
+    course = np.asarray(robots.course_rad, float)
+    return np.stack([speed * np.cos(course), speed * np.sin(course)], axis=-1)
+
+
+def with_robot_velocities(sensed: Sensed, robots: RobotStates) -> Sensed:
+    """`sensed` with the velocity of every entry that is one of `robots` (same priority) set to that robot's
+    v·(cos θ, sin θ); other entries keep theirs (zeros if none was given)."""
+    k = len(sensed.priority)
+    vel = np.zeros((k, 2)) if sensed.vel_mps is None else np.array(sensed.vel_mps, dtype=float)
+    prio = np.asarray(robots.priority).astype(np.int64)
+    if k and len(prio):
+        order = np.argsort(prio)
+        at = np.minimum(np.searchsorted(prio[order], sensed.priority), len(prio) - 1)
+        found = prio[order][at] == sensed.priority
+        vel[found] = robot_velocities(robots)[order[at[found]]]
+    return Sensed(sensed.pos_m, sensed.radius_m, sensed.priority, sensed.cooperative, vel)
 
 
 @dataclass
@@ -171,7 +199,9 @@ def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s)
     s = Sensed(pos_m=_arr("sensed.pos_m", sensed.pos_m, (max(k, 0), 2)),
                radius_m=_arr("sensed.radius_m", sensed.radius_m, (max(k, 0),)),
                priority=_ids("sensed.priority", sensed.priority, (max(k, 0),)),
-               cooperative=np.asarray(sensed.cooperative, dtype=bool))
+               cooperative=np.asarray(sensed.cooperative, dtype=bool),
+               vel_mps=np.zeros((max(k, 0), 2)) if sensed.vel_mps is None else
+               _arr("sensed.vel_mps", sensed.vel_mps, (max(k, 0), 2)))
     if s.cooperative.shape != (max(k, 0),):
         raise ValueError(f"sensed.cooperative must have shape {(max(k, 0),)}, got {s.cooperative.shape}")
     if np.any(s.radius_m < 0):
@@ -249,28 +279,41 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     heading = np.stack([np.cos(robots.course_rad), np.sin(robots.course_rad)], axis=1)
     # 2. consensus (section 1) and 3. candidate pairs (section 4)
     c = consensus_term(w, coordination)
-    pairs = candidate_pairs(pos_n, rho_n, rc_n, v_n * dt_s, robots.priority, obstacles, sensed, w_mem.episodes, options)
+    relative = options.trigger == "relative"
+    lookahead_s = 2.0 * np.pi * options.trigger_horizon_turns / robots.turn_limit_rps + dt_s if relative else None
+    pairs = candidate_pairs(pos_n, rho_n, rc_n, v_n * dt_s, robots.priority, obstacles, sensed, w_mem.episodes, options,
+                            lookahead_s)
     r = pairs.robot
-    # 4. pair geometry at the measured state
+    # 4. pair geometry at the measured state (the trigger against r_Q + gamma_margin_m/ℓ, reactive.py)
     pre = _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
     xp, _, phi, grad = pre
+    margin = options.gamma_margin_m / scale
     dplus, dminus = limit_circle_clearance(pos_n[r], robots.course_rad[r], rho_n[r], pairs.center_n,
-                                           pairs.repulsive_n)
-    # 5. episodes (R5, R6, R8)
-    was, gamma_prev, side_prev = w_mem.episodes.lookup(pairs.code)
+                                           pairs.repulsive_n + margin)
     radial = np.sum(grad * heading[r], axis=1)
+    field_away = np.sum(grad * xp[r, :2], axis=1) >= 0.0
+    reach_step_n = v_n[r] * dt_s          # sampled trigger: fire one step early (distance flown in dt)
+    was, gamma_prev, side_prev = w_mem.episodes.lookup(pairs.code)
+    also_fires = False
+    if relative:                           # R4 still fires as well: the relative test only ever adds (encounter.py)
+        also_fires = (dplus <= reach_step_n) & (dminus <= reach_step_n)
+        dplus, dminus, radial, field_away, reach_step_n = _relative_encounters(
+            pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, margin, options, dt_s, was,
+            (dplus, dminus, radial, field_away, reach_step_n))
+    # 5. episodes (R5, R6, R8)
     inside_q = phi <= 0.0
     gamma_fixed = options.gamma_fixed
-    reach_step_n = v_n[r] * dt_s          # sampled trigger: fire one step early (distance flown in dt)
-    trigger = (dplus <= reach_step_n) & (dminus <= reach_step_n) if gamma_fixed is None else phi <= gamma_fixed
+    trigger = (dplus <= reach_step_n) & (dminus <= reach_step_n) | also_fires if gamma_fixed is None \
+        else phi <= gamma_fixed
+    floor = margin_level(pairs.repulsive_n, margin) if margin > 0 else 0.0
     if options.gamma == "adaptive":
         continuing = gamma_prev
     else:
-        continuing = start_gamma(phi, options.gamma)
+        continuing = start_gamma(phi, options.gamma, floor)
     new_side = _new_sides(pairs, dplus, dminus, ~was, n)
     active, gamma, side, started, ended = ep.update(
         was, gamma_prev, side_prev, phi, inside_q, trigger, radial < 0.0, radial > 0.0,
-        np.sum(grad * xp[r, :2], axis=1) >= 0.0, start_gamma(phi, options.gamma), new_side, continuing,
+        field_away, start_gamma(phi, options.gamma, floor), new_side, continuing,
         exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin), pairs.kind == KIND_SENSED)
     table = ep.EpisodeTable(pairs.code[active], gamma[active], side[active])
     act = np.flatnonzero(active)
@@ -305,6 +348,37 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         path_error_m=np.hypot(err[:, 0], err[:, 1]) * scale, coordination_error=np.asarray(c, dtype=float),
         degenerate=degenerate, episodes_started=int(np.count_nonzero(started)))
     return commands, FieldMemory(w + wdot * dt_s, table)
+
+
+def _relative_encounters(pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, margin, options, dt_s, was, static):
+    """`trigger: relative`: the sensed pairs' δ±, approach / recede gates and step slack in the frame moving with
+    the disc (encounter.py). Obstacle pairs keep R4 (static). Returns (δ+, δ−, radial, field_away, step).
+    The sampled δ±_rel is computed only where it can matter — active episodes, pairs inside Q, and approaching pairs
+    whose cheap lower bound (clearance_bound) would let both turns trigger; elsewhere that lower bound stands in: it cannot
+    fire the trigger, the degenerate fallback reads active pairs only, and the R8 tie rule then sees a conservative
+    clearance for such a disc."""
+    dplus, dminus, radial, field_away, step_n = (np.array(a, copy=True) for a in static)
+    mv = np.flatnonzero(pairs.kind == KIND_SENSED)
+    if len(mv) == 0:
+        return dplus, dminus, radial, field_away, step_n
+    r = pairs.robot[mv]
+    vel = pairs.vel_n[mv]
+    rel_vel = v_n[r, None] * heading[r] - vel                          # ξ̇_i − v_j: approaching when ∇φ·it < 0
+    rel_field = v_n[r, None] * unit_rows(xp[r, :2]) - vel              # flying X_P, seen from the disc (R6)
+    radial[mv] = np.sum(grad[mv] * rel_vel, axis=1)
+    field_away[mv] = np.sum(grad[mv] * rel_field, axis=1) >= 0.0
+    step_n[mv] = (v_n[r] + np.hypot(vel[:, 0], vel[:, 1])) * dt_s      # the gap can close this much in one step
+    repulsive = pairs.repulsive_n[mv] + margin
+    args = (pos_n[r], robots.course_rad[r], rho_n[r], v_n[r], pairs.center_n[mv], vel, repulsive,
+            options.trigger_horizon_turns)
+    lb_plus, lb_minus = clearance_bound(*args)
+    dplus[mv], dminus[mv] = lb_plus, lb_minus
+    inside_q = np.sum(grad[mv] ** 2, axis=1) <= 4.0 * pairs.repulsive_n[mv] ** 2      # ‖∇φ/2‖ ≤ r_Q: a start (R8)
+    could_fire = (radial[mv] < 0.0) & (lb_plus <= step_n[mv]) & (lb_minus <= step_n[mv])
+    need = np.flatnonzero(was[mv] | inside_q | could_fire)
+    if len(need):
+        dplus[mv[need]], dminus[mv[need]] = relative_clearance(*(a[need] for a in args[:-1]), args[-1])
+    return dplus, dminus, radial, field_away, step_n
 
 
 def _course_rate(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, heading, v_n, wdot, course_cmd,

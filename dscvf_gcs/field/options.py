@@ -1,7 +1,11 @@
 """Field options (DSCVF.md sections 1-5). Defaults are the paper's Fig. 4 values.
 
 Every gain, radius and level here is in normalised units (positions divided by ``length_scale_m``, R2), except
-``length_scale_m`` and ``sensing_range_m`` (metres) and ``wdot_max`` (w units per second).
+``length_scale_m``, ``sensing_range_m`` and ``gamma_margin_m`` (metres), ``wdot_max`` (w units per second) and
+``trigger_horizon_turns`` (turns). Two options beyond DSCVF.md, both off by default (the paper's behaviour, bit for
+bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, encounter.py) and
+``gamma_margin_m`` (a radial margin outside Q for the adaptive γ and its trigger, reactive.py; metres, because
+what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ).
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ REACTIVE_MODES = ("default", "literal")
 BUMP_MODES = ("constant", "smooth")
 LAW_MODES = ("paper", "feedforward")
 AVOIDANCE_MODES = ("paper", "symmetric", "off")
+TRIGGER_MODES = ("static", "relative")
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -49,11 +54,15 @@ class FieldOptions:
     wdot_max: float = 10.0               # |ẇ| clamp (R11), w units per second
     exit_margin: float = 0.2             # R6: episode ends beyond (1 + exit_margin)·√(γ_j + r_Q²) from o_j
     degenerate_eps: float = 1e-6         # ‖𝔛_12‖ below this is a degenerate direction
+    trigger: str = "static"              # "static" (R4, the paper's) | "relative" (moving discs, encounter.py)
+    trigger_horizon_turns: float = 0.5   # `relative`: look-ahead as a fraction of a full turn (T = 2π·this/ū)
+    gamma_margin_m: float = 0.0          # adaptive γ: keep the latched level ≥ the circle r_Q + margin (reactive.py)
 
     def __post_init__(self):
         for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m"):
             _check_positive(name, getattr(self, name))
-        for name in ("k1", "k2", "k_c", "k_r", "k_s", "bump_a", "bump_b", "exit_margin"):
+        for name in ("k1", "k2", "k_c", "k_r", "k_s", "bump_a", "bump_b", "exit_margin",
+                     "gamma_margin_m"):
             _check_positive(name, getattr(self, name), allow_zero=True)
         if isinstance(self.gamma, str):
             if self.gamma not in GAMMA_MODES:
@@ -67,6 +76,15 @@ class FieldOptions:
         _check_choice("bump", self.bump, BUMP_MODES)
         _check_choice("law", self.law, LAW_MODES)
         _check_choice("avoidance", self.avoidance, AVOIDANCE_MODES)
+        _check_choice("trigger", self.trigger, TRIGGER_MODES)
+        _check_positive("trigger_horizon_turns", self.trigger_horizon_turns)
+        if self.trigger_horizon_turns > 1.0:
+            raise ValueError(f"FieldOptions.trigger_horizon_turns={self.trigger_horizon_turns!r} is beyond one full "
+                             "turn (the turn would come back through its start); use a value in (0, 1]")
+        if self.gamma_margin_m > 0 and not isinstance(self.gamma, str):
+            raise ValueError(f"FieldOptions.gamma_margin_m={self.gamma_margin_m!r} applies to the adaptive γ only; "
+                             f"with a fixed gamma={self.gamma!r} the level is already set: use gamma_margin_m=0 or an "
+                             "adaptive gamma")
 
     @property
     def gamma_fixed(self) -> float | None:

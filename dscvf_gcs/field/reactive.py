@@ -5,6 +5,11 @@ All quantities are per (robot, disc) pair, vectorised over flat pair arrays, nor
 - X_Rj = s_j·E∇φ_j − k_r·(φ_j − γ_j)·∇φ_j (R7, `default`); `literal` uses φ_j in the second term (printed eq. 13).
 - γ (R5): `adaptive` latches φ_j(ξ_i) at the episode start; `adaptive-unlatched` re-evaluates it every step;
   a number is a fixed level. γ is never below 0, so R_j always contains Q_j (a start inside Q pushes out).
+- γ margin (option `gamma_margin_m`, here m = gamma_margin_m/ℓ, adaptive γ only; not in DSCVF.md): the trigger (R4) fires when a full turn
+  just grazes Q, so the latched level through the robot is flown at ~zero clearance (Fig. 4: +0.12 mm) and any lag
+  of a real autopilot cuts into Q. With m > 0 the trigger is evaluated against the disc r_Q + m (it fires earlier,
+  when the full turn grazes the bigger circle) and the latched level is floored at that circle,
+  γ_j ≥ (r_Q + m)² − r_Q² (start_gamma): the robot is held at least m outside Q, not on it. m = 0 is the paper's.
 - Side (R8): s = 2σ(δ+ − δ−) − 1; near-ties go to the side whose limit circle has the larger clearance to the
   robot's other candidate discs, then left (s = −1, circulate clockwise, turn left).
 - Bumps (R9, multi-disc reading): ⊔_j = 0 inside Q_j, `a` while episode j is active, 1 when it is not;
@@ -40,10 +45,15 @@ def reactive_field(phi, grad, gamma, side, k_r: float, mode: str) -> np.ndarray:
     return x
 
 
-def start_gamma(phi: np.ndarray, gamma_option) -> np.ndarray:
-    """γ_j at the episode start (R5)."""
+def margin_level(repulsive_n, margin: float):
+    """φ_j on the circle r_Q + margin: the adaptive γ's floor (0 for margin 0, i.e. Q itself)."""
+    return (repulsive_n + margin) ** 2 - repulsive_n ** 2
+
+
+def start_gamma(phi: np.ndarray, gamma_option, floor=0.0) -> np.ndarray:
+    """γ_j at the episode start (R5); the adaptive modes never latch below `floor` (margin_level)."""
     if isinstance(gamma_option, str):
-        return np.maximum(phi, 0.0)
+        return np.maximum(phi, floor)
     return np.full_like(phi, float(gamma_option))
 
 

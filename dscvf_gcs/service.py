@@ -620,7 +620,7 @@ class GroundStation:
             course_rad=course_dr, speed_mps=np.maximum(speed, 1.0), turn_limit_rps=u_bar,
             safety_radius_m=self.field_radius_m,
             priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
-        sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m)
+        sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m, course_dr, speed)
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
@@ -773,10 +773,11 @@ class GroundStation:
                    failsafe_rtl=fs.rtl, home_known=home is not None, growth_mps=round(track_.growth_mps, 2))
         return track_
 
-    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m=None):
+    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m=None, course_rad=None, speed_mps=None):
         """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
         everybody avoids: silent ones the GCS steered with their dead-reckoned disc (silent.py), the rest (not
-        engaged, taken over, old data) with r_c + v_max·age at their last position."""
+        engaged, taken over, old data) with r_c + v_max·age at their last position. Ground velocities (for the
+        field's `trigger: relative`): the dead-reckoned course at the measured ground speed; zero when stale."""
         idx = np.flatnonzero(known)
         r_c = self.field_radius_m
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
@@ -784,8 +785,13 @@ class GroundStation:
         if silent_extra_m is not None:
             blind = np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)
         radius = r_c + blind
+        vel = np.zeros((self.n, 2))
+        if course_rad is not None and speed_mps is not None:
+            live = known & ~stale
+            vel[live] = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)[live] * \
+                np.asarray(speed_mps, dtype=float)[live, None]
         return self.fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
-                               cooperative=controlled[idx])
+                               cooperative=controlled[idx], vel_mps=vel[idx])
 
     # -- setpoints -----------------------------------------------------------------------------------------------
     def _send(self, i: int, heading_rate_rps: float, bank_rad: float, course_now_rad: float,

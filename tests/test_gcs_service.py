@@ -231,3 +231,20 @@ def test_ground_speed_hold_raises_the_airspeed_of_a_slow_aircraft(station):
     assert all(v < sent[3][-1] for v in others)
     top = st.setup.aircraft[2].max_airspeed_mps
     assert max(sent[3]) <= top - 1.0                        # inside AIRSPEED_MAX with the margin
+
+
+def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):
+    """`trigger: relative` (field option) judges other aircraft by their motion: the service gives each sensed
+    aircraft its ground velocity along the dead-reckoned course, and none to a stale one."""
+    st, link, _ = station
+    n = st.n
+    pos = np.array([[0.0, 250.0], [250.0, 0.0], [0.0, -250.0], [-250.0, 0.0]])
+    course = np.array([0.0, -np.pi / 2, np.pi, np.pi / 2])
+    speed = np.array([22.0, 20.0, 24.0, 21.0])
+    known = np.ones(n, bool)
+    stale = np.array([False, False, True, False])
+    sensed = st._sensed(pos, known, known, stale, np.zeros(n), None, course, speed)
+    expect = speed[:, None] * np.stack([np.cos(course), np.sin(course)], axis=-1)
+    expect[2] = 0.0
+    assert np.allclose(sensed.vel_mps, expect)
+    assert np.linalg.norm(sensed.vel_mps[0]) == pytest.approx(22.0)

@@ -161,7 +161,7 @@ def test_field_defaults_are_the_field_librarys(profile_dir):
     plan = resolve(base_mission(), profile_dir)
     defaults = FieldOptions()
     for name in ("k1", "k2", "k_c", "k_r", "k_s", "k_theta", "gamma", "reactive", "bump", "law", "avoidance",
-                 "wdot_max", "exit_margin", "sensing_range_m"):
+                 "wdot_max", "exit_margin", "sensing_range_m", "trigger", "trigger_horizon_turns", "gamma_margin_m"):
         assert getattr(plan.options, name) == getattr(defaults, name), name
     assert plan.options.length_scale_m == pytest.approx(250.0 / 5.0)   # auto ℓ = extent / 5
 
@@ -171,6 +171,16 @@ def test_field_settings_reach_the_options(profile_dir):
                                           "sensing_range_m": 400}))
     o = resolve(data, profile_dir).options
     assert (o.length_scale_m, o.gamma, o.k_c, o.avoidance, o.sensing_range_m) == (30, 2, 3, "symmetric", 400)
+    data = edit(lambda d: d.update(field={"trigger": "relative", "trigger_horizon_turns": 0.25, "gamma_margin_m": 10}))
+    o = resolve(data, profile_dir).options
+    assert (o.trigger, o.trigger_horizon_turns, o.gamma_margin_m) == ("relative", 0.25, 10.0)
+
+
+def test_encounter_options_with_bad_values_name_the_field(profile_dir):
+    with pytest.raises(Exception, match="trigger"):
+        resolve(edit(lambda d: d.update(field={"trigger": "ahead"})), profile_dir)
+    with pytest.raises(Exception, match="gamma_margin_m"):
+        resolve(edit(lambda d: d.update(field={"gamma": 1.0, "gamma_margin_m": 10})), profile_dir)
 
 
 def test_default_w0_is_nearest_point_on_the_lap_of_w_star(profile_dir):

@@ -177,6 +177,9 @@ class FieldSettings(Strict):
     sensing_range_m: Annotated[float, AfterValidator(_positive_or_inf)] | None = None
     wdot_max: Positive | None = None
     exit_margin: NonNegative | None = None
+    trigger: Literal["static", "relative"] | None = None      # beyond DSCVF.md: moving discs by relative motion
+    trigger_horizon_turns: Positive | None = None              # relative trigger's look-ahead (fraction of a turn)
+    gamma_margin_m: NonNegative | None = None                  # beyond DSCVF.md: latched level this far outside Q
 
 
 class EdgesGraph(Strict):

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from dscvf_gcs.metrics import FleetMetrics, StepSample
 from dscvf_gcs.link.frame import geodetic_to_enu_m
 from dscvf_gcs.mission.frame import course_rad_to_heading_deg, heading_deg_to_course_rad, wind_velocity_mps
+from dscvf_gcs.field.limit_circles import limit_circle_clearance
 from dscvf_gcs.silent import Failsafe, SilentTrack
 from dscvf_gcs.supervisor import (GUIDED, State, SupervisionLimits, Supervisor, Watchdog, is_stale,
                                   telemetry_age_s)
@@ -56,6 +57,8 @@ SPACING_TIME_S = 10.0            # speed coordination: an aircraft Δs metres be
 SPACING_SPEED_MAX_MPS = 3.0      # flies Δs/SPACING_TIME_S faster, at most this much: V_g stays near the design
                                  # V_air + |W| of R1 (measured: ±5 m/s cut the tower clearance from 14 m to 8 m)
 FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]
+ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint (_engage_holds; the
+                                 # roll reversal is in TRACKING_LAG_S, inside r_c)
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
 RELEASE_WAIT_WALL_S = 20.0       # the hand-back waits at most this long (2 LOITER attempts + a DO_REPOSITION)
 EVENT_REPEAT_WALL_S = 5.0        # a repeated per-aircraft problem (bad telemetry, a failed setpoint) is recorded
@@ -573,9 +576,11 @@ class GroundStation:
             known[i] = True
 
         # Supervision (may submit GUIDED transactions).
+        holds = self._engage_holds(known, pos, course, speed, airspeed, tracks, states_before=[
+            self.supervisor.state(s) for s in self.sysids])
         for i, sysid in enumerate(self.sysids):
             rate = self.live[i].clock.rate
-            if self.supervisor.update(sysid, tracks[i], wall_epoch, rate):
+            if self.supervisor.update(sysid, tracks[i], wall_epoch, rate, hold=holds[i]):
                 self._workers.submit(self._engage, i, sysid)
         for sysid in self.supervisor.take_pending_releases():      # stale too long: LOITER, sent blind
             self._workers.submit(self._release_one, sysid)
@@ -667,6 +672,36 @@ class GroundStation:
                                 commands.path_error_m, commands.coordination_error, commands.gamma,
                                 np.degrees(roll), np.degrees(bank_cmd), w_after)
         self._update_rows(tracks, states, pos_dr, commands, age_s, known)
+
+    def _engage_holds(self, known, pos, course, speed, airspeed, tracks, states_before) -> list[str]:
+        """Engage gate: an aircraft is taken over only while one of its limit circles (section 2) still clears
+        every tower's repulsive disc by ENGAGE_LEAD_S of flight - the GUIDED switch and the first setpoint take
+        that long - so the field's trigger fires with its whole margin. An aircraft the autopilot
+        loiters toward a tower is engaged on the far side of its loiter instead (measured in the SITL: engaged
+        138 m from the loiter mission's tower while banking toward it, it cut 3 m into the tower's disc)."""
+        holds = [""] * self.n
+        waiting = [i for i in range(self.n) if known[i] and states_before[i] is State.WAITING]
+        m = len(self.setup.obstacle_radius_m)
+        if not waiting or m == 0:
+            return holds
+        idx = np.array(waiting)
+        roll_limit = np.array([self.live[i].roll_limit_deg for i in idx])
+        wind = np.array([self._wind_speed(tracks[i]) for i in idx])
+        v_ground = np.maximum(np.asarray(speed)[idx], np.asarray(airspeed)[idx] + wind)
+        rho = v_ground / turn_limit_rps(roll_limit, np.asarray(airspeed)[idx], wind)
+        r_q = (self.setup.options.k_s * np.asarray(self.setup.obstacle_radius_m, dtype=float)[None, :]
+               + self.field_radius_m[idx][:, None])                                  # (K, M), R3
+        d_plus, d_minus = limit_circle_clearance(pos[idx][:, None, :], np.asarray(course)[idx][:, None],
+                                                 rho[:, None], np.asarray(self.setup.obstacle_center_m)[None],
+                                                 r_q)
+        clear = np.maximum(d_plus, d_minus) > (v_ground * ENGAGE_LEAD_S)[:, None]
+        for k, i in enumerate(idx):
+            bad = np.flatnonzero(~clear[k])
+            if len(bad):
+                j = int(bad[0])
+                holds[i] = (f"too close to {self.setup.obstacle_names[j]} to take over: waiting until a full turn "
+                            f"clears it by {v_ground[k] * ENGAGE_LEAD_S:.0f} m")
+        return holds
 
     def _measure(self, i: int, tr, wall_epoch: float) -> tuple:
         """(age_s, vehicle time now, ENU (e, n), course, ground speed, roll, airspeed or None) of one aircraft;

@@ -136,13 +136,14 @@ class Supervisor:
         return any(a.engaged_wall_s is not None for a in self.aircraft.values())
 
     # -- transitions from telemetry ------------------------------------------------------------------------------
-    def update(self, sysid: int, track, wall_now_s: float, clock_rate: float) -> bool:
+    def update(self, sysid: int, track, wall_now_s: float, clock_rate: float, hold: str = "") -> bool:
         """Advance one aircraft's machine from its snapshot; True when it should be engaged now (the caller then
-        runs the GUIDED transaction and reports with `engage_result`)."""
+        runs the GUIDED transaction and reports with `engage_result`). hold: a reason not to engage yet (the
+        caller's engage gate, e.g. too close to a tower to take over safely); it keeps the aircraft WAITING."""
         with self._lock:
             a = self.aircraft[sysid]
             if a.state is State.WAITING:
-                return self._maybe_engage(a, track, wall_now_s)
+                return self._maybe_engage(a, track, wall_now_s, hold)
             if a.state in (State.ENGAGED, State.STALE) and track is not None:
                 if track.mode != a.guided_mode:
                     self._taken_over(a, track)
@@ -176,9 +177,11 @@ class Supervisor:
             out, self._pending_release = self._pending_release, []
             return out
 
-    def _maybe_engage(self, a: Aircraft, track, wall_now_s: float) -> bool:
-        why_not = eligibility(track, a.min_airspeed_mps, self.limits)
+    def _maybe_engage(self, a: Aircraft, track, wall_now_s: float, hold: str = "") -> bool:
+        why_not = eligibility(track, a.min_airspeed_mps, self.limits) or hold
         if why_not != a.reason:
+            if hold and why_not == hold:
+                self._on_event("engage_deferred", sysid=a.sysid, reason=hold)
             a.reason = why_not
         if why_not or wall_now_s < a.next_attempt_wall_s or self.releasing:
             return False

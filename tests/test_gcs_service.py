@@ -248,3 +248,32 @@ def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):
     expect[2] = 0.0
     assert np.allclose(sensed.vel_mps, expect)
     assert np.linalg.norm(sensed.vel_mps[0]) == pytest.approx(22.0)
+
+
+def test_an_aircraft_loitering_toward_the_tower_is_engaged_only_once_it_can_turn_clear(station):
+    """Engage gate: aircraft 1 as measured in the SITL, 138 m from the tower's centre heading toward it (course
+    −23°): both its limit circles come within ENGAGE_LEAD_S of flight of the repulsive disc, so it is not taken
+    over there (it cut 3 m into the tower's disc when it was); on the far side of its loiter it is."""
+    st, link, events = station
+    tr = link.tracks[1]
+    course = math.radians(-23.0)
+    tr.east_m, tr.north_m, tr.course_rad_enu = 56.0, 244.0, course
+    tr.vn_mps, tr.ve_mps = 22.0 * math.sin(course), 22.0 * math.cos(course)
+    st.step(time.monotonic())
+    time.sleep(0.2)
+    assert st.supervisor.state(1) is State.WAITING
+    deferred = [f for kind, f in events if kind == "engage_deferred" and f["sysid"] == 1]
+    assert deferred and "tower" in deferred[0]["reason"]
+    assert link.commanders[1].modes == []                      # not a single command to it
+    assert all(st.supervisor.state(s) is not State.WAITING for s in (2, 3, 4))   # the others are engaged
+    # half a loiter later: heading away from the tower, on the far side of its spawn point
+    course = math.radians(180.0 - 23.0)
+    tr.east_m, tr.north_m, tr.course_rad_enu = -56.0, 256.0, course
+    tr.vn_mps, tr.ve_mps = 22.0 * math.sin(course), 22.0 * math.cos(course)
+    link.advance(0.1)
+    st.step(time.monotonic())
+    deadline = time.monotonic() + 5.0
+    while st.supervisor.state(1) is not State.ENGAGED:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert link.commanders[1].modes == ["GUIDED"]

@@ -814,7 +814,10 @@ class GroundStation:
         engaged, taken over, old data) with r_c + v_max·age at their last position. Ground velocities (for the
         field's `trigger: relative`): the dead-reckoned course at the measured ground speed; zero when stale."""
         idx = np.flatnonzero(known)
-        r_c = self.field_radius_m
+        # the other aircraft's own safety radius: the lag margin is the avoider's (its r_c in RobotStates), counted
+        # once - with both it was r_Q = 95 m between Aerosondes, and at a crowded join the episodes flung them
+        # across the circle into each other (SITL: 3 of 9 joins violated separation; 0 of 9 with it counted once)
+        r_c = np.array([a.safety_radius_m for a in self.setup.aircraft], dtype=float)
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
         blind = np.where(stale, v_max * age_s, 0.0)
         if silent_extra_m is not None:

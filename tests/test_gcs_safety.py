@@ -246,7 +246,7 @@ def test_an_aircraft_not_commanded_with_old_data_is_a_growing_disc_at_its_last_p
     a = st.setup.aircraft[1]
     v_max = a.max_airspeed_mps + st.setup.wind_speed_mps
     assert not sensed.cooperative[k]
-    assert sensed.radius_m[k] >= st.field_radius_m[1] + v_max * (age_s - 0.5)   # everywhere it can be by now
+    assert sensed.radius_m[k] >= a.safety_radius_m + v_max * (age_s - 0.5)    # everywhere it can be by now
     assert np.allclose(sensed.pos_m[k], (last.east_m, last.north_m))           # not extrapolated 20 s on an arc
 
 
@@ -351,7 +351,7 @@ def test_a_flight_that_cannot_start_still_writes_its_summary(tmp_path):
         code = run_mission(setup, recorder, opts, threading.Event())
     finally:
         recorder.close()
-    assert code == 1
+    assert code == 2                                 # a SetupError: the user's to fix, named in the message
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["stop_reason"] == "fatal" and "99999" in summary["fatal"]
     assert summary["mission"] == setup.name and summary["sim_time_s"] == 0.0

@@ -41,7 +41,6 @@ FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violat
               "curvature_violations", "failsafe_events", "path_error_p95_m", "path_error_free_p95_m",
               "coordination_error_max", "coordination_error_free_max"}
 PATH_ERROR_P95_MAX_M = 10.0                   # issue 4 acceptance: settled path-error p95
-SAFETY_RADIUS_M = 10.0                        # the Aerosonde profile's safety radius r_c
 SILENT_BLIND_MPS = 30.0 + 3.0                 # its AIRSPEED_MAX plus the mission's wind: the old blind growth
 TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
 
@@ -357,7 +356,7 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     assert relay.dropped > 0
     events = read_events(out)
     summary = load_summary(out)
-    assert_safe(summary, check_separation=False)     # separation: checked last, see the end of this test
+    assert_safe(summary, check_separation=False)     # separation: checked last, with the silent phase on its own
     kinds = [e["event"] for e in events if e["event"] in ("telemetry_lost", "telemetry_resumed") and e["sysid"] == 3]
     assert kinds[:2] == ["telemetry_lost", "telemetry_resumed"]
     assert summary["fleet"]["failsafe_events"] >= 1
@@ -378,25 +377,9 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     checks = [e for e in events if e["event"] == "silent_model_check" and e["sysid"] == 3]
     assert checks and all(e["inside"] for e in checks), checks
     assert all(e["radius_m"] < SILENT_BLIND_MPS * e["silent_s"] for e in checks), checks   # never the blind bound
-    # separation from the loss on: no sampled pair of commanded aircraft closer than the sum of safety radii (a
-    # necessary condition; the summary's continuous check covers the whole flight)
-    t = hist["t_s"]
-    t_loss = t[np.flatnonzero(gap)[0]]
-    pos = hist["pos_m"]
-    after = t >= t_loss
-    for i in range(4):
-        for j in range(i + 1, 4):
-            both = after & ctrl[:, i] & ctrl[:, j]
-            d = np.hypot(*(pos[both, i] - pos[both, j]).T)
-            assert np.all(d >= 2 * SAFETY_RADIUS_M), (i + 1, j + 1, float(d.min()))
-    if summary["fleet"]["separation_violations"]:
-        # KNOWN GAP (issue 4/5, open), not the telemetry loss: the rig is started before the GCS, so the aircraft
-        # have drifted off their slots when it engages, and converging to the circle they cross each other;
-        # DSCVF's inter-robot avoidance does not resolve crossing encounters (docs/RESULTS.md, S2). Every
-        # violation happened before the loss (asserted above for after it). Reported as XFAIL with the numbers.
-        seps = [round(a["min_separation_m"], 1) for a in summary["aircraft"]]
-        pytest.xfail(f"known gap: separation violation while joining (before the loss at t = {t_loss:.1f} s), "
-                     f"min separations {seps} m")
+    # no separation violation over the whole flight (continuous check), the join included: the rig starts before
+    # the GCS, so the aircraft have drifted off their slots when they are engaged - a crowded encounter
+    assert summary["fleet"]["separation_violations"] == 0, [a["min_separation_m"] for a in summary["aircraft"]]
 
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):

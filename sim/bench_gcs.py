@@ -8,6 +8,13 @@ every packet the GCS sent, each with its wall-clock timestamp. For every steerin
 COMMAND_INT or SET_ATTITUDE_TARGET) to aircraft X, the latency is its send time minus the receipt time of the latest
 GLOBAL_POSITION_INT from X: the age of the telemetry the command was computed from, i.e. waiting for the control
 tick plus the field step plus the send. Prints median / p99 per N and writes JSON. Not a test: nothing is asserted.
+
+How to read it: the positions stream at the control rate (10 Hz vehicle time), so the latency is the phase between
+the telemetry and the control step (anywhere in one telemetry interval, also printed) plus the step up to the send.
+A loop ticking at a fixed phase makes that phase a constant of the run, drawn by the start-up timing: at 1x the same
+16-aircraft fleet measured 46, 72 and 90 ms medians in three runs (the step itself: ~6 ms). At a high speed-up a
+position can arrive while the step runs, so "the latest position" is then newer than the one the step used and the
+figure is a lower bound.
 """
 from __future__ import annotations
 
@@ -67,6 +74,17 @@ def setpoint_latencies_s(tlog: Path) -> np.ndarray:
     return np.asarray(out, dtype=float)
 
 
+def position_intervals_s(tlog: Path) -> np.ndarray:
+    """Wall time between consecutive GLOBAL_POSITION_INT receipts of each aircraft (all aircraft pooled)."""
+    log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    stamps: dict[int, list[float]] = {}
+    while (msg := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        if msg.get_srcSystem() != GCS_SYSID:
+            stamps.setdefault(msg.get_srcSystem(), []).append(msg._timestamp)
+    gaps = [np.diff(v) for v in stamps.values() if len(v) > 1]
+    return np.concatenate(gaps) if gaps else np.zeros(0)
+
+
 def measure(count: int, duration_s: float, speedup: float, radius_m: float) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-gcs-") as tmp:
         mission = fleet_mission(count, radius_m, Path(tmp) / "mission.yaml")
@@ -77,12 +95,14 @@ def measure(count: int, duration_s: float, speedup: float, radius_m: float) -> d
         if proc.returncode != 0:
             raise RuntimeError(f"dscvf-gcs failed for N = {count}: {proc.stderr[-2000:]}")
         lat = setpoint_latencies_s(run_dir / "fleet.tlog")
+        intervals = position_intervals_s(run_dir / "fleet.tlog")
         summary = json.loads((run_dir / "summary.json").read_text())
     if lat.size == 0:
         raise RuntimeError(f"no steering setpoint in the tlog for N = {count}")
     ms = lat * 1e3
     return {"aircraft": count, "setpoints": int(lat.size), "latency_ms_median": float(np.median(ms)),
             "latency_ms_p99": float(np.percentile(ms, 99)), "latency_ms_max": float(ms.max()),
+            "telemetry_interval_ms_median": float(np.median(intervals) * 1e3) if intervals.size else None,
             "control_rate_hz": summary.get("control_rate_hz"), "speedup": speedup, "duration_s": duration_s}
 
 
@@ -95,11 +115,14 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/bench_gcs.json")
     args = p.parse_args(argv)
     rows = [measure(n, args.duration, args.speedup, args.radius) for n in args.sizes]
-    print(f"{'N':>4} {'setpoints':>10} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} {'rate Hz':>8}")
+    print(f"{'N':>4} {'setpoints':>10} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} {'rate Hz':>8} "
+          f"{'telemetry interval ms':>22}")
     for r in rows:
         rate = (r["control_rate_hz"] or {}).get("achieved")
+        interval = r["telemetry_interval_ms_median"]
         print(f"{r['aircraft']:>4} {r['setpoints']:>10} {r['latency_ms_median']:>10.1f} {r['latency_ms_p99']:>8.1f} "
-              f"{r['latency_ms_max']:>8.1f} {rate if rate is None else round(rate, 2)!s:>8}")
+              f"{r['latency_ms_max']:>8.1f} {rate if rate is None else round(rate, 2)!s:>8} "
+              f"{'—' if interval is None else f'{interval:.1f}':>22}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "GCS loop latency, telemetry receipt to setpoint sent",

@@ -21,6 +21,7 @@ import numpy as np
 
 from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
                              dscvf_step)
+from dscvf_gcs.field.paths import Line
 from sim import metrics
 
 
@@ -117,13 +118,49 @@ class RunResult:
     wall_time_s: float = 0.0
 
 
-def _paths_eval(paths, path_index, w, what):
-    """f / df of each robot's own path at its w (grouped by path)."""
-    out = np.empty((w.size, 2))
-    for p in np.unique(path_index):
-        sel = path_index == p
-        out[sel] = getattr(paths[int(p)], what)(w[sel])
-    return out
+class PathEval:
+    """f / df of each robot's own path at its w. The robots of each distinct path are grouped once per run;
+    straight lines (S1–S4 give every robot its own) are evaluated for all their robots at once with Line's own
+    arithmetic, f = start + w·f′ and f′ constant, so the values are bit-identical to calling each Line (a per-path
+    loop over 256 lines was a third of a big S4 run)."""
+
+    def __init__(self, paths, path_index):
+        index = np.asarray(path_index)
+        n = index.size
+        self.line = np.zeros(n, dtype=bool)
+        self.start_m = np.zeros((n, 2))
+        self.d1 = np.zeros((n, 2))
+        self.groups = []                                   # (path, robot indices) of the non-line paths
+        for p in np.unique(index):
+            sel = np.flatnonzero(index == p)
+            path = paths[int(p)]
+            if type(path) is Line:
+                self.line[sel] = True
+                self.start_m[sel] = path.start_m
+                self.d1[sel] = path.df(np.zeros(1))[0]
+            else:
+                self.groups.append((path, sel))
+        self.all_lines = bool(self.line.all())
+
+    def f(self, w):
+        w = np.asarray(w, dtype=float)
+        if self.all_lines:
+            return self.start_m + w[:, None] * self.d1
+        out = np.empty((w.size, 2))
+        out[self.line] = self.start_m[self.line] + w[self.line][:, None] * self.d1[self.line]
+        for path, sel in self.groups:
+            out[sel] = path.f(w[sel])
+        return out
+
+    def df(self, w):
+        w = np.asarray(w, dtype=float)
+        if self.all_lines:
+            return self.d1.copy()
+        out = np.empty((w.size, 2))
+        out[self.line] = self.d1[self.line]
+        for path, sel in self.groups:
+            out[sel] = path.df(w[sel])
+        return out
 
 
 def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False, controller=None) -> RunResult:
@@ -157,7 +194,8 @@ def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False, con
     c = {"saturated_steps": np.zeros(n), "avoiding_steps": np.zeros(n), "degenerate_steps": np.zeros(n),
          "curvature_violations": np.zeros(n), "max_abs_u": np.zeros(n), "flown_m": np.zeros(n),
          "virtual_m": np.zeros(n), "episodes": 0, "compute_s": 0.0, "steps": n_steps}
-    f_prev = _paths_eval(sc.paths, rb.path_index, memory.w, "f")
+    path_eval = PathEval(sc.paths, rb.path_index)
+    f_prev = path_eval.f(memory.w)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
         robots.pos_m = pos
@@ -185,7 +223,7 @@ def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False, con
         new_pos, new_course = arc_step(pos, course, speed, u, dt)
         monitor.add_step(pos, new_pos, course, speed, u)
         memory = memory_next
-        f_now = _paths_eval(sc.paths, rb.path_index, memory.w, "f")
+        f_now = path_eval.f(memory.w)
         c["virtual_m"] += np.linalg.norm(f_now - f_prev, axis=1)
         c["flown_m"] += speed * dt
         f_prev = f_now
@@ -220,8 +258,8 @@ def summarize(result: RunResult) -> dict:
     e_edges = metrics.pair_errors(result.w, w_star, edges_i, edges_j)          # (T, E)
     e_all = metrics.pair_errors(result.w, w_star, all_i, all_j)                # (T, P)
     # metres along the path: |f′| averaged over both robots of the pair
-    speed_w = np.stack([np.linalg.norm(_paths_eval(sc.paths, rb.path_index, w_t, "df"), axis=1)
-                        for w_t in result.w])                                  # (T, N)
+    path_eval = PathEval(sc.paths, rb.path_index)
+    speed_w = np.stack([np.linalg.norm(path_eval.df(w_t), axis=1) for w_t in result.w])      # (T, N)
     e_edges_m = e_edges * 0.5 * (speed_w[:, edges_i] + speed_w[:, edges_j])
     e_all_m = e_all * 0.5 * (speed_w[:, all_i] + speed_w[:, all_j])
 

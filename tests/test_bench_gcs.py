@@ -30,3 +30,15 @@ def test_generated_mission_validates(tmp_path):
     from dscvf_gcs.mission import load_mission, resolve_mission
     plan = resolve_mission(load_mission(fleet_mission(16, 600.0, tmp_path / "m.yaml")))
     assert len(plan.sysids) == 16 and not plan.obstacle_radius_m.size
+
+
+def test_position_intervals_are_per_aircraft(tmp_path):
+    from sim.bench_gcs import position_intervals_s
+    pos = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 65535)
+    frames = [(1.000, _packet(pos, 1)), (1.030, _packet(pos, 2)), (1.100, _packet(pos, 1)),
+              (1.250, _packet(pos, 2)), (1.300, _packet(pos, 1))]
+    tlog = tmp_path / "fleet.tlog"
+    tlog.write_bytes(b"".join(struct.pack(">Q", int(t * 1e6)) + raw for t, raw in frames))
+    gaps = sorted(position_intervals_s(tlog))
+    assert len(gaps) == 3                   # sysid 1: 0.1, 0.2; sysid 2: 0.22 (never across aircraft)
+    assert abs(gaps[0] - 0.100) < 1e-5 and abs(gaps[1] - 0.200) < 1e-5 and abs(gaps[2] - 0.220) < 1e-5

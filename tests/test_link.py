@@ -715,3 +715,14 @@ def test_ack_result_truthiness():
     assert AckResult(176, 0, 1, ok=True) and not AckResult(176, 2, 1)
     assert AckResult(176, 3).result_name == "UNSUPPORTED" and AckResult(176, None).result_name == "NO_ACK"
     assert COURSE_KEEPALIVE_S <= 1.0
+
+
+def test_wait_for_positions_returns_on_a_newer_position_only(link, planes):
+    add_plane(planes, link, sysid=1)
+    assert wait_for(lambda: 1 in link.registry.sysids() and link.vehicle(1).has_position)
+    used = link.vehicle(1).last_position_wall_s
+    assert link.wait_for_positions({1: used}, 2.0)                 # the plane streams at 20 Hz
+    assert link.vehicle(1).last_position_wall_s > used
+    assert not link.wait_for_positions({1: time.time() + 60.0}, 0.2)   # nothing newer than a future stamp
+    assert not link.wait_for_positions({1: used, 7: 0.0}, 0.2)         # sysid 7 has never been heard
+    assert link.wait_for_positions({}, 0.0)                            # nothing to wait for

@@ -151,6 +151,20 @@ class FleetLink:
         self.registry.wait_until(lambda: wanted <= self.registry.sysids(), timeout_s)
         return wanted & self.registry.sysids()
 
+    def wait_for_positions(self, newer_than_wall_s: dict[int, float], timeout_s: float) -> bool:
+        """Wait (up to timeout_s) until every sysid of newer_than_wall_s has a position received after its stamp
+        (e.g. the stamps of the samples the last control step used); True when they all have. Lets a control loop
+        step on fresh telemetry instead of at a fixed phase to it."""
+        wanted = {int(s): float(t) for s, t in newer_than_wall_s.items()}
+
+        def fresh() -> bool:
+            for sysid, stamp in wanted.items():
+                track = self.registry.track_locked(sysid)
+                if track is None or not track.last_position_wall_s > stamp:
+                    return False
+            return True
+        return self.registry.wait_until(fresh, max(0.0, float(timeout_s)))
+
     def commander(self, sysid: int) -> Commander:
         sysid = int(sysid)
         if self.allowed_sysids is not None and sysid not in self.allowed_sysids:

@@ -25,6 +25,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from rig import single_port_rig  # noqa: E402  (tests/rig.py)
+
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -323,37 +325,22 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     out = tmp_path / "run"
     gcs_port = free_port()
     relay = DropRelay(gcs_port).start()
-    env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(MISSION), "--speedup", str(SPEEDUP),
-                            "--single-port", str(relay.rig_port), "--gcs-host", "127.0.0.1", "--base-port", "0"],
-                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                           start_new_session=True)
     proc = None
     try:
-        line = ""
-        deadline = time.monotonic() + 90
-        while " aircraft ready; " not in line:
-            assert time.monotonic() < deadline and rig.poll() is None, "rig did not become ready"
-            line = rig.stdout.readline()
-        proc = start_gcs(out, "--connect", f"udpin:127.0.0.1:{gcs_port}", "--duration", "70")
-        wait_events(out, proc, all_engaged)
-        time.sleep(1.5)
-        relay.drop_sysid = 3                                   # aircraft 3 goes silent ...
-        wait_events(out, proc, lambda ev: any(e["event"] == "telemetry_lost" and e["sysid"] == 3 for e in ev),
-                    timeout_wall_s=20)
-        time.sleep(1.0)                                        # ... for ~10 more vehicle seconds (3 s wall at most:
+        with single_port_rig(MISSION, relay.rig_port, SPEEDUP):
+            proc = start_gcs(out, "--connect", f"udpin:127.0.0.1:{gcs_port}", "--duration", "70")
+            wait_events(out, proc, all_engaged)
+            time.sleep(1.5)
+            relay.drop_sysid = 3                               # aircraft 3 goes silent ...
+            wait_events(out, proc, lambda ev: any(e["event"] == "telemetry_lost" and e["sysid"] == 3 for e in ev),
+                        timeout_wall_s=20)
+            time.sleep(1.0)                                    # ... for ~10 more vehicle seconds (3 s wall at most:
                                                                # the link calls a vehicle lost after 3 s)
-        relay.drop_sysid = None
-        rc, _, err = finish(proc)
+            relay.drop_sysid = None
+            rc, _, err = finish(proc)
     finally:
         if proc is not None and proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-        os.killpg(rig.pid, signal.SIGINT)
-        try:
-            rig.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            os.killpg(rig.pid, signal.SIGKILL)
-            rig.wait()
         relay.close()
     assert rc == 0, err[-3000:]
     assert relay.dropped > 0

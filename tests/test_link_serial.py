@@ -7,7 +7,6 @@ bridged to the pty), which is how a fleet behind one radio looks to the GCS.
 import json
 import os
 import select
-import signal
 import socket
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import pytest
 from dscvf_gcs.link import mav  # sets MAVLINK20 before pymavlink is imported
 from dscvf_gcs.link import FleetLink
 from dscvf_gcs.link.connection import SERIAL_DEFAULT_BAUD, parse_url
+from rig import single_port_rig  # tests/rig.py
 
 mavlink = mav.mavlink
 ROOT = Path(__file__).resolve().parents[1]
@@ -182,27 +182,14 @@ def test_gcs_flies_the_sitl_fleet_over_a_serial_link(tmp_path):
     bridge = PtyBridge().start()
     env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
     mission = ROOT / "missions" / "loiter.yaml"
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(mission), "--speedup", "10",
-                            "--single-port", str(bridge.port), "--gcs-host", "127.0.0.1", "--base-port", "0"],
-                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                           start_new_session=True)
     out = tmp_path / "run"
     try:
-        line, deadline = "", time.monotonic() + 90
-        while " aircraft ready; " not in line:
-            assert time.monotonic() < deadline and rig.poll() is None, "rig did not become ready"
-            line = rig.stdout.readline()
-        gcs = subprocess.run([sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission), "--connect",
-                              f"serial:{bridge.device}:115200", "--duration", "40", "--speedup", "10", "--out",
-                              str(out), "-q", "--no-plots"], cwd=ROOT, env=env, capture_output=True, text=True,
-                             timeout=100)
+        with single_port_rig(mission, bridge.port, speedup=10):
+            gcs = subprocess.run([sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission), "--connect",
+                                  f"serial:{bridge.device}:115200", "--duration", "40", "--speedup", "10", "--out",
+                                  str(out), "-q", "--no-plots"], cwd=ROOT, env=env, capture_output=True, text=True,
+                                 timeout=100)
     finally:
-        os.killpg(rig.pid, signal.SIGINT)
-        try:
-            rig.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            os.killpg(rig.pid, signal.SIGKILL)
-            rig.wait()
         bridge.close()
     assert gcs.returncode == 0, gcs.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())

@@ -808,7 +808,7 @@ class GroundStation:
                    failsafe_rtl=fs.rtl, home_known=home is not None, growth_mps=round(track_.growth_mps, 2))
         return track_
 
-    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m=None, course_rad=None, speed_mps=None):
+    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps):
         """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
         everybody avoids: silent ones the GCS steered with their dead-reckoned disc (silent.py), the rest (not
         engaged, taken over, old data) with r_c + v_max·age at their last position. Ground velocities (for the
@@ -820,14 +820,9 @@ class GroundStation:
         r_c = np.array([a.safety_radius_m for a in self.setup.aircraft], dtype=float)
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
         blind = np.where(stale, v_max * age_s, 0.0)
-        if silent_extra_m is not None:
-            blind = np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)
-        radius = r_c + blind
-        vel = np.zeros((self.n, 2))
-        if course_rad is not None and speed_mps is not None:
-            live = known & ~stale
-            vel[live] = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)[live] * \
-                np.asarray(speed_mps, dtype=float)[live, None]
+        radius = r_c + np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)   # NaN: not a silent track
+        heading = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)
+        vel = np.where((known & ~stale)[:, None], np.asarray(speed_mps, dtype=float)[:, None] * heading, 0.0)
         return self.fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
                                cooperative=controlled[idx], vel_mps=vel[idx])
 

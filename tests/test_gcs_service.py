@@ -243,7 +243,7 @@ def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):
     speed = np.array([22.0, 20.0, 24.0, 21.0])
     known = np.ones(n, bool)
     stale = np.array([False, False, True, False])
-    sensed = st._sensed(pos, known, known, stale, np.zeros(n), None, course, speed)
+    sensed = st._sensed(pos, known, known, stale, np.zeros(n), np.full(n, np.nan), course, speed)
     expect = speed[:, None] * np.stack([np.cos(course), np.sin(course)], axis=-1)
     expect[2] = 0.0
     assert np.allclose(sensed.vel_mps, expect)

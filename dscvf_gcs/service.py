@@ -60,6 +60,9 @@ FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIU
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint (_engage_holds; the
                                  # roll reversal is in TRACKING_LAG_S, inside r_c)
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
+RESUME_WINDOW_M = 150.0          # on resume after blind steering, w is looked for this far along the path either
+                                 # side of the w it was steered on (a crossing path's other branch is not it)
+TICK_WINDOW_PERIODS = 0.5        # a step may move this many periods toward fresh telemetry (run(), _tick_due)
 RELEASE_WAIT_WALL_S = 20.0       # the hand-back waits at most this long (2 LOITER attempts + a DO_REPOSITION)
 EVENT_REPEAT_WALL_S = 5.0        # a repeated per-aircraft problem (bad telemetry, a failed setpoint) is recorded
                                  # at most this often
@@ -330,6 +333,7 @@ class AircraftLive:
     failsafe_params: dict = field(default_factory=dict)   # FS_* / RTL_RADIUS read at start (silent.py)
     silent: object | None = None                 # silent.SilentTrack while its telemetry is lost
     silent_sample: int | None = None             # the time_boot_ms it was built from
+    w_blind: float | None = None                 # w it is steered blind on while silent (its w itself is frozen)
 
 
 class GroundStation:
@@ -371,6 +375,7 @@ class GroundStation:
         self._lap_sub = None
         self.t_ctrl_s = 0.0                     # vehicle time under control
         self.iterations = 0
+        self._used_position_wall_s: dict[int, float] = {}   # receipt stamps of the samples the last step commanded
         self.stop_reason: str | None = None
         self.fatal: str | None = None
         self.stop_event = threading.Event()
@@ -473,9 +478,9 @@ class GroundStation:
         try:
             while not self.stop_event.is_set():
                 now = time.monotonic()
-                if now < next_tick:
-                    self.stop_event.wait(min(next_tick - now, 0.05))
+                if not self._tick_due(now, next_tick):
                     continue
+                now = time.monotonic()
                 if not self._guarded_step(now):      # the loop is alive: not a stall
                     self.watchdog.kick()
                     next_tick = now + 1.0 / (self.setup.rate_hz * self._fleet_clock_rate())
@@ -497,6 +502,24 @@ class GroundStation:
             self.watchdog.stop()
             self.release_all(self.stop_reason or "end")
             self._workers.shutdown(wait=True, cancel_futures=False)
+
+    def _tick_due(self, now: float, next_tick: float) -> bool:
+        """True to step now. Positions stream at the control rate but at their own phase, so a fixed tick reads
+        them up to a period old (sim.bench_gcs: 40-90 ms at 1x). In the window next_tick ± TICK_WINDOW_PERIODS
+        periods (one period long: one position of each aircraft falls in it) the step is taken as soon as every
+        aircraft the last step commanded has a position received inside the window and newer than the one it
+        used; at the window's end without (telemetry loss: the stale checks apply). Waits at most 50 ms a call."""
+        window = TICK_WINDOW_PERIODS / (self.setup.rate_hz * self._fleet_clock_rate())
+        wait_fresh = getattr(self.link, "wait_for_positions", None)
+        opens = next_tick - window if wait_fresh is not None else next_tick
+        if now < opens:
+            self.stop_event.wait(min(opens - now, 0.05))
+            return False
+        if wait_fresh is None or now >= next_tick + window:
+            return True
+        opened_wall_s = time.time() - (now - opens)       # the link stamps positions with time.time()
+        newer_than = {s: max(t, opened_wall_s) for s, t in self._used_position_wall_s.items()}
+        return wait_fresh(newer_than, min(next_tick + window - now, 0.05))
 
     def _guarded_step(self, now: float) -> bool:
         """One step; an exception (one bad input the per-aircraft checks missed) skips the step - the autopilots
@@ -611,6 +634,8 @@ class GroundStation:
 
         self._init_w(np.flatnonzero(engaged), pos_dr)
         controlled = engaged & np.array([lv.w_ready for lv in self.live])
+        self._used_position_wall_s = {self.sysids[i]: float(getattr(tracks[i], "last_position_wall_s", 0.0))
+                                      for i in np.flatnonzero(controlled)}
         if not np.any(controlled):
             self._update_rows(tracks, states, pos_dr, None, age_s, known)
             return
@@ -620,17 +645,24 @@ class GroundStation:
         v_cmd = np.maximum(airspeed, np.array([a.airspeed_mps for a in setup.aircraft]))
         u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
         silent_extra_m = self._silent_discs(tracks, states, stale, pos, course, speed, u_bar, wind, age_s, pos_dr)
-        robots = self.fld.RobotStates(
-            pos_m=np.where(known[:, None], pos_dr, self._virtual_points()),
-            course_rad=course_dr, speed_mps=np.maximum(speed, 1.0), turn_limit_rps=u_bar,
-            safety_radius_m=self.field_radius_m,
-            priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
         sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m, course_dr, speed)
+        # blind steering (silent.py): a silent aircraft is steered on its steered hypothesis, with that
+        # hypothesis' uncertainty added to its safety radius, on a w of its own (its w stays frozen, R11)
+        blind, robot_pos, robot_course, robot_speed, robot_radius, w_field = self._blind_rows(
+            states, stale, age_s, np.where(known[:, None], pos_dr, self._virtual_points()), course_dr,
+            np.maximum(speed, 1.0))
+        robots = self.fld.RobotStates(
+            pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
+            safety_radius_m=robot_radius,
+            priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
+        self.memory.w = w_field
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
                                                coordination, setup.options, dt_s)
         w_after = np.array(memory.w, dtype=float)
+        for i in np.flatnonzero(blind & np.isfinite(w_after)):
+            self.live[i].w_blind = float(w_after[i])
         frozen = ~controlled | ~np.isfinite(w_after)       # frozen: not commanded, stale, taken over (R11)
         w_after[frozen] = w_before[frozen]
         memory.w = w_after
@@ -659,6 +691,8 @@ class GroundStation:
                                      speed_target[i])
             except Exception as exc:                     # one aircraft's setpoint never stops the others'
                 self.event_limited("setpoint_failed", sysid=sysid, error=f"{type(exc).__name__}: {exc}")
+        for i in np.flatnonzero(blind & finite):
+            self._send_blind(i, heading_rate[i], robot_course[i], tracks[i], age_s[i])
 
         sample = StepSample(
             t_s=self.t_ctrl_s, pos_m=np.where(known[:, None], pos_dr, 0.0), measured=known & ~stale,
@@ -769,6 +803,7 @@ class GroundStation:
             if st is not State.STALE or not stale[i]:
                 if lv.silent is not None and st is State.ENGAGED and not stale[i]:
                     self._check_silent(i, lv, tracks[i], pos[i])
+                    self._resume_w(i, lv, pos_dr[i])
                 lv.silent = None
                 continue
             if lv.silent is None or lv.silent_sample != tracks[i].time_boot_ms:
@@ -779,13 +814,77 @@ class GroundStation:
         return extra
 
     def _check_silent(self, i, lv, track, pos_m) -> None:
-        """On resume: was the aircraft inside the disc the others avoided? (the model's own evidence)"""
+        """On resume: was the aircraft inside the disc the others avoided? (the model's own evidence) And, when it
+        was steered blind, how far was it from the steered hypothesis and was it inside that one's radius?"""
         silent_s = (track.time_boot_ms - lv.silent_sample) * 1e-3
         centre, extra_m = lv.silent.disc(silent_s)
         error_m = float(np.hypot(*(np.asarray(pos_m, float) - centre)))
+        blind = {}
+        if lv.silent.blind_setpoints:
+            steered, _, _ = lv.silent.steered(silent_s)
+            steered_error_m = float(np.hypot(*(np.asarray(pos_m, float) - steered)))
+            steered_radius_m = lv.silent.steered_radius(silent_s)
+            blind = dict(blind_setpoints=lv.silent.blind_setpoints, steered_error_m=round(steered_error_m, 1),
+                         steered_radius_m=round(steered_radius_m, 1),
+                         steered_inside=bool(steered_error_m <= steered_radius_m))
         self.event("silent_model_check", sysid=self.sysids[i], silent_s=round(silent_s, 2),
                    error_m=round(error_m, 1), radius_m=round(float(extra_m), 1), inside=bool(error_m <= extra_m),
-                   mode=track.mode)
+                   mode=track.mode, **blind)
+
+    def _resume_w(self, i, lv, pos_m) -> None:
+        """Telemetry is back after blind steering: its w is where it is on its path, on the lap of the w it was
+        steered on - not the frozen one, ~V·t_silent behind it, which the consensus would read as a spacing error
+        that is not there and slow its neighbours for."""
+        if lv.w_blind is None:
+            return
+        path = self.setup.paths[self.setup.aircraft[i].path_index]
+        w = np.array(self.memory.w, dtype=float)
+        frozen = float(w[i])
+        half_w = RESUME_WINDOW_M / max(float(np.hypot(*path.df(np.array(lv.w_blind)))), 1e-9)
+        w[i] = nearest_w(path, pos_m, count=601, w_range=(lv.w_blind - half_w, lv.w_blind + half_w))   # this branch
+        self.memory.w = w
+        lv.w_blind = None
+        self.event("w_resumed", sysid=self.sysids[i], w=round(float(w[i]), 4), w_frozen=round(frozen, 4))
+
+    def _blind_rows(self, states, stale, age_s, pos_m, course_rad, speed_mps):
+        """The field's inputs with the silent aircraft steered blind (State.STALE, steered by heading, silent.py)
+        on their steered hypothesis: (blind (N,) bool, positions, courses, ground speeds, safety radii, w)."""
+        pos_m, course_rad, speed_mps = np.array(pos_m, float), np.array(course_rad, float), np.array(speed_mps, float)
+        radius_m = np.array(self.field_radius_m, dtype=float)
+        w = np.array(self.memory.w, dtype=float)
+        blind = np.zeros(self.n, dtype=bool)
+        for i, st in enumerate(states):
+            lv = self.live[i]
+            if (st is not State.STALE or not stale[i] or lv.silent is None or not lv.silent.steerable
+                    or not lv.w_ready or self.setup.command != "heading"):
+                lv.w_blind = None
+                continue
+            blind[i] = True
+            pos_m[i], course_rad[i], speed_mps[i] = lv.silent.steered(age_s[i])
+            speed_mps[i] = max(speed_mps[i], 1.0)
+            radius_m[i] += lv.silent.steered_radius(age_s[i])
+            if lv.w_blind is None:      # where its steered state is on its path (it flew on while w was frozen)
+                path = self.setup.paths[self.setup.aircraft[i].path_index]
+                lv.w_blind = float(lap_aligned(nearest_w(path, pos_m[i]), float(w[i]), path.period_w))
+            w[i] = lv.w_blind
+        return blind, pos_m, course_rad, speed_mps, radius_m, w
+
+    def _send_blind(self, i, heading_rate_rps, course_rad, track, age_s) -> None:
+        """One blind course setpoint (silent.py): sent when due like any other; the steered hypothesis then flies
+        the course the autopilot holds if it heard it."""
+        lv, sysid = self.live[i], self.sysids[i]
+        try:
+            cmd = self.link.commander(sysid)
+            hdg = float(compass_course_deg(heading_setpoint_rad(course_rad, heading_rate_rps)))
+            first = lv.silent.blind_setpoints == 0
+            cmd.send_course(hdg, lv.lateral_accel_mps2, vehicle_time_s=track.time_boot_ms * 1e-3 + float(age_s))
+            held = cmd.held_course_deg
+            if held is not None:
+                lv.silent.steer(float(age_s), float(heading_deg_to_course_rad(held)))
+            if first and lv.silent.blind_setpoints:
+                self.event("blind_steering", sysid=sysid, silent_s=round(float(age_s), 2), course_deg=round(held, 1))
+        except Exception as exc:                         # one aircraft's setpoint never stops the others'
+            self.event_limited("setpoint_failed", sysid=sysid, error=f"{type(exc).__name__}: {exc}")
 
     def _silent_track(self, i, track, pos_m, course_rad, speed_mps, u_bar_rps, wind_mps) -> SilentTrack:
         held = self.link.commander(self.sysids[i]).held_course_deg

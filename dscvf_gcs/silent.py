@@ -11,6 +11,11 @@ Guided Course have no timeout (AUTOPILOT_MAVLINK.md). So the silent aircraft is 
   toward home at its turn limit, flies there and loiters. The GCS cannot tell which, so the disc covers both
   hypotheses (the smallest disc holding the straight-on disc and the RTL disc). When the failsafe action or home is
   unknown the disc grows at the top speed from the failsafe instant on — the old, blind bound.
+Blind steering: the GCS keeps steering a silent aircraft on its dead-reckoned state (the uplink may still work:
+a lost downlink, one-way radio fade). Whether its setpoints arrive it cannot know, so the disc covers both: the
+held-course hypothesis above (uplink lost: it never heard them, then its failsafe) and the steered one (it flies
+every blind setpoint; it hears our heartbeats, so no failsafe). The steered state is advanced step by step on the
+setpoints sent (`steer`, `steered`); each course change adds the same roll-in and loop-time error as the first.
 An aircraft the GCS does not steer (taken over, never engaged) can do anything: it stays a disc r_c + v_max·age
 at its last position (service.py).
 
@@ -154,7 +159,16 @@ class SilentTrack:
         self.rtl_transition_m = (ROLL_IN_S + TAU_TOL * tau_s) * v_cmd
         self.failsafe = failsafe
         self.v_max_mps = float(v_max_mps)
+        self.steerable = course_setpoint_rad is not None     # it holds a course setpoint: it can be steered blind
         target = float(course_setpoint_rad) if course_setpoint_rad is not None else float(course_rad)
+        # the steered hypothesis (blind steering): (age s, position, course, airspeed) and what it flies toward
+        self._wind = wind
+        self._turn_limit_rps = float(turn_limit_rps)
+        self._v_cmd = v_cmd
+        self._steer_sp = target
+        self._steer = (0.0, np.array(pos_m, dtype=float), float(course_rad), v_air)
+        self._steer_turn_rad = 0.0          # course changes of the blind setpoints, summed
+        self.blind_setpoints = 0
         self.straight = _fly(pos_m, course_rad, v_air, v_cmd, wind, turn_limit_rps, target, horizon_s, tau_s)
         self.rtl = []
         fs = failsafe.after_s
@@ -168,11 +182,61 @@ class SilentTrack:
                              tuple(map(float, failsafe.home_m)), horizon_s - fs, tau_s, first_turn=side)
                         for side in (1.0, -1.0)]
 
+    def steered(self, age_s: float) -> tuple[np.ndarray, float, float]:
+        """(position (2,), course rad, ground speed m/s) of the steered hypothesis after age_s silent seconds: the
+        state the GCS steers blind on. Advances the hypothesis (ages only go forward)."""
+        t0, p, theta, v_air = self._steer
+        dt = float(age_s) - t0
+        if dt > 1e-9:
+            # the laws of _fly (course first order toward the setpoint within ±ū, airspeed first order), on
+            # STEP_S steps and one shorter remainder
+            p = p.copy()
+            left = dt
+            while left > 1e-9:
+                h = min(STEP_S, left)
+                err = (self._steer_sp - theta + math.pi) % (2 * math.pi) - math.pi
+                step = float(np.clip(err / self.tau_s, -self._turn_limit_rps, self._turn_limit_rps)) * h
+                step = err if abs(step) > abs(err) else step
+                mid = theta + 0.5 * step
+                v_air += (self._v_cmd - v_air) * (1.0 - math.exp(-h / SPEED_TAU_S))
+                p += ground_speed_mps(v_air, mid, self._wind) * h * np.array([math.cos(mid), math.sin(mid)])
+                theta += step
+                left -= h
+            self._steer = (t0 + dt, p, theta, v_air)
+        _, p, theta, v_air = self._steer
+        return p.copy(), theta, ground_speed_mps(v_air, theta, self._wind)
+
+    def steer(self, age_s: float, course_setpoint_rad: float) -> None:
+        """A blind setpoint was sent at age_s: the steered hypothesis flies toward it from now."""
+        self.steered(age_s)
+        change = abs((float(course_setpoint_rad) - self._steer_sp + math.pi) % (2 * math.pi) - math.pi)
+        if change < 1e-9:
+            return
+        self._steer_turn_rad += change
+        self._steer_sp = float(course_setpoint_rad)
+        self.blind_setpoints += 1
+
+    def steered_radius(self, age_s: float) -> float:
+        """Uncertainty of the steered hypothesis (extra to r_c): the straight-on growth and transition, plus the
+        roll-in and loop-time error of every blind course change (capped at a U-turn's worth: 2 rad)."""
+        v = max(self._steer[3], self._v_cmd)
+        return self._radius(age_s) + (ROLL_IN_S + TAU_TOL * self.tau_s) * v * min(self._steer_turn_rad, 2.0)
+
     def _radius(self, age_s: float) -> float:
         return self.growth_mps * age_s + self.transition_m * min(1.0, age_s / self.tau_s)
 
     def disc(self, age_s: float) -> tuple[np.ndarray, float]:
-        """(centre (2,), extra radius m) after age_s silent seconds; the caller adds the aircraft's r_c."""
+        """(centre (2,), extra radius m) after age_s silent seconds; the caller adds the aircraft's r_c. With blind
+        setpoints sent, the smallest disc holding the held-course disc and the steered one."""
+        c, r = self._held_disc(age_s)
+        if self.blind_setpoints == 0:
+            return c, r
+        centre, _, _ = self.steered(age_s)
+        c, r = covering_disc(c, r, centre, self.steered_radius(age_s))
+        return np.asarray(c, float), float(r)
+
+    def _held_disc(self, age_s: float) -> tuple[np.ndarray, float]:
+        """The held-course hypothesis: straight on its last setpoint, then its own failsafe."""
         age = max(float(age_s), 0.0)
         centre = _at(self.straight, age)
         radius = self._radius(age)

@@ -277,3 +277,77 @@ def test_an_aircraft_loitering_toward_the_tower_is_engaged_only_once_it_can_turn
         assert time.monotonic() < deadline
         time.sleep(0.01)
     assert link.commanders[1].modes == ["GUIDED"]
+
+
+def test_the_tick_steps_on_fresh_positions_within_half_a_period(station):
+    """_tick_due (the phase-aligned tick): nothing before the window next_tick ± half a period; inside it, a step
+    as soon as every commanded aircraft has a position newer than the one the last step used and received inside
+    the window; at the window's end a step regardless (a silent aircraft must not hold the others' control)."""
+    st, link, events = station
+    engage_all(st, link)
+    link.advance(0.1)
+    st.step(time.monotonic())
+    used = dict(st._used_position_wall_s)
+    assert set(used) == set(st.sysids)
+    calls = []
+    answer = {"fresh": False}
+
+    def wait_for_positions(newer_than, timeout_s):
+        calls.append((dict(newer_than), timeout_s))
+        return answer["fresh"]
+    link.wait_for_positions = wait_for_positions
+    period = 1.0 / st.setup.rate_hz
+    now = time.monotonic()
+    assert not st._tick_due(now, next_tick=now + 0.6 * period)      # the window has not opened
+    assert calls == []
+    assert not st._tick_due(now, next_tick=now + 0.2 * period)      # open, positions not fresh yet
+    newer_than, timeout_s = calls[-1]
+    assert set(newer_than) == set(used)
+    assert all(newer_than[s] >= used[s] for s in used)
+    assert 0.0 < timeout_s <= 0.05 + 1e-9
+    answer["fresh"] = True
+    assert st._tick_due(now, next_tick=now + 0.2 * period)          # fresh: step now, 0.2 periods early
+    n_calls = len(calls)
+    answer["fresh"] = False
+    assert st._tick_due(now, next_tick=now - 0.6 * period)          # the window has closed: step anyway
+    assert len(calls) == n_calls
+    del link.wait_for_positions                                      # a link that cannot wait: the fixed tick
+    assert not st._tick_due(now, next_tick=now + 0.2 * period)
+    assert st._tick_due(now, next_tick=now)
+
+
+def test_a_silent_aircraft_is_steered_blind_on_its_dead_reckoning_with_its_w_frozen(station):
+    """Telemetry of aircraft 3 stops (its downlink; the uplink may work): the GCS keeps steering it on the
+    steered hypothesis of silent.py - course setpoints that follow the circle, not the one it held - while its w
+    stays frozen for the consensus (R11) and the others avoid the disc covering both hypotheses."""
+    st, link, events = station
+    engage_all(st, link)
+    for _ in range(3):
+        link.advance(0.1)
+        st.step(time.monotonic())
+    cmd3 = link.commanders[3]
+    held_before = cmd3.held_course_deg
+    link.tracks[3].last_position_wall_s = time.time() - 2.0          # 2 s without a position
+    w3 = float(st.memory.w[2])
+    n_before = len(cmd3.courses)
+    for _ in range(40):
+        time.sleep(0.1)
+        stamp = link.tracks[3].last_position_wall_s, link.tracks[3].time_boot_ms
+        link.advance(0.1)
+        link.tracks[3].last_position_wall_s, link.tracks[3].time_boot_ms = stamp     # it stays silent
+        st.step(time.monotonic())
+    assert st.supervisor.state(3) is State.STALE
+    assert any(k == "blind_steering" and f["sysid"] == 3 for k, f in events)
+    assert float(st.memory.w[2]) == w3                               # frozen for the others' consensus
+    blind = cmd3.courses[n_before:]
+    assert len(blind) >= 5
+    turned_deg = abs((blind[-1][0] - held_before + 180.0) % 360.0 - 180.0)
+    # ~4 s along a 250 m circle at ~22 m/s: the path turns ~20 deg; the held course would not have
+    assert turned_deg > 5.0, (held_before, blind[-1][0])
+    lv = st.live[2]
+    pos, _, _ = lv.silent.steered(lv.silent._steer[0])
+    path_pts = np.array([st.setup.paths[0].f(np.array(w)) for w in np.linspace(0, 2 * np.pi, 721)])
+    assert np.min(np.hypot(*(path_pts - pos).T)) < 15.0             # the steered hypothesis is on the circle
+    # the others avoid a disc that holds the steered state and the held-course one
+    c, r = lv.silent.disc(lv.silent._steer[0])
+    assert np.hypot(*(pos - c)) <= r + 1e-9

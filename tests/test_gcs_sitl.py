@@ -45,6 +45,7 @@ FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violat
 PATH_ERROR_P95_MAX_M = 10.0                   # issue 4 acceptance: settled path-error p95
 SAFETY_RADIUS_M = 10.0                        # the Aerosonde profile's safety radius r_c
 SILENT_BLIND_MPS = 30.0 + 3.0                 # its AIRSPEED_MAX plus the mission's wind: the old blind growth
+CIRCLE_RADIUS_M = 250.0                       # the loiter circle (w is its angle)
 TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
 
 
@@ -346,19 +347,20 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     assert relay.dropped > 0
     events = read_events(out)
     summary = load_summary(out)
-    # separation and obstacles: checked last (the join and the silent aircraft's own course, see the end)
+    # separation: checked last (the join, see the end)
     assert summary["fleet"]["curvature_violations"] == 0
     for a in summary["aircraft"]:
         assert a["max_turn_rate_cmd_dps"] <= a["turn_rate_limit_dps"] * (1 + 1e-9)
+    # the tower: cleared by every aircraft, the silent one too (steered blind on its dead-reckoning, silent.py)
+    assert summary["fleet"]["obstacle_violations"] == 0
     for a in summary["aircraft"]:
-        if a["sysid"] != 3:
-            assert a["min_obstacle_clearance_m"] >= 0.0, a      # every aircraft the GCS could see and steer
+        assert a["min_obstacle_clearance_m"] >= 0.0, a
     kinds = [e["event"] for e in events if e["event"] in ("telemetry_lost", "telemetry_resumed") and e["sysid"] == 3]
     assert kinds[:2] == ["telemetry_lost", "telemetry_resumed"]
     assert summary["fleet"]["failsafe_events"] >= 1
     for a in summary["aircraft"]:
         assert a["final_mode"] == "LOITER"
-    # while silent, aircraft 3 was not commanded and the others were; its w was frozen
+    # while silent, aircraft 3 was not a commanded (cooperating) aircraft, the others were; its w was frozen
     hist = np.load(out / "history.npz")
     ctrl = hist["controlled"]
     first_ctrl3 = np.flatnonzero(ctrl[:, 2])[0]
@@ -372,6 +374,15 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     # the silent aircraft was where the others were told it could be: inside its dead-reckoned disc (silent.py)
     checks = [e for e in events if e["event"] == "silent_model_check" and e["sysid"] == 3]
     assert checks and all(e["inside"] for e in checks), checks
+    # it was steered blind on its steered hypothesis (the relay drops its downlink only: it heard the setpoints),
+    # and it was where that hypothesis said, within its radius
+    assert any(e["event"] == "blind_steering" and e["sysid"] == 3 for e in events)
+    assert all(e.get("blind_setpoints", 0) > 0 and e["steered_inside"] for e in checks), checks
+    # on resume its w is where it is on the circle: ahead of the frozen one by what it flew, at most v_max·t
+    resumed = [e for e in events if e["event"] == "w_resumed" and e["sysid"] == 3]
+    assert resumed
+    advance_m = (resumed[0]["w"] - resumed[0]["w_frozen"]) * CIRCLE_RADIUS_M
+    assert 0.0 < advance_m <= SILENT_BLIND_MPS * checks[0]["silent_s"], (advance_m, checks[0])
     assert all(e["radius_m"] < SILENT_BLIND_MPS * e["silent_s"] for e in checks), checks   # never the blind bound
     # separation from the loss on: no sampled pair of commanded aircraft closer than the sum of safety radii
     t, pos = hist["t_s"], hist["pos_m"]
@@ -384,12 +395,6 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
             assert np.all(d[t[both] >= t_loss] >= 2 * SAFETY_RADIUS_M), (i + 1, j + 1)
             k = int(np.argmin(d))
             closest.append((float(d[k]), float(t[both][k])))
-    if summary["fleet"]["obstacle_violations"]:
-        # KNOWN GAP (issue 4, open): only the silent aircraft can be in it (asserted above): while unheard it holds
-        # its last course setpoint, and that course can cross the tower's disc; the GCS does not steer it blind on
-        # its dead-reckoned state yet. Reported as XFAIL with the numbers.
-        pytest.xfail(f"known gap: the silent aircraft flew its held course into the tower's disc, clearance "
-                     f"{summary['aircraft'][2]['min_obstacle_clearance_m']:.1f} m")
     if summary["fleet"]["separation_violations"]:
         d_min, t_min = min(closest)
         seps = [round(a["min_separation_m"], 1) for a in summary["aircraft"]]

@@ -82,6 +82,41 @@ def test_silent_aircraft_whose_failsafe_sends_it_home_stays_in_the_covering_disc
     check_inside(v2, SilentTrack(*state(v2)[:3], u_bar, state(v2)[1], 22.0, WIND_ENU, fs, 35.0, TAU_S), 60.0)
 
 
+def test_silent_aircraft_steered_blind_stays_in_the_steered_disc():
+    """Blind steering (silent.py): the GCS steers the silent aircraft on the steered hypothesis - a curving path's
+    setpoints θ + τ·u every 0.2 s and a 70° break at 12 s - and the aircraft hears them. It stays within the
+    steered radius of the steered state, and inside the disc the others avoid, for 40 s."""
+    v = fly_guided(0.0, 22.0, 20.0)
+    pos, course, airspeed = state(v)
+    accel = G * math.tan(math.radians(ROLL_LIMIT_DEG))
+    u_bar = accel / 22.0
+    held_deg = v.course_deg
+    v.autopilot.guided_course(held_deg % 360.0, accel)
+    track = SilentTrack(pos, course, airspeed, u_bar, math.radians(90.0 - held_deg), 22.0, WIND_ENU,
+                        Failsafe(after_s=None, rtl=False), v_max_mps=35.0, tau_s=TAU_S)
+    worst = -math.inf
+    for k in range(1, 401):
+        t = k * 0.1
+        if k % 2 == 0:
+            _, theta, speed = track.steered(t)
+            u = speed / 250.0 if t < 12.0 else -speed / 400.0        # left on 250 m, then right on 400 m ...
+            sp = theta + TAU_S * u + (math.radians(-70.0) if abs(t - 12.0) < 1e-9 else 0.0)   # ... after a break
+            sp_deg = (90.0 - math.degrees(sp)) % 360.0
+            v.autopilot.guided_course(sp_deg, accel)                  # the uplink works: it hears the setpoint
+            track.steer(t, math.radians(90.0 - sp_deg))
+        v.step(0.1)
+        if k % 5 == 0:
+            centre, _, _ = track.steered(t)
+            radius = track.steered_radius(t)
+            error = math.hypot(v.east_m - centre[0], v.north_m - centre[1])
+            assert error <= radius, f"t {t:.1f} s: {error:.1f} m from the steered state, radius {radius:.1f} m"
+            c, r = track.disc(t)
+            assert math.hypot(v.east_m - c[0], v.north_m - c[1]) <= r
+            worst = max(worst, error / radius)
+    assert track.blind_setpoints >= 150
+    print(f"blind steering: worst error/radius {worst:.2f}")
+
+
 def test_failsafe_reading_of_ardupilot_parameters():
     home = (10.0, -20.0)
     assert Failsafe.from_ardupilot({"FS_GCS_ENABL": 0}, home).after_s is None          # no GCS failsafe

@@ -59,6 +59,7 @@ SPACING_SPEED_MAX_MPS = 3.0      # flies Δs/SPACING_TIME_S faster, at most this
 FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint (_engage_holds; the
                                  # roll reversal is in TRACKING_LAG_S, inside r_c)
+JOIN_COURSE_MAX_DEG = 60.0       # engage gate: taken over only while flying within this of its path's direction
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
 RESUME_WINDOW_M = 150.0          # on resume after blind steering, w is looked for this far along the path either
                                  # side of the w it was steered on (a crossing path's other branch is not it)
@@ -715,6 +716,17 @@ class GroundStation:
         138 m from the loiter mission's tower while banking toward it, it cut 3 m into the tower's disc)."""
         holds = [""] * self.n
         waiting = [i for i in range(self.n) if known[i] and states_before[i] is State.WAITING]
+        # join with the traffic: an aircraft flying against its path's direction turns up to 180° after the
+        # take-over, sweeping both limit circles - at a tower's trigger range the latched γ then sends it round the
+        # wrong side (SITL join scan: -5.6 m into a neighbour's disc and into the tower's). A loitering aircraft's
+        # course sweeps every direction once a loiter turn (~20 s for an Aerosonde), so the wait is bounded.
+        for i in waiting:
+            path = self.setup.paths[self.setup.aircraft[i].path_index]
+            tangent = path.df(np.array(nearest_w(path, pos[i], count=720)))
+            off_rad = abs(float(wrap_pi(course[i] - math.atan2(tangent[1], tangent[0]))))
+            if off_rad > math.radians(JOIN_COURSE_MAX_DEG):
+                holds[i] = (f"flying more than {JOIN_COURSE_MAX_DEG:.0f} deg off its path's direction: waiting "
+                            f"until its turn brings it within")       # one event per wait, not one per step
         m = len(self.setup.obstacle_radius_m)
         if not waiting or m == 0:
             return holds
@@ -731,7 +743,7 @@ class GroundStation:
         clear = np.maximum(d_plus, d_minus) > (v_ground * ENGAGE_LEAD_S)[:, None]
         for k, i in enumerate(idx):
             bad = np.flatnonzero(~clear[k])
-            if len(bad):
+            if len(bad) and not holds[i]:
                 j = int(bad[0])
                 holds[i] = (f"too close to {self.setup.obstacle_names[j]} to take over: waiting until a full turn "
                             f"clears it by {v_ground[k] * ENGAGE_LEAD_S:.0f} m")

@@ -19,7 +19,17 @@ from dscvf_gcs.mission import load_plan
 from dscvf_gcs.service import GroundStation, setup_from_plan
 from dscvf_gcs.supervisor import State, SupervisionLimits
 from test_gcs_service import MISSION, FakeLink, engage_all, station  # noqa: F401  (station is a fixture)
-from test_link import FakePlane
+from test_link import ORIGIN, FakePlane
+
+
+def spawn(sysid: int) -> dict:
+    """FakePlane keywords for aircraft `sysid` of loiter.yaml at its start on the circle, flying the clockwise
+    circle's direction (the engage gate takes an aircraft over only while it flies with its path's traffic)."""
+    east_m, north_m, compass_deg = {1: (0.0, 250.0, 90.0), 2: (250.0, 0.0, 180.0), 3: (0.0, -250.0, 270.0),
+                                    4: (-250.0, 0.0, 0.0)}[sysid]
+    lat = ORIGIN[0] + math.degrees(north_m / 6371000.0)
+    lon = ORIGIN[1] + math.degrees(east_m / 6371000.0 / math.cos(math.radians(ORIGIN[0])))
+    return dict(lat_deg=lat, lon_deg=lon, course_deg=compass_deg)
 
 PX4_LOITER = (4 << 16) | (3 << 24)          # AUTO.LOITER: main 4, sub 3
 PX4_OFFBOARD = 6 << 16
@@ -364,8 +374,8 @@ def test_an_unsupported_autopilot_is_left_alone_and_the_rest_flies(tmp_path):
     link = FleetLink(["udpin:127.0.0.1:0"], str(tmp_path / "fleet.tlog"))
     link.start()
     port = link.local_ports()[0]
-    odd = FakePlane(port, sysid=1, autopilot=mav.MAV_AUTOPILOT_GENERIC, custom_mode=12).start()
-    plane = FakePlane(port, sysid=2, custom_mode=12).start()          # an ArduPlane in LOITER
+    odd = FakePlane(port, sysid=1, autopilot=mav.MAV_AUTOPILOT_GENERIC, custom_mode=12, **spawn(1)).start()
+    plane = FakePlane(port, sysid=2, custom_mode=12, **spawn(2)).start()          # an ArduPlane in LOITER
     setup = setup_from_plan(load_plan(MISSION))
     events = []
     st = GroundStation(setup, link, lambda kind, **f: events.append((kind, f)), duration_s=None)
@@ -408,7 +418,8 @@ class PX4Plane(FakePlane):
 def px4_link(tmp_path):
     gcs = FleetLink(["udpin:127.0.0.1:0"], str(tmp_path / "fleet.tlog"), course_rate_clock="vehicle")
     gcs.start()
-    plane = PX4Plane(gcs.local_ports()[0], sysid=1, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=PX4_LOITER).start()
+    plane = PX4Plane(gcs.local_ports()[0], sysid=1, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=PX4_LOITER,
+                     **spawn(1)).start()
     assert gcs.wait_for_vehicles({1}, 5.0) == {1}
     assert wait_until(lambda: gcs.vehicle(1).has_position and gcs.vehicle(1).mode == "AUTO.LOITER")
     yield gcs, plane

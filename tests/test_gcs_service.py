@@ -266,9 +266,10 @@ def test_an_aircraft_loitering_toward_the_tower_is_engaged_only_once_it_can_turn
     assert deferred and "tower" in deferred[0]["reason"]
     assert link.commanders[1].modes == []                      # not a single command to it
     assert all(st.supervisor.state(s) is not State.WAITING for s in (2, 3, 4))   # the others are engaged
-    # half a loiter later: heading away from the tower, on the far side of its spawn point
-    course = math.radians(180.0 - 23.0)
-    tr.east_m, tr.north_m, tr.course_rad_enu = -56.0, 256.0, course
+    # a quarter of a (clockwise, 70 m) loiter later: at its top, flying east with the circle's traffic, 227 m from
+    # the tower - a full turn clears it
+    course = 0.0
+    tr.east_m, tr.north_m, tr.course_rad_enu = 0.0, 320.0, course
     tr.vn_mps, tr.ve_mps = 22.0 * math.sin(course), 22.0 * math.cos(course)
     link.advance(0.1)
     st.step(time.monotonic())
@@ -351,3 +352,36 @@ def test_a_silent_aircraft_is_steered_blind_on_its_dead_reckoning_with_its_w_fro
     # the others avoid a disc that holds the steered state and the held-course one
     c, r = lv.silent.disc(lv.silent._steer[0])
     assert np.hypot(*(pos - c)) <= r + 1e-9
+
+
+def test_an_aircraft_flying_against_its_path_is_engaged_only_once_its_loiter_turns_it_with_the_traffic(station):
+    """Engage gate, join heading: aircraft 3 loiters far from the tower but flies against the clockwise circle
+    (course 180° off the path's direction): it is not taken over until its course is within JOIN_COURSE_MAX_DEG
+    (60°) of the path's; at 75° off it still waits, at 45° it is engaged."""
+    st, link, events = station
+    tr = link.tracks[3]
+    tangent = math.atan2(*reversed(st.setup.paths[0].df(np.array(st.w_star[2])).tolist()))   # at its spawn point
+
+    def fly(off_deg):
+        course = tangent + math.radians(off_deg)
+        tr.course_rad_enu = course
+        tr.vn_mps, tr.ve_mps = 22.0 * math.sin(course), 22.0 * math.cos(course)
+        link.advance(0.1)
+        st.step(time.monotonic())
+        time.sleep(0.2)
+
+    fly(180.0)
+    assert st.supervisor.state(3) is State.WAITING
+    deferred = [f for kind, f in events if kind == "engage_deferred" and f["sysid"] == 3]
+    assert deferred and "off its path's direction" in deferred[0]["reason"]
+    assert link.commanders[3].modes == []
+    assert all(st.supervisor.state(s) is not State.WAITING for s in (1, 2, 4))   # the others are engaged
+    fly(-75.0)
+    assert st.supervisor.state(3) is State.WAITING and link.commanders[3].modes == []
+    assert len([1 for kind, f in events if kind == "engage_deferred" and f["sysid"] == 3]) == 1   # one per wait
+    fly(-45.0)
+    deadline = time.monotonic() + 5.0
+    while st.supervisor.state(3) is not State.ENGAGED:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert link.commanders[3].modes == ["GUIDED"]

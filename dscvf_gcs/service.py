@@ -647,14 +647,14 @@ class GroundStation:
         u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
         silent_extra_m = self._silent_discs(tracks, states, stale, pos, course, speed, u_bar, wind, age_s, pos_dr)
         sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m, course_dr, speed)
-        # blind steering (silent.py): a silent aircraft is steered on its steered hypothesis, with that
-        # hypothesis' uncertainty added to its safety radius, on a w of its own (its w stays frozen, R11)
-        blind, robot_pos, robot_course, robot_speed, robot_radius, w_field = self._blind_rows(
+        # blind steering (silent.py): a silent aircraft is steered on its steered hypothesis, on a w of its own
+        # (its w stays frozen, R11), with its own r_c: the hypothesis' uncertainty is in the others' disc only
+        blind, robot_pos, robot_course, robot_speed, w_field = self._blind_rows(
             states, stale, age_s, np.where(known[:, None], pos_dr, self._virtual_points()), course_dr,
             np.maximum(speed, 1.0))
         robots = self.fld.RobotStates(
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
-            safety_radius_m=robot_radius,
+            safety_radius_m=self.field_radius_m,
             priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
@@ -860,9 +860,11 @@ class GroundStation:
 
     def _blind_rows(self, states, stale, age_s, pos_m, course_rad, speed_mps):
         """The field's inputs with the silent aircraft steered blind (State.STALE, steered by heading, silent.py)
-        on their steered hypothesis: (blind (N,) bool, positions, courses, ground speeds, safety radii, w)."""
+        on their steered hypothesis: (blind (N,) bool, positions, courses, ground speeds, w). Their safety radius
+        stays r_c: growing it with the hypothesis' uncertainty moves the level set of a γ latched before the loss
+        (SITL: an aircraft in a tower episode 107 m from the tower was put inside its own grown disc by a 3 s
+        loss and cut 12 m into the tower on resume); the steered state was 6-20 m off after 13 s (test_gcs_sitl)."""
         pos_m, course_rad, speed_mps = np.array(pos_m, float), np.array(course_rad, float), np.array(speed_mps, float)
-        radius_m = np.array(self.field_radius_m, dtype=float)
         w = np.array(self.memory.w, dtype=float)
         blind = np.zeros(self.n, dtype=bool)
         for i, st in enumerate(states):
@@ -874,12 +876,11 @@ class GroundStation:
             blind[i] = True
             pos_m[i], course_rad[i], speed_mps[i] = lv.silent.steered(age_s[i])
             speed_mps[i] = max(speed_mps[i], 1.0)
-            radius_m[i] += lv.silent.steered_radius(age_s[i])
             if lv.w_blind is None:      # where its steered state is on its path (it flew on while w was frozen)
                 path = self.setup.paths[self.setup.aircraft[i].path_index]
                 lv.w_blind = float(lap_aligned(nearest_w(path, pos_m[i]), float(w[i]), path.period_w))
             w[i] = lv.w_blind
-        return blind, pos_m, course_rad, speed_mps, radius_m, w
+        return blind, pos_m, course_rad, speed_mps, w
 
     def _send_blind(self, i, heading_rate_rps, course_rad, track, age_s) -> None:
         """One blind course setpoint (silent.py): sent when due like any other; the steered hypothesis then flies

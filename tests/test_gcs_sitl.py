@@ -347,7 +347,6 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     assert relay.dropped > 0
     events = read_events(out)
     summary = load_summary(out)
-    # separation: checked last (the join, see the end)
     assert summary["fleet"]["curvature_violations"] == 0
     for a in summary["aircraft"]:
         assert a["max_turn_rate_cmd_dps"] <= a["turn_rate_limit_dps"] * (1 + 1e-9)
@@ -384,26 +383,16 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     advance_m = (resumed[0]["w"] - resumed[0]["w_frozen"]) * CIRCLE_RADIUS_M
     assert 0.0 < advance_m <= SILENT_BLIND_MPS * checks[0]["silent_s"], (advance_m, checks[0])
     assert all(e["radius_m"] < SILENT_BLIND_MPS * e["silent_s"] for e in checks), checks   # never the blind bound
-    # separation from the loss on: no sampled pair of commanded aircraft closer than the sum of safety radii
+    # separation over the whole flight, the join included (the engage gate takes aircraft over only while they
+    # fly with their path's traffic): no sampled pair of commanded aircraft closer than the sum of safety radii
+    assert summary["fleet"]["separation_violations"] == 0, [round(a["min_separation_m"], 1)
+                                                           for a in summary["aircraft"]]
     t, pos = hist["t_s"], hist["pos_m"]
-    t_loss = t[np.flatnonzero(gap)[0]]
-    closest = []                                     # (distance, time) of each pair's closest sampled approach
     for i in range(4):
         for j in range(i + 1, 4):
             both = ctrl[:, i] & ctrl[:, j]
             d = np.hypot(*(pos[both, i] - pos[both, j]).T)
-            assert np.all(d[t[both] >= t_loss] >= 2 * SAFETY_RADIUS_M), (i + 1, j + 1)
-            k = int(np.argmin(d))
-            closest.append((float(d[k]), float(t[both][k])))
-    if summary["fleet"]["separation_violations"]:
-        d_min, t_min = min(closest)
-        seps = [round(a["min_separation_m"], 1) for a in summary["aircraft"]]
-        assert t_min < t_loss, f"separation violation after the telemetry loss: {seps}"
-        # KNOWN GAP (issue 4, open), not the telemetry loss: the rig starts before the GCS, so the aircraft have
-        # drifted off their slots when they are engaged and join in a crowd; the join fixes (engage gate, lag
-        # margin counted once) took this from 3 in 9 runs to 1 in 23. Reported as XFAIL with the numbers.
-        pytest.xfail(f"known gap: separation violation while joining (closest {d_min:.1f} m at t = {t_min:.1f} s, "
-                     f"before the loss at {t_loss:.1f} s), min separations {seps} m")
+            assert np.all(d >= 2 * SAFETY_RADIUS_M), (i + 1, j + 1, float(d.min()))
 
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):

@@ -1,6 +1,7 @@
 """`dscvf-gcs` command line (ARCHITECTURE.md "Interfaces").
 
-    dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--no-plots] [-v|-q]
+    dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
+              [--no-plots] [-v|-q]
     dscvf-gcs validate FILE
 
 No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
@@ -30,6 +31,10 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, metavar="X", help="embedded SITL speed-up (default 1); with --connect: the first guess of the "
                         "vehicle clock rate (it is then measured from time_boot_ms)")
     p.add_argument("--out", default=None, metavar="DIR", help="run folder (default runs/<mission>-<UTC stamp>/)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: sign every packet and accept only signed ones (RADIO_STATUS excepted); "
+                        "FILE holds the passphrase set on the autopilots (key = its SHA-256, as MAVProxy's "
+                        "'signing setup') or the key as 64 hex characters; the embedded SITL gets it too")
     p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -102,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         opts = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
-                             speedup=args.speedup, plots=not args.no_plots,
+                             speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,
                              status=not args.quiet and sys.stderr.isatty())
         code = run_mission(setup, recorder, opts, stop_event, teardown_event)
     finally:

@@ -1188,6 +1188,7 @@ class FlightOptions:
     engage_timeout_wall_s: float = 90.0
     watchdog_wall_s: float = 3.0
     sitl_args: list[str] = field(default_factory=list)
+    signing_key_path: str | None = None   # MAVLink 2 signing key file (link/signing.py); the embedded SITL gets it too
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
@@ -1214,17 +1215,26 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
         recorder.event(kind, **ev)
 
     try:
+        key = None
+        if opts.signing_key_path is not None:
+            from dscvf_gcs.link.signing import SigningKeyError, load_key
+            try:
+                key = load_key(opts.signing_key_path)
+            except SigningKeyError as exc:
+                raise SetupError(f"--signing-key: {exc}") from None
         urls = list(opts.connect)
         if not urls:
-            sitl = EmbeddedSitl(opts.mission_path, speedup=opts.speedup, extra_args=opts.sitl_args,
+            sitl_args = list(opts.sitl_args) + (["--signing-key", str(opts.signing_key_path)] if key else [])
+            sitl = EmbeddedSitl(opts.mission_path, speedup=opts.speedup, extra_args=sitl_args,
                                 log_path=recorder.run_dir / "sitl.log")
             urls = sitl.start()
             recorder.event("sitl_started", urls=urls, ready_line=sitl.ready_line, pid=sitl.proc.pid)
         try:
             link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
                              heartbeat_period_s=heartbeat_period_s(opts.speedup if not opts.connect else 1.0),
-                             course_rate_clock="vehicle")
+                             course_rate_clock="vehicle", signing_key=key)
             link.start()
+            recorder.event("link_signing", signed=key is not None)
         except ValueError as exc:          # a bad --connect (URL, device, baud): the message names it and the fix
             raise SetupError(str(exc)) from None
         station = GroundStation(setup, link, recorder.event, opts.duration_s,

@@ -53,6 +53,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from dscvf_gcs.link import signing  # noqa: E402
 from sim.mavlink_endpoint import MavlinkEndpoint  # noqa: E402
 
 PROG = "dscvf-sitl"
@@ -148,9 +149,9 @@ def fleet_on_circle(count: int, type_name: str, alt_agl_m: float, profile: dict)
 
 # ---------------------------------------------------------------- transports (used inside a worker)
 class TcpClient:
-    def __init__(self, sock: socket.socket):
+    def __init__(self, sock: socket.socket, signing_key: bytes | None = None):
         self.sock = sock
-        self.parser = _parser()
+        self.parser = _parser(signing_key)
         self.out = bytearray()
 
     def flush(self) -> bool:
@@ -201,9 +202,13 @@ class TcpServer:
         self.sock.close()
 
 
-def _parser():
+def _parser(signing_key: bytes | None = None):
+    """A parser for one client; with a signing key it drops what is unsigned or badly signed, as ArduPilot does
+    with a key set (RADIO_STATUS excepted: dscvf_gcs.link.signing)."""
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
+    if signing_key is not None:
+        signing.apply(parser, signing_key, sign_outgoing=False)
     return parser
 
 
@@ -224,6 +229,7 @@ class WorkerOptions:
     gcs_addr: tuple[str, int] | None   # --single-port destination
     slew_commands_long: bool
     parent_pid: int
+    signing_key: bytes | None = None   # MAVLink 2 signing: sign every packet, accept signed ones only
 
 
 class FleetWorker:
@@ -238,7 +244,7 @@ class FleetWorker:
         self.clocks = clocks
         self.stop = False
         self.selector = selectors.DefaultSelector()
-        self.udp_parser = _parser()
+        self.udp_parser = _parser(opts.signing_key)
         self.vehicles, self.endpoints, self.servers = [], {}, {}
         self.sim_time_s = 0.0
         for spec in specs:
@@ -261,6 +267,8 @@ class FleetWorker:
             self.servers[spec.sysid] = server
         endpoint = MavlinkEndpoint(vehicle, spec.sysid, self._sender(server),
                                    slew_commands_long=self.opts.slew_commands_long)
+        if self.opts.signing_key is not None:
+            signing.apply(endpoint.mav, self.opts.signing_key, sign_outgoing=True, link_id=spec.instance)
         self.vehicles.append(vehicle)
         self.endpoints[spec.sysid] = endpoint
 
@@ -331,7 +339,7 @@ class FleetWorker:
             return
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        client = TcpClient(sock)
+        client = TcpClient(sock, self.opts.signing_key)
         server.clients.append(client)
         self.selector.register(sock, selectors.EVENT_READ, ("tcp", (sysid, client)))
 
@@ -578,6 +586,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--gcs-host", default="127.0.0.1", help="destination host for --single-port (loopback)")
     parser.add_argument("--tcp", action="store_true", help="serve the TCP endpoints too when --single-port is given")
     parser.add_argument("--workers", type=int, metavar="K", help="worker processes (default min(cores, ceil(N/8)))")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing, as an autopilot with a key set: sign every packet, drop unsigned "
+                             "ones; FILE holds the passphrase (key = its SHA-256) or 64 hex characters")
     parser.add_argument("--slew-commands-long", action="store_true",
                         help="accept GUIDED_CHANGE_* and DO_REPOSITION as COMMAND_LONG (firmware >= 4.5); "
                              "default: COMMAND_INT only, COMMAND_LONG -> UNSUPPORTED")
@@ -619,13 +630,17 @@ def main(argv: list[str] | None = None) -> int:
                 fleet.profiles[spec.type] = load_profile(spec.type)
         if args.workers is not None and args.workers < 1:
             raise SitlError(f"--workers {args.workers}: must be >= 1")
+        key = None if args.signing_key is None else signing.load_key(args.signing_key)
+    except signing.SigningKeyError as exc:
+        print(f"{PROG}: error: --signing-key: {exc}", file=sys.stderr)
+        return 2
     except SitlError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     opts = WorkerOptions(speedup=args.speedup, tcp=args.single_port is None or args.tcp, tcp_host="127.0.0.1",
                          base_port=args.base_port,
                          gcs_addr=(args.gcs_host, args.single_port) if args.single_port else None,
-                         slew_commands_long=args.slew_commands_long, parent_pid=os.getpid())
+                         slew_commands_long=args.slew_commands_long, parent_pid=os.getpid(), signing_key=key)
     launcher = Launcher(fleet, opts, args.workers or default_workers(len(fleet.aircraft)))
 
     def on_signal(signum, frame):

@@ -70,9 +70,10 @@ def parse_url(url: str) -> LinkUrl:
 class Connection:
     """Sockets of one URL. receive() and send() may be called from different threads."""
 
-    def __init__(self, url: str, index: int = 0):
+    def __init__(self, url: str, index: int = 0, signing_key: bytes | None = None):
         self.url = parse_url(url)
         self.index = index
+        self.signing_key = signing_key          # MAVLink 2 signing: every peer's parser checks signatures
         self._udp: socket.socket | None = None
         self._listen: socket.socket | None = None
         self._tcp: dict[tuple, socket.socket] = {}   # peer address -> stream socket
@@ -268,12 +269,12 @@ class Connection:
     def _parse(self, addr, data: bytes) -> list:
         parser = self._parsers.get(addr)
         if parser is None:
-            parser = self._parsers[addr] = new_parser()
+            parser = self._parsers[addr] = new_parser(self.signing_key)
         self.peers_last_rx[addr] = time.monotonic()
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input; never let it kill the receiver
-            self._parsers[addr] = new_parser()
+            self._parsers[addr] = new_parser(self.signing_key)
             return [_Garbage(data, f"parser error: {exc}")]
         return msgs
 

@@ -6,7 +6,9 @@ housekeeping thread (GCS HEARTBEAT every heartbeat_period_s, ACK retries, lost-v
 heartbeat_period_s: 1 s for real aircraft (AUTOPILOT_MAVLINK.md). The autopilot's GCS failsafe counts its own
 (vehicle) seconds, so a SITL sped up X times needs a period of at most 1/X wall seconds; the period can be
 changed while running (e.g. once the vehicle clock rate has been measured). course_rate_clock: the clock of the
-commanders' course rate limits ("vehicle" or "wall", see commander.py).
+commanders' course rate limits ("vehicle" or "wall", see commander.py). signing_key: MAVLink 2 signing
+(link/signing.py): every packet sent is signed, every packet received must be; the rejected ones are counted
+(`unsigned_rejected`) and reported with their source (`signature_rejected` events, rate-limited).
 """
 
 import threading
@@ -34,12 +36,14 @@ DIALECTS = {"ardupilot": ArduPlaneCommander, "px4": PX4Commander}
 class FleetLink:
     def __init__(self, urls: list[str], tlog_path: str | None, allowed_sysids: set[int] | None = None,
                  on_event: Callable[[dict], None] | None = None, log_sent: bool = True,
-                 heartbeat_period_s: float = HEARTBEAT_PERIOD_S, course_rate_clock: str = "vehicle"):
+                 heartbeat_period_s: float = HEARTBEAT_PERIOD_S, course_rate_clock: str = "vehicle",
+                 signing_key: bytes | None = None):
         if isinstance(urls, str):
             urls = [urls]
         if not urls:
             raise ValueError("urls is empty: give at least one connection URL such as udpin:127.0.0.1:14550")
-        self.connections = [Connection(url, i) for i, url in enumerate(urls)]   # parses (clear errors) now
+        self.signing = signing_key is not None
+        self.connections = [Connection(url, i, signing_key) for i, url in enumerate(urls)]   # parses URLs now
         self.tlog_path = tlog_path
         self.allowed_sysids = None if allowed_sysids is None else {int(s) for s in allowed_sysids}
         if course_rate_clock not in RATE_CLOCKS:
@@ -54,7 +58,8 @@ class FleetLink:
         self.registry = VehicleRegistry(on_event=self.emit, on_reconnect=self._on_reconnect)
         self.tracker = AckTracker(self._send_tracked, RETRY_S)
         self.tracker_retry_s = RETRY_S
-        self._encoder = mav.Encoder()
+        self._encoder = mav.Encoder(signing_key=signing_key)
+        self.unsigned_rejected = 0
         self._commanders: dict[int, Commander] = {}
         self._tlog: TlogWriter | None = None
         self._stop = threading.Event()
@@ -115,6 +120,7 @@ class FleetLink:
         """Link counters (JSON-serialisable) for summaries and status displays."""
         return dict(packets_rx=self.packets_rx, packets_tx=self.packets_tx,
                     bad_packets=self.registry.bad_packets, receiver_errors=self.receiver_errors,
+                    signing=self.signing, unsigned_rejected=self.unsigned_rejected,
                     ignored_heartbeats=self.registry.ignored_heartbeats,
                     unregistered_packets=self.registry.unregistered_packets,
                     unmatched_acks=self.tracker.unmatched_acks,
@@ -163,7 +169,7 @@ class FleetLink:
                 if track is None or not track.last_position_wall_s > stamp:
                     return False
             return True
-        return self.registry.wait_until(fresh, max(0.0, float(timeout_s)))
+        return self.registry.wait_until(fresh, max(0.0, float(timeout_s)), positions_only=True)
 
     def commander(self, sysid: int) -> Commander:
         sysid = int(sysid)
@@ -242,7 +248,16 @@ class FleetLink:
     def _dispatch(self, index: int, address: tuple, msg) -> None:
         wall_s = time.time()
         if msg.get_type() == "BAD_DATA":
-            self.registry.count_bad(_header_sysid(bytes(getattr(msg, "data", b""))))
+            sysid = _header_sysid(bytes(getattr(msg, "data", b"")))
+            if "signature" in str(getattr(msg, "reason", "")):       # unsigned, forged or replayed (signing.py)
+                self.unsigned_rejected += 1
+                n = self.unsigned_rejected
+                if n <= 10 or n % 1000 == 0:
+                    self.emit(dict(event="signature_rejected", sysid=sysid, source=list(address)[:2], count=n,
+                                   hint="a sender without our signing key (or a replay): not one of our aircraft, "
+                                        "or its key differs"))
+                return
+            self.registry.count_bad(sysid)
             return
         self.packets_rx += 1
         if self._tlog is not None:

@@ -72,10 +72,14 @@ def message_id(name: str) -> int:
 
 
 class Encoder:
-    """Thread-safe packer for the GCS identity (sysid 255, comp 190): one sequence counter for all links."""
+    """Thread-safe packer for the GCS identity (sysid 255, comp 190): one sequence counter for all links; with a
+    signing key every packet is signed (link/signing.py), one increasing timestamp for all links."""
 
-    def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID):
+    def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID, signing_key: bytes | None = None):
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if signing_key is not None:
+            from dscvf_gcs.link import signing
+            signing.apply(self._mav, signing_key, sign_outgoing=True)
         self._lock = threading.Lock()
 
     def pack(self, msg) -> bytes:
@@ -85,8 +89,12 @@ class Encoder:
         return bytes(buf)
 
 
-def new_parser():
-    """A fresh MAVLink parser that reports bad CRC / garbage as MAVLink_bad_data instead of raising."""
+def new_parser(signing_key: bytes | None = None):
+    """A fresh MAVLink parser that reports bad CRC / garbage as MAVLink_bad_data instead of raising; with a
+    signing key, unsigned and badly signed packets too (reason 'Invalid signature', link/signing.py)."""
     parser = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
     parser.robust_parsing = True
+    if signing_key is not None:
+        from dscvf_gcs.link import signing
+        signing.apply(parser, signing_key, sign_outgoing=False)
     return parser

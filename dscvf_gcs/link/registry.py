@@ -134,6 +134,8 @@ class VehicleRegistry:
                  on_reconnect: Callable[[int, str], None] | None = None):
         self._lock = threading.RLock()
         self.changed = threading.Condition(self._lock)
+        self.position_changed = threading.Condition(self._lock)   # only on a new position: a control loop
+                                                                   # waiting for fresh ones wakes 1 in ~5 packets
         self._tracks: dict[int, VehicleTrack] = {}
         self._checks: dict[int, _Consistency] = {}
         self._on_event = on_event
@@ -157,15 +159,17 @@ class VehicleRegistry:
             snap.params = dict(track.params)
             return snap
 
-    def wait_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Wait (up to timeout_s) until predicate() holds; predicate runs with the registry locked."""
+    def wait_until(self, predicate: Callable[[], bool], timeout_s: float, positions_only: bool = False) -> bool:
+        """Wait (up to timeout_s) until predicate() holds; predicate runs with the registry locked. positions_only:
+        re-check it on new positions only (not on every packet)."""
         deadline = time.monotonic() + timeout_s
-        with self.changed:
+        cond = self.position_changed if positions_only else self.changed
+        with cond:
             while not predicate():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return False
-                self.changed.wait(min(remaining, 0.1))
+                cond.wait(min(remaining, 0.1))
             return True
 
     def track_locked(self, sysid: int) -> VehicleTrack | None:
@@ -184,12 +188,19 @@ class VehicleRegistry:
         wall_s = time.time() if wall_s is None else wall_s
         events, reconnects = [], []
         with self.changed:
+            before = self._position_stamp(msg)
             self._handle_locked(connection, address, msg, wall_s, events, reconnects)
             self.changed.notify_all()
+            if self._position_stamp(msg) != before:
+                self.position_changed.notify_all()
         self._emit(events)
         for sysid, reason in reconnects:
             if self._on_reconnect is not None:
                 self._on_reconnect(sysid, reason)
+
+    def _position_stamp(self, msg) -> float | None:
+        track = self._tracks.get(msg.get_srcSystem())
+        return None if track is None else track.last_position_wall_s
 
     def count_bad(self, sysid: int | None) -> None:
         with self._lock:

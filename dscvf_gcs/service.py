@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
 import threading
 import time
 from collections import deque
@@ -393,6 +394,7 @@ class GroundStation:
         self.last_commands = None
         self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
                                         for a in setup.aircraft], dtype=float)
+        self._status_r_c = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -559,7 +561,7 @@ class GroundStation:
 
     def _fleet_clock_rate(self) -> float:
         rates = [lv.clock.rate for lv in self.live]
-        return float(np.median(rates)) if rates else self.clock_rate_hint
+        return float(statistics.median(rates)) if rates else self.clock_rate_hint   # (np.median: 0.3 ms a call)
 
     def _snapshot(self, sysid: int):
         try:
@@ -631,7 +633,7 @@ class GroundStation:
                 dts.append(t_now[i] - lv.t_now_s)
         for i in np.flatnonzero(known & ~stale):
             self.live[i].t_now_s = t_now[i]
-        dt_s = float(np.clip(np.median(dts), 0.0, MAX_DT_PERIODS / setup.rate_hz)) if dts else 0.0
+        dt_s = float(np.clip(statistics.median(dts), 0.0, MAX_DT_PERIODS / setup.rate_hz)) if dts else 0.0
 
         self._init_w(np.flatnonzero(engaged), pos_dr)
         controlled = engaged & np.array([lv.w_ready for lv in self.live])
@@ -1107,10 +1109,10 @@ class GroundStation:
     # -- reporting -----------------------------------------------------------------------------------------------
     def _update_rows(self, tracks, states, pos_m, commands, age_s, known) -> None:
         rows = []
-        r_c = np.array([a.safety_radius_m for a in self.setup.aircraft], dtype=float)
+        labels = _nearest_labels(pos_m, known, self._status_r_c, self.setup, self.sysids)
         for i, sysid in enumerate(self.sysids):
             tr = tracks[i]
-            near = _nearest_label(i, pos_m, known, r_c, self.setup, self.sysids)
+            near = labels[i]
             rows.append(dict(
                 sysid=sysid, state=states[i].value, mode=(tr.mode if tr else "-"),
                 airspeed_mps=(tr.airspeed_mps if tr else math.nan),
@@ -1148,22 +1150,25 @@ class GroundStation:
         return out
 
 
-def _nearest_label(i, pos_m, known, r_c, setup: ControlSetup, sysids) -> str:
-    if not known[i]:
-        return "-"
-    best, label = math.inf, "-"
-    for j in np.flatnonzero(known):
-        if j == i:
-            continue
-        d = float(np.hypot(*(pos_m[i] - pos_m[j]))) - r_c[i] - r_c[j]
-        if d < best:
-            best, label = d, f"#{sysids[j]} {d:.0f} m"
-    for k, (c, r) in enumerate(zip(np.asarray(setup.obstacle_center_m).reshape(-1, 2), setup.obstacle_radius_m)):
-        d = float(np.hypot(*(pos_m[i] - c))) - float(r) - r_c[i]
-        if d < best:
-            name = setup.obstacle_names[k] if k < len(setup.obstacle_names) else f"obstacle {k}"
-            best, label = d, f"{name} {d:.0f} m"
-    return label
+def _nearest_labels(pos_m, known, r_c, setup: ControlSetup, sysids) -> list[str]:
+    """The status table's 'nearest' column: the closest other aircraft or obstacle of each aircraft, as a
+    clearance (distance minus both safety radii / the obstacle's radius), in one vectorised pass (N + M columns)."""
+    n = len(sysids)
+    pos = np.where(np.asarray(known)[:, None], np.asarray(pos_m, dtype=float), np.nan)
+    centres = np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2)
+    radii = np.asarray(setup.obstacle_radius_m, dtype=float).reshape(-1)
+    d_air = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1)) - r_c[:, None] - r_c[None, :]
+    d_air[np.arange(n), np.arange(n)] = np.nan
+    d_obs = np.hypot(*(pos[:, None, :] - centres[None, :, :]).transpose(2, 0, 1)) - radii[None, :] - r_c[:, None]
+    d = np.concatenate([d_air, d_obs], axis=1)
+    names = [f"#{s}" for s in sysids] + [setup.obstacle_names[k] if k < len(setup.obstacle_names) else
+                                         f"obstacle {k}" for k in range(len(radii))]
+    labels = []
+    for i in range(n):
+        row = np.where(np.isfinite(d[i]), d[i], np.inf)
+        k = int(np.argmin(row)) if known[i] and len(row) else -1
+        labels.append("-" if k < 0 or not np.isfinite(row[k]) else f"{names[k]} {row[k]:.0f} m")
+    return labels
 
 
 def _describe(result) -> str:
@@ -1231,7 +1236,10 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             recorder.event("sitl_started", urls=urls, ready_line=sitl.ready_line, pid=sitl.proc.pid)
         try:
             link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
-                             heartbeat_period_s=heartbeat_period_s(opts.speedup if not opts.connect else 1.0),
+                             # --speedup is the first guess of the clock rate with --connect too: at 1 s wall
+                             # before the rate is measured, a sped-up SITL's GCS failsafe (5 vehicle s) fired during
+                             # the parameter reads and sent the fleet to RTL (SITL serial-link flight)
+                             heartbeat_period_s=heartbeat_period_s(opts.speedup),
                              course_rate_clock="vehicle", signing_key=key)
             link.start()
             recorder.event("link_signing", signed=key is not None)

@@ -450,6 +450,9 @@ class Launcher:
     def start(self) -> dict[int, int]:
         if self.opts.gcs_addr is not None:
             self.udp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            # the GCS's commands and heartbeats arrive in bursts; the default ~200 KB buffer overflowed while the
+            # workers were busy, and lost heartbeats sent the fleet to RTL (GCS failsafe) - capped at rmem_max
+            self.udp_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
             self.udp_sock.bind((self.opts.tcp_host, 0))
             self.udp_sock.setblocking(False)
         ctx = multiprocessing.get_context("fork")

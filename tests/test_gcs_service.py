@@ -385,3 +385,15 @@ def test_an_aircraft_flying_against_its_path_is_engaged_only_once_its_loiter_tur
         assert time.monotonic() < deadline
         time.sleep(0.01)
     assert link.commanders[3].modes == ["GUIDED"]
+
+
+def test_status_nearest_column_is_the_closest_clearance_to_an_aircraft_or_obstacle():
+    """The live table's 'nearest' (service._nearest_labels): distance minus both safety radii to the closest other
+    aircraft, or minus the obstacle's radius and its own r_c to the closest obstacle; '-' for an unheard one."""
+    from types import SimpleNamespace
+    from dscvf_gcs.service import _nearest_labels
+    setup = SimpleNamespace(obstacle_center_m=[[100.0, 0.0]], obstacle_radius_m=[40.0], obstacle_names=["tower"])
+    pos = np.array([[0.0, 0.0], [30.0, 0.0], [95.0, 60.0], [500.0, 500.0]])
+    known = np.array([True, True, True, False])
+    labels = _nearest_labels(pos, known, np.full(4, 10.0), setup, [1, 2, 3, 4])
+    assert labels == ["#2 10 m", "#1 10 m", "tower 10 m", "-"]     # 3: 60.2 - 40 - 10 to the tower, 68 m to 2

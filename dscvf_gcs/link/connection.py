@@ -21,6 +21,9 @@ _URL_HELP = ("use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:P
 PEER_ALIVE_S = 10.0       # a udpin peer silent for longer gets no broadcasts
 TCP_RETRY_S = 1.0
 SERIAL_RETRY_S = 1.0
+UDP_RCVBUF_BYTES = 4 << 20   # a fleet's telemetry in bursts (a sped-up SITL, a busy host): the default ~200 KB
+                             # overflowed in the SITL (1353 datagrams dropped in 20 s wall with 16 aircraft at 10x);
+                             # the kernel caps it at net.core.rmem_max
 SERIAL_DEFAULT_BAUD = 57600    # SiK telemetry radios
 SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
 
@@ -91,9 +94,11 @@ class Connection:
         if kind == "udpin":
             self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
             self._udp.bind((host, port))
         elif kind == "udpout":
             self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
             self._udp.bind(("0.0.0.0", 0))
             self.peers_last_rx[(socket.gethostbyname(host), port)] = 0.0
         elif kind == "serial":

@@ -155,9 +155,7 @@ class VehicleRegistry:
             if track is None:
                 known = sorted(self._tracks) or "none yet"
                 raise KeyError(f"sysid {sysid} has sent no vehicle heartbeat (known sysids: {known})")
-            snap = copy.copy(track)
-            snap.params = dict(track.params)
-            return snap
+            return copy.copy(track)     # params is replaced, never mutated (PARAM_VALUE): safe to share
 
     def wait_until(self, predicate: Callable[[], bool], timeout_s: float, positions_only: bool = False) -> bool:
         """Wait (up to timeout_s) until predicate() holds; predicate runs with the registry locked. positions_only:
@@ -245,7 +243,7 @@ class VehicleRegistry:
             except telemetry.BadTelemetry as exc:
                 self._bad(track, str(exc))
                 return
-            track.params[name] = value
+            track.params = {**track.params, name: value}     # copy-on-write: snapshots share the dict
         elif mtype == "STATUSTEXT":
             text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
             track.statustext = text.rstrip("\x00")

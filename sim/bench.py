@@ -518,7 +518,17 @@ def write_report(doc: dict, out: FsPath) -> str:
 def merge_main(argv=None) -> int:
     """`python -m sim.bench merge OUT IN1 IN2 ...`: one report from several bench.json (e.g. parallel runs); a later
     input replaces an earlier one's results for the same (method, scenario)."""
+    argv = list(sys.argv[2:] if argv is None else argv)
+    usage = "usage: python -m sim.bench merge OUT IN1 [IN2 ...]  (each IN a run folder holding bench.json)"
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage)
+        return 0 if argv else 2
     out, *inputs = argv
+    missing = [d for d in inputs if not (FsPath(d) / "bench.json").is_file()]
+    if not inputs or missing:
+        print(f"{usage}\nerror: {'no input folders' if not inputs else f'no bench.json in {missing}'}",
+              file=sys.stderr)
+        return 2
     docs = [json.loads((FsPath(d) / "bench.json").read_text()) for d in inputs]
     methods = list(dict.fromkeys(m for d in docs for m in d["methods"]))
     scen = {s["name"]: s for d in docs for s in d["scenarios"]}

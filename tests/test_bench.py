@@ -238,3 +238,15 @@ def test_closed_path_progress_follows_a_self_crossing_path_without_jumping_branc
     w = np.linspace(0.3, 0.3 + 2.5 * 2 * np.pi, 3000)           # 2.5 laps through every self-crossing
     both = np.stack([path.f(w), path.f(w + 1.0)], axis=1)      # (T, N, 2): two aircraft at once
     assert bench.closed_path_progress_m(path, both) == pytest.approx([2.5 * perimeter] * 2, rel=2e-3)
+
+
+def test_merge_usage_errors_write_nothing(tmp_path, capsys):
+    """`merge --help` prints the usage (it once wrote a run folder named --help); a folder without bench.json is
+    refused with its name, exit 2, and no output folder is made."""
+    assert bench.main(["merge", "--help"]) == 0
+    assert "usage: python -m sim.bench merge OUT" in capsys.readouterr().out
+    assert bench.main(["merge", str(tmp_path / "out"), str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err
+    assert "no bench.json" in err and "nothing" in err
+    assert not (tmp_path / "out").exists()
+    assert bench.main(["merge", str(tmp_path / "out")]) == 2

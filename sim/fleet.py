@@ -31,7 +31,9 @@ possible). --workers K runs the fleet in K processes (the GIL serialises JSBSim)
 kept within 0.1 s of one another. Default K = min(cores, ceil(N/8)).
 
 GCS heartbeats: the GCS failsafe (FS_GCS_ENABL 1, FS_LONG_TIMEOUT 5 s) runs on the vehicle clock; at --speedup X
-send the GCS HEARTBEAT at 1 Hz of vehicle time (X Hz of wall time), or the aircraft leave GUIDED for RTL.
+send the GCS HEARTBEAT at 1 Hz of vehicle time (X Hz of wall time), or the aircraft leave GUIDED for RTL. A rig that
+cannot keep up (a starved CPU) runs slower than X and never bursts to catch up, so a GCS sending at that rate stays
+ahead of the failsafe (a GCS should measure the rate from time_boot_ms, as dscvf-gcs does).
 
 Shutdown: SIGINT or SIGTERM stops the workers, joins them and exits 0. Workers ignore SIGINT (Ctrl-C reaches the
 whole process group; the parent coordinates) and exit by themselves if the parent disappears.
@@ -63,6 +65,8 @@ PORT_STRIDE = 10
 STEP_S = 1.0 / 60.0                  # vehicle time per worker step (2 JSBSim substeps at 120 Hz)
 MAX_CLOCK_SKEW_S = 0.1               # between workers
 PARENT_CHECK_WALL_S = 0.5           # workers exit by themselves this soon after the launcher disappears
+CATCH_UP_MAX_WALL_S = 0.05           # behind the speed-up by more than this (wall): the clock resumes from where it
+                                     # is (a 1 s allowance let a starved rig burst 8 vehicle s through the failsafe)
 IO_POLL_WALL_S = 0.002               # at 'max' speed, poll sockets at most this often (wall clock)
 TCP_MAX_BUFFER_BYTES = 1 << 20       # per client; a client that stops reading loses whole packets beyond this
 DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)   # lat, lon, alt AMSL (ArduPilot's SITL default site)
@@ -388,9 +392,9 @@ class FleetWorker:
                 due = wall0 + (self.sim_time_s + STEP_S) / speedup
                 if due - now > 0.5:                     # should never happen; keep the loop responsive
                     due = now + 0.5
-                if now - due > 1.0:                     # fell far behind (CPU starved): do not burst to catch up
-                    wall0 = now - self.sim_time_s / speedup
-                    due = now
+                if now - due > CATCH_UP_MAX_WALL_S:     # fell behind (CPU starved): resume from here, do not
+                    wall0 = now - self.sim_time_s / speedup   # burst - a catch-up at full speed runs vehicle
+                    due = now                                 # seconds between two GCS heartbeats (failsafe)
                 self.poll_io(max(0.0, due - now))
                 last_poll = time.monotonic()
                 if time.monotonic() < due:

@@ -251,3 +251,55 @@ def test_worker_clocks_stay_together_at_max_speed():
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(20) == 0
         gcs.close()
+
+
+def test_a_starved_rig_slows_its_clock_instead_of_bursting_through_the_gcs_failsafe():
+    """When the rig falls behind (CPU starved: here its whole process group is stopped for 0.8 s wall), it resumes
+    at its speed-up from where it was, it does not run its vehicle clock as fast as it can to catch up: a burst of
+    8 vehicle seconds would pass in a fraction of a second of wall time, between two GCS heartbeats sent at 2 per
+    vehicle second, and the GCS failsafe (FS_LONG_TIMEOUT 5 s of vehicle time) would send the fleet to RTL (seen
+    with 16 aircraft at 10x on 2 busy cores: every aircraft RTL at once)."""
+    import threading
+    proc, ready = launch("--count", "1", "--speedup", "10", "--base-port", "0")
+    conn = mavutil.mavlink_connection(f"tcp:{ready['tcp'][0]}", source_system=255, source_component=190)
+    stop = threading.Event()
+
+    def heartbeats():                      # the GCS: 20 Hz wall = 2 per vehicle second at 10x
+        while not stop.is_set():
+            conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            time.sleep(0.05)
+    sender = threading.Thread(target=heartbeats, daemon=True)
+    try:
+        sender.start()
+        texts, samples = [], []
+
+        def read(wall_s):
+            end = time.monotonic() + wall_s
+            while time.monotonic() < end:
+                msg = conn.recv_match(type=["STATUSTEXT", "GLOBAL_POSITION_INT"], blocking=True, timeout=0.2)
+                if msg is None:
+                    continue
+                if msg.get_type() == "STATUSTEXT":
+                    texts.append(msg.text)
+                else:
+                    samples.append((time.monotonic(), msg.time_boot_ms))
+        read(2.0)
+        assert samples, "no telemetry"
+        boot_before = samples[-1][1]
+        os.killpg(proc.pid, signal.SIGSTOP)
+        time.sleep(0.8)
+        os.killpg(proc.pid, signal.SIGCONT)
+        resumed = time.monotonic()
+        read(2.0)
+        assert not [t for t in texts if "Failsafe" in t], texts
+        # 1 s wall after the stop: the clock is ~10 vehicle s on, not 18 (a catch-up of the 0.8 s stopped)
+        after = [b for w, b in samples if w >= resumed + 1.0]
+        assert after, samples[-5:]
+        assert (after[0] - boot_before) * 1e-3 <= 10.0 * 1.0 + 3.0, (boot_before, after[0])
+    finally:
+        stop.set()
+        sender.join(timeout=2)
+        conn.close()
+        os.killpg(proc.pid, signal.SIGCONT)
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=20)

@@ -16,6 +16,8 @@ a lost downlink, one-way radio fade). Whether its setpoints arrive it cannot kno
 held-course hypothesis above (uplink lost: it never heard them, then its failsafe) and the steered one (it flies
 every blind setpoint; it hears our heartbeats, so no failsafe). The steered state is advanced step by step on the
 setpoints sent (`steer`, `steered`); each course change adds the same roll-in and loop-time error as the first.
+Whatever the hypotheses, the disc is never larger than the blind bound v_max·age around the last position (the
+smaller of the two is returned: in the first seconds the model's transition errors exceed it).
 An aircraft the GCS does not steer (taken over, never engaged) can do anything: it stays a disc r_c + v_max·age
 at its last position (service.py).
 
@@ -229,10 +231,13 @@ class SilentTrack:
         """(centre (2,), extra radius m) after age_s silent seconds; the caller adds the aircraft's r_c. With blind
         setpoints sent, the smallest disc holding the held-course disc and the steered one."""
         c, r = self._held_disc(age_s)
-        if self.blind_setpoints == 0:
-            return c, r
-        centre, _, _ = self.steered(age_s)
-        c, r = covering_disc(c, r, centre, self.steered_radius(age_s))
+        if self.blind_setpoints:
+            centre, _, _ = self.steered(age_s)
+            c, r = covering_disc(c, r, centre, self.steered_radius(age_s))
+        # never worse than the blind bound: it cannot be farther than v_max·age from where it was last heard
+        reach = self.v_max_mps * max(float(age_s), 0.0)
+        if reach < r:
+            return self.straight[0].copy(), reach
         return np.asarray(c, float), float(r)
 
     def _held_disc(self, age_s: float) -> tuple[np.ndarray, float]:

@@ -375,14 +375,18 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     assert checks and all(e["inside"] for e in checks), checks
     # it was steered blind on its steered hypothesis (the relay drops its downlink only: it heard the setpoints),
     # and it was where that hypothesis said, within its radius
+    # (a load blip of a few vehicle seconds may end before a blind setpoint is due: the relay's loss is the first)
     assert any(e["event"] == "blind_steering" and e["sysid"] == 3 for e in events)
-    assert all(e.get("blind_setpoints", 0) > 0 and e["steered_inside"] for e in checks), checks
+    assert checks[0]["blind_setpoints"] > 0 and checks[0]["steered_inside"], checks
+    assert all(e["steered_inside"] for e in checks if "steered_inside" in e), checks
     # on resume its w is where it is on the circle: ahead of the frozen one by what it flew, at most v_max·t
     resumed = [e for e in events if e["event"] == "w_resumed" and e["sysid"] == 3]
     assert resumed
     advance_m = (resumed[0]["w"] - resumed[0]["w_frozen"]) * CIRCLE_RADIUS_M
     assert 0.0 < advance_m <= SILENT_BLIND_MPS * checks[0]["silent_s"], (advance_m, checks[0])
-    assert all(e["radius_m"] < SILENT_BLIND_MPS * e["silent_s"] for e in checks), checks   # never the blind bound
+    # well inside the blind bound over the relay's ~13 s loss (a load blip of a few seconds may be the blind bound
+    # itself: the disc is the smaller of the two, test_silent.py)
+    assert checks[0]["radius_m"] < 0.8 * SILENT_BLIND_MPS * checks[0]["silent_s"], checks
     # separation over the whole flight, the join included (the engage gate takes aircraft over only while they
     # fly with their path's traffic): no sampled pair of commanded aircraft closer than the sum of safety radii
     assert summary["fleet"]["separation_violations"] == 0, [round(a["min_separation_m"], 1)

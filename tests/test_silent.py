@@ -117,6 +117,21 @@ def test_silent_aircraft_steered_blind_stays_in_the_steered_disc():
     print(f"blind steering: worst error/radius {worst:.2f}")
 
 
+def test_the_disc_is_never_larger_than_the_blind_bound():
+    """In the first seconds after a blind 180° setpoint the model's transition errors (roll-in, loop time) exceed
+    v_max·age: the disc is then the blind bound around the last position; later the model's own disc is smaller."""
+    track = SilentTrack((10.0, -5.0), 0.0, 22.0, 0.3, 0.0, 22.0, WIND_ENU, Failsafe(after_s=None, rtl=False),
+                        v_max_mps=35.0, tau_s=TAU_S)
+    track.steer(0.5, math.pi)
+    for age in (0.5, 1.0, 2.0, 3.0, 6.0, 10.0, 20.0):
+        centre, radius = track.disc(age)
+        assert radius <= 35.0 * age + 1e-9
+        if radius == pytest.approx(35.0 * age):
+            assert np.allclose(centre, (10.0, -5.0))
+    assert track.disc(1.0)[1] == pytest.approx(35.0)                 # the bound, early
+    assert track.disc(20.0)[1] < 0.8 * 35.0 * 20.0                   # the model, later (both hypotheses: 507 m)
+
+
 def test_failsafe_reading_of_ardupilot_parameters():
     home = (10.0, -20.0)
     assert Failsafe.from_ardupilot({"FS_GCS_ENABL": 0}, home).after_s is None          # no GCS failsafe

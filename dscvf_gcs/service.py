@@ -335,6 +335,7 @@ class AircraftLive:
     failsafe_params: dict = field(default_factory=dict)   # FS_* / RTL_RADIUS read at start (silent.py)
     silent: object | None = None                 # silent.SilentTrack while its telemetry is lost
     silent_sample: int | None = None             # the time_boot_ms it was built from
+    silent_checked: bool = False                 # its first fresh position after the loss was checked
     w_blind: float | None = None                 # w it is steered blind on while silent (its w itself is frozen)
 
 
@@ -647,7 +648,8 @@ class GroundStation:
         roll_limit = np.array([lv.roll_limit_deg for lv in self.live])
         v_cmd = np.maximum(airspeed, np.array([a.airspeed_mps for a in setup.aircraft]))
         u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
-        silent_extra_m = self._silent_discs(tracks, states, stale, pos, course, speed, u_bar, wind, age_s, pos_dr)
+        silent_extra_m = self._silent_discs(tracks, states, known & ~old_data, pos, course, speed, u_bar, wind,
+                                            age_s, pos_dr)
         sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m, course_dr, speed)
         # blind steering (silent.py): a silent aircraft is steered on its steered hypothesis, on a w of its own
         # (its w stays frozen, R11), with its own r_c: the hypothesis' uncertainty is in the others' disc only
@@ -807,18 +809,24 @@ class GroundStation:
             self._lap_sub = sub_laplacian(self.setup.laplacian, controlled)
         return self._lap_sub
 
-    def _silent_discs(self, tracks, states, stale, pos, course, speed, u_bar, wind, age_s, pos_dr) -> np.ndarray:
+    def _silent_discs(self, tracks, states, heard, pos, course, speed, u_bar, wind, age_s, pos_dr) -> np.ndarray:
         """Silent aircraft the GCS was steering (State.STALE): dead-reckoned on the course setpoint they hold,
         with a disc growing at a physical rate and covering their own GCS failsafe (silent.py). Moves their row of
-        pos_dr to the disc's centre; returns the extra radius (NaN for every other aircraft)."""
+        pos_dr to the disc's centre; returns the extra radius (NaN for every other aircraft). heard: a fresh
+        position this step. The first fresh position after a loss is checked against the loss's own track (it may
+        come before the heartbeat that ends the loss: the track is then re-built on each new sample)."""
         extra = np.full(self.n, np.nan)
         for i, st in enumerate(states):
             lv = self.live[i]
-            if st is not State.STALE or not stale[i]:
-                if lv.silent is not None and st is State.ENGAGED and not stale[i]:
-                    self._check_silent(i, lv, tracks[i], pos[i])
+            if lv.silent is not None and heard[i] and not lv.silent_checked:
+                self._check_silent(i, lv, tracks[i], pos[i])          # heard again (maybe in RTL: its failsafe)
+                lv.silent_checked = True
+            if st is not State.STALE:
+                if lv.silent is not None and st is State.ENGAGED:
                     self._resume_w(i, lv, pos_dr[i])
-                lv.silent = None
+                lv.silent, lv.silent_checked = None, False
+                continue
+            if tracks[i] is None or not np.all(np.isfinite(pos[i])):
                 continue
             if lv.silent is None or lv.silent_sample != tracks[i].time_boot_ms:
                 lv.silent = self._silent_track(i, tracks[i], pos[i], course[i], speed[i], u_bar[i], wind[i])
@@ -932,6 +940,10 @@ class GroundStation:
         # once - with both it was r_Q = 95 m between Aerosondes, and at a crowded join the episodes flung them
         # across the circle into each other (SITL: 3 of 9 joins violated separation; 0 of 9 with it counted once)
         r_c = np.array([a.safety_radius_m for a in self.setup.aircraft], dtype=float)
+        # ... but an aircraft that does not avoid (taken over, not engaged, silent) moves on during the avoider's
+        # lag as well: its own lag margin is added (SITL: an aircraft in RTL, loitering round its home on the
+        # circle, came within 6 m of a commanded one seen as a plain 10 m disc)
+        r_c = np.where(controlled, r_c, self.field_radius_m)
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
         blind = np.where(stale, v_max * age_s, 0.0)
         radius = r_c + np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)   # NaN: not a silent track

@@ -80,6 +80,7 @@ class Aircraft:
     final_mode: str | None = None
     release_result: str | None = None
     guided_mode: str = GUIDED            # the mode the heartbeat shows while the GCS commands it (dialect's)
+    stale_since_wall_s: float = 0.0      # when its telemetry was declared lost (a resume needs a heartbeat after it)
 
 
 def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits) -> str:
@@ -151,11 +152,15 @@ class Supervisor:
                 stale = is_stale(track, wall_now_s, clock_rate, self.limits)
                 if a.state is State.ENGAGED and stale:
                     a.state = State.STALE
+                    a.stale_since_wall_s = wall_now_s
                     self.failsafe_events += 1
                     age_s, wall_age_s = telemetry_age_s(track, wall_now_s, clock_rate)
                     self._on_event("telemetry_lost", sysid=sysid, age_s=round(age_s, 2),
                                    wall_age_s=round(wall_age_s, 2))
-                elif a.state is State.STALE and not stale:
+                elif (a.state is State.STALE and not stale
+                      and getattr(track, "last_heartbeat_wall_s", math.inf) > a.stale_since_wall_s):
+                    # heard again, and its mode is known again: a position alone may come before the heartbeat
+                    # that shows its failsafe's RTL (SITL, link cut both ways: 0.9 vehicle s of refused commands)
                     a.state = State.ENGAGED
                     self._on_event("telemetry_resumed", sysid=sysid)
                 elif a.state is State.STALE and self._stale_too_long(track, wall_now_s, clock_rate):

@@ -1,5 +1,6 @@
 """The SITL fleet (dscvf-sitl) as an external process for tests that put something between it and the GCS (a
-dropping relay, a serial bridge): started on one UDP port, waited for, and always stopped (no orphans)."""
+dropping relay, a serial bridge, per-aircraft TCP relays): started on one UDP port or one TCP port per aircraft,
+waited for, and always stopped (no orphans)."""
 import contextlib
 import os
 import signal
@@ -12,20 +13,18 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @contextlib.contextmanager
-def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout_s: float = 90.0):
-    """`python -m sim.fleet --single-port udp_port` on loopback; yields the process once it printed its ready
-    line; SIGINT (then SIGKILL) to its process group on the way out."""
+def _rig(args: list[str], ready_timeout_s: float):
+    """`python -m sim.fleet ARGS` in its own process group; yields (process, ready line); SIGINT (then SIGKILL) to
+    its group on the way out."""
     env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(mission), "--speedup", str(speedup),
-                            "--single-port", str(udp_port), "--gcs-host", "127.0.0.1", "--base-port", "0"],
-                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                           start_new_session=True)
+    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         line, deadline = "", time.monotonic() + ready_timeout_s
         while " aircraft ready; " not in line:
             assert time.monotonic() < deadline and rig.poll() is None, "rig did not become ready"
             line = rig.stdout.readline()
-        yield rig
+        yield rig, line
     finally:
         os.killpg(rig.pid, signal.SIGINT)
         try:
@@ -33,3 +32,19 @@ def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout
         except subprocess.TimeoutExpired:
             os.killpg(rig.pid, signal.SIGKILL)
             rig.wait()
+
+
+@contextlib.contextmanager
+def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout_s: float = 90.0):
+    """The mission's fleet behind one UDP port on loopback (`--single-port udp_port`); yields the process."""
+    with _rig(["--mission", str(mission), "--speedup", str(speedup), "--single-port", str(udp_port), "--gcs-host",
+               "127.0.0.1", "--base-port", "0"], ready_timeout_s) as (rig, _):
+        yield rig
+
+
+@contextlib.contextmanager
+def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0):
+    """The mission's fleet, one TCP endpoint per aircraft on free ports; yields the host:port list, sysid order."""
+    from sim.fleet import parse_ready_line
+    with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0"], ready_timeout_s) as (_, line):
+        yield parse_ready_line(line)["tcp"]

@@ -11,6 +11,7 @@ Each test runs the real `dscvf-gcs` process on missions/loiter.yaml, sped up 10�
 import json
 import math
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -25,7 +26,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from rig import single_port_rig  # noqa: E402  (tests/rig.py)
+from rig import single_port_rig, tcp_rig  # noqa: E402  (tests/rig.py)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
@@ -375,18 +376,19 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     assert checks and all(e["inside"] for e in checks), checks
     # it was steered blind on its steered hypothesis (the relay drops its downlink only: it heard the setpoints),
     # and it was where that hypothesis said, within its radius
-    # (a load blip of a few vehicle seconds may end before a blind setpoint is due: the relay's loss is the first)
+    # (a load blip of a few vehicle seconds may end before a blind setpoint is due: the relay's loss is the longest)
+    loss = max(checks, key=lambda e: e["silent_s"])
     assert any(e["event"] == "blind_steering" and e["sysid"] == 3 for e in events)
-    assert checks[0]["blind_setpoints"] > 0 and checks[0]["steered_inside"], checks
+    assert loss["blind_setpoints"] > 0 and loss["steered_inside"], checks
     assert all(e["steered_inside"] for e in checks if "steered_inside" in e), checks
     # on resume its w is where it is on the circle: ahead of the frozen one by what it flew, at most v_max·t
     resumed = [e for e in events if e["event"] == "w_resumed" and e["sysid"] == 3]
     assert resumed
-    advance_m = (resumed[0]["w"] - resumed[0]["w_frozen"]) * CIRCLE_RADIUS_M
-    assert 0.0 < advance_m <= SILENT_BLIND_MPS * checks[0]["silent_s"], (advance_m, checks[0])
+    advance_m = max(e["w"] - e["w_frozen"] for e in resumed) * CIRCLE_RADIUS_M     # the relay's loss: the longest
+    assert 0.0 < advance_m <= SILENT_BLIND_MPS * loss["silent_s"], (advance_m, loss)
     # well inside the blind bound over the relay's ~13 s loss (a load blip of a few seconds may be the blind bound
     # itself: the disc is the smaller of the two, test_silent.py)
-    assert checks[0]["radius_m"] < 0.8 * SILENT_BLIND_MPS * checks[0]["silent_s"], checks
+    assert loss["radius_m"] < 0.8 * SILENT_BLIND_MPS * loss["silent_s"], checks
     # separation over the whole flight, the join included (the engage gate takes aircraft over only while they
     # fly with their path's traffic): no sampled pair of commanded aircraft closer than the sum of safety radii
     assert summary["fleet"]["separation_violations"] == 0, [round(a["min_separation_m"], 1)
@@ -397,6 +399,126 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
             both = ctrl[:, i] & ctrl[:, j]
             d = np.hypot(*(pos[both, i] - pos[both, j]).T)
             assert np.all(d >= 2 * SAFETY_RADIUS_M), (i + 1, j + 1, float(d.min()))
+
+
+class CutRelay:
+    """One aircraft's TCP link GCS ⇄ rig through loopback that can be cut both ways (a radio out of range: the
+    connection stays up, nothing gets through, in either direction)."""
+
+    def __init__(self, rig_address: str):
+        host, port = rig_address.rsplit(":", 1)
+        self.rig = (host, int(port))
+        self.listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listen.bind(("127.0.0.1", 0))
+        self.listen.listen(1)
+        self.cut = False
+        self.dropped = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"tcp:127.0.0.1:{self.listen.getsockname()[1]}"
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def _run(self):
+        self.listen.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                gcs, _ = self.listen.accept()
+            except socket.timeout:
+                continue
+            rig = socket.create_connection(self.rig)
+            pair = {gcs: rig, rig: gcs}
+            while not self._stop.is_set():
+                ready, _, _ = select.select(list(pair), [], [], 0.1)
+                closed = False
+                for sock in ready:
+                    try:
+                        data = sock.recv(65536)
+                    except OSError:                       # a side reset at the end of the flight
+                        data = b""
+                    if not data:
+                        closed = True
+                        break
+                    if self.cut:
+                        self.dropped += len(data)
+                    else:
+                        pair[sock].sendall(data)
+                if closed:
+                    break
+            gcs.close()
+            rig.close()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.listen.close()
+
+
+def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_and_left_to_it(tmp_path):
+    """Aircraft 3's radio link is cut both ways for ~12 vehicle s (one TCP link per aircraft, `--connect` four times):
+    it never hears the blind setpoints nor the GCS heartbeat, so its own failsafe (FS_LONG_TIMEOUT 5 s) takes it to
+    RTL. When it is heard again it was inside the disc the others avoided (held course, then RTL for home: silent.py),
+    its RTL is a take-over - the GCS leaves it to its autopilot and it becomes an obstacle - and nobody violated
+    anything."""
+    out = tmp_path / "run"
+    relays, proc = [], None
+    try:
+        with tcp_rig(MISSION, SPEEDUP) as addresses:
+            relays = [CutRelay(address).start() for address in addresses]      # sysid order 1..4
+            connect = [arg for r in relays for arg in ("--connect", r.url)]
+            proc = start_gcs(out, *connect, "--duration", "70")
+            wait_events(out, proc, all_engaged)
+            time.sleep(1.5)
+            relays[2].cut = True                                                # aircraft 3: nothing either way
+            wait_events(out, proc, lambda ev: any(e["event"] == "telemetry_lost" and e["sysid"] == 3 for e in ev),
+                        timeout_wall_s=20)
+            time.sleep(1.0)                   # ~10 more vehicle s: past its FS_LONG_TIMEOUT (5 s) after the cut
+            relays[2].cut = False
+            rc, _, err = finish(proc)
+    finally:
+        if proc is not None and proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for r in relays:
+            r.close()
+    assert rc == 0, err[-3000:]
+    assert relays[2].dropped > 0
+    events = read_events(out)
+    summary = load_summary(out)
+    lost = [e for e in events if e["event"] == "telemetry_lost" and e["sysid"] == 3]
+    taken = [e for e in events if e["event"] == "takeover" and e["sysid"] == 3]
+    assert lost and taken and taken[0]["mode"] == "RTL", [e for e in events if e.get("sysid") == 3][-10:]
+    # it was where the others were told it could be: the held course, then RTL for home (it never heard us)
+    checks = [e for e in events if e["event"] == "silent_model_check" and e["sysid"] == 3]
+    loss = max(checks, key=lambda e: e["silent_s"]) if checks else None
+    assert loss and loss["inside"] and loss["silent_s"] > 5.0, checks          # past its failsafe, and in the disc
+    # left to its autopilot: not handed back to LOITER by the GCS, the others are
+    modes = {a["sysid"]: a["final_mode"] for a in summary["aircraft"]}
+    assert modes[3] == "RTL" and all(modes[s] == "LOITER" for s in (1, 2, 4)), modes
+    assert summary["fleet"]["obstacle_violations"] == 0
+    assert summary["fleet"]["curvature_violations"] == 0
+    if summary["fleet"]["separation_violations"]:
+        # only the RTL aircraft, after it was left to its autopilot, may be in a violating pair (every sample)
+        hist = np.load(out / "history.npz")
+        t, pos = hist["t_s"], hist["pos_m"]
+        close = []
+        for i in range(4):
+            for j in range(i + 1, 4):
+                d = np.hypot(*(pos[:, i] - pos[:, j]).T)
+                for k in np.flatnonzero(d < 2 * SAFETY_RADIUS_M):
+                    close.append((i + 1, j + 1, float(t[k]), float(d[k])))
+        assert close and all(3 in (a, b) and t_k > taken[0]["vehicle_time_s"] for a, b, t_k, _ in close), close
+        # KNOWN GAP (issue 4, open): the RTL aircraft loiters round its home, which the rig puts on the circle; the
+        # field sees it as a moving disc (static trigger) and a commanded aircraft passing its loiter can cut
+        # into it (1 run in ~5 with the lag margin added; -14 m before it). Reported as XFAIL with the numbers.
+        worst = min(close, key=lambda c: c[3])
+        pytest.xfail(f"known gap: a commanded aircraft came {worst[3]:.1f} m from the RTL aircraft loitering on the "
+                     f"circle (pair {worst[:2]}, t = {worst[2]:.1f} s, after the take-over at "
+                     f"{taken[0]['vehicle_time_s']:.1f} s)")
 
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):

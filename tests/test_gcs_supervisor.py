@@ -111,6 +111,23 @@ def test_stale_then_resumed():
     assert events[-1][0] == "telemetry_resumed"
 
 
+def test_a_resume_waits_for_a_heartbeat_after_the_loss_and_an_rtl_then_is_a_takeover():
+    """A position can arrive before the heartbeat that shows where the aircraft's own failsafe took it: the aircraft
+    stays STALE (not commanded) until a heartbeat newer than the loss; one in RTL makes it TAKEN_OVER."""
+    sup, events = engaged_sup()
+    sup.update(1, Track(mode="GUIDED", last_position_wall_s=10.0), 12.0, 1.0)          # lost at 12.0
+    assert sup.state(1) is State.STALE
+    track = Track(mode="GUIDED", last_position_wall_s=12.9)
+    track.last_heartbeat_wall_s = 9.9                                                    # the old heartbeat
+    sup.update(1, track, 13.0, 1.0)
+    assert sup.state(1) is State.STALE and not sup.commanded(1)
+    track = Track(mode="RTL", custom_mode=11, last_position_wall_s=13.0)
+    track.last_heartbeat_wall_s = 13.0                                                   # a new one: RTL
+    sup.update(1, track, 13.1, 1.0)
+    assert sup.state(1) is State.TAKEN_OVER and not sup.commanded(1)
+    assert [e[0] for e in events][-2:] == ["telemetry_lost", "takeover"]
+
+
 def test_release_marks_each_once():
     sup, events = engaged_sup()
     assert sup.begin_release() == [1]

@@ -722,7 +722,7 @@ class GroundStation:
         waiting = [i for i in range(self.n) if known[i] and states_before[i] is State.WAITING]
         # join with the traffic: an aircraft flying against its path's direction turns up to 180° after the
         # take-over, sweeping both limit circles - at a tower's trigger range the latched γ then sends it round the
-        # wrong side (SITL join scan: -5.6 m into a neighbour's disc and into the tower's). A loitering aircraft's
+        # wrong side (SITL join scan: two aircraft 7.1 m apart against 20 m, one of them into the tower's disc). A loitering aircraft's
         # course sweeps every direction once a loiter turn (~20 s for an Aerosonde), so the wait is bounded.
         for i in waiting:
             path = self.setup.paths[self.setup.aircraft[i].path_index]
@@ -873,7 +873,7 @@ class GroundStation:
         on their steered hypothesis: (blind (N,) bool, positions, courses, ground speeds, w). Their safety radius
         stays r_c: growing it with the hypothesis' uncertainty moves the level set of a γ latched before the loss
         (SITL: an aircraft in a tower episode 107 m from the tower was put inside its own grown disc by a 3 s
-        loss and cut 12 m into the tower on resume); the steered state was 6-20 m off after 13 s (test_gcs_sitl)."""
+        loss and cut 12 m into the tower on resume); the steered state was 4.6-8.2 m off after 13 s (test_gcs_sitl)."""
         pos_m, course_rad, speed_mps = np.array(pos_m, float), np.array(course_rad, float), np.array(speed_mps, float)
         w = np.array(self.memory.w, dtype=float)
         blind = np.zeros(self.n, dtype=bool)

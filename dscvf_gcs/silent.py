@@ -81,6 +81,18 @@ def ground_speed_mps(airspeed_mps: float, course_rad: float, wind_enu_mps) -> fl
     return along + math.sqrt(max(airspeed_mps ** 2 - cross ** 2, 1.0))
 
 
+def _advance(p, theta, v_air, err, rate, h, airspeed_cmd_mps, wind_enu_mps):
+    """One step of h s: turn at `rate` but not past the course error `err`, airspeed first order toward its
+    setpoint, ground speed from the wind at the mid-step course. Returns (position, course, airspeed)."""
+    step = rate * h
+    if abs(step) > abs(err):              # do not turn past the setpoint within one step
+        step = err
+    mid = theta + 0.5 * step
+    v_air += (airspeed_cmd_mps - v_air) * (1.0 - math.exp(-h / SPEED_TAU_S))
+    p = p + ground_speed_mps(v_air, mid, wind_enu_mps) * h * np.array([math.cos(mid), math.sin(mid)])
+    return p, theta + step, v_air
+
+
 def _fly(pos_m, course_rad, airspeed_mps, airspeed_cmd_mps, wind_enu_mps, turn_limit_rps, target, duration_s,
          tau_s, first_turn: float = 0.0):
     """Grid of positions: course first order toward `target` (a course in rad), or at the turn limit toward a point
@@ -107,13 +119,7 @@ def _fly(pos_m, course_rad, airspeed_mps, airspeed_cmd_mps, wind_enu_mps, turn_l
         else:
             err = (target - theta + math.pi) % (2 * math.pi) - math.pi
             rate = float(np.clip(err / tau_s, -turn_limit_rps, turn_limit_rps))
-        step = rate * STEP_S
-        if abs(step) > abs(err):          # do not turn past the setpoint within one step
-            step = err
-        mid = theta + 0.5 * step
-        v_air += (airspeed_cmd_mps - v_air) * (1.0 - math.exp(-STEP_S / SPEED_TAU_S))
-        p = p + ground_speed_mps(v_air, mid, wind_enu_mps) * STEP_S * np.array([math.cos(mid), math.sin(mid)])
-        theta += step
+        p, theta, v_air = _advance(p, theta, v_air, err, rate, STEP_S, airspeed_cmd_mps, wind_enu_mps)
         out[k] = p
     return out
 
@@ -190,19 +196,13 @@ class SilentTrack:
         t0, p, theta, v_air = self._steer
         dt = float(age_s) - t0
         if dt > 1e-9:
-            # the laws of _fly (course first order toward the setpoint within ±ū, airspeed first order), on
-            # STEP_S steps and one shorter remainder
-            p = p.copy()
+            # _fly's law (course first order toward the setpoint within ±ū), on STEP_S steps and a remainder
             left = dt
             while left > 1e-9:
                 h = min(STEP_S, left)
                 err = (self._steer_sp - theta + math.pi) % (2 * math.pi) - math.pi
-                step = float(np.clip(err / self.tau_s, -self._turn_limit_rps, self._turn_limit_rps)) * h
-                step = err if abs(step) > abs(err) else step
-                mid = theta + 0.5 * step
-                v_air += (self._v_cmd - v_air) * (1.0 - math.exp(-h / SPEED_TAU_S))
-                p += ground_speed_mps(v_air, mid, self._wind) * h * np.array([math.cos(mid), math.sin(mid)])
-                theta += step
+                rate = float(np.clip(err / self.tau_s, -self._turn_limit_rps, self._turn_limit_rps))
+                p, theta, v_air = _advance(p, theta, v_air, err, rate, h, self._v_cmd, self._wind)
                 left -= h
             self._steer = (t0 + dt, p, theta, v_air)
         _, p, theta, v_air = self._steer

@@ -10,6 +10,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from dscvf_gcs.link import signing  # noqa: E402
+
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
 
@@ -78,7 +80,6 @@ class Encoder:
     def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID, signing_key: bytes | None = None):
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         if signing_key is not None:
-            from dscvf_gcs.link import signing
             signing.apply(self._mav, signing_key, sign_outgoing=True)
         self._lock = threading.Lock()
 
@@ -95,6 +96,5 @@ def new_parser(signing_key: bytes | None = None):
     parser = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
     parser.robust_parsing = True
     if signing_key is not None:
-        from dscvf_gcs.link import signing
         signing.apply(parser, signing_key, sign_outgoing=False)
     return parser

@@ -186,19 +186,12 @@ class VehicleRegistry:
         wall_s = time.time() if wall_s is None else wall_s
         events, reconnects = [], []
         with self.changed:
-            before = self._position_stamp(msg)
             self._handle_locked(connection, address, msg, wall_s, events, reconnects)
             self.changed.notify_all()
-            if self._position_stamp(msg) != before:
-                self.position_changed.notify_all()
         self._emit(events)
         for sysid, reason in reconnects:
             if self._on_reconnect is not None:
                 self._on_reconnect(sysid, reason)
-
-    def _position_stamp(self, msg) -> float | None:
-        track = self._tracks.get(msg.get_srcSystem())
-        return None if track is None else track.last_position_wall_s
 
     def count_bad(self, sysid: int | None) -> None:
         with self._lock:
@@ -356,6 +349,7 @@ class VehicleRegistry:
         elif math.isfinite(track.yaw_rad):
             track.course_rad_enu = math.pi / 2 - track.yaw_rad
         track.last_position_wall_s = wall_s
+        self.position_changed.notify_all()           # (the registry lock is held: _handle_locked)
 
 
 def _ground_distance_m(lat1_deg, lon1_deg, lat2_deg, lon2_deg) -> float:

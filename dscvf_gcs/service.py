@@ -824,7 +824,10 @@ class GroundStation:
             if st is not State.STALE:
                 if lv.silent is not None and st is State.ENGAGED:
                     self._resume_w(i, lv, pos_dr[i])
-                lv.silent, lv.silent_checked = None, False
+                if lv.silent_checked or st is State.ENGAGED:
+                    lv.silent, lv.silent_checked = None, False
+                # else kept until its first fresh position is checked: a heartbeat in RTL (a take-over) can come
+                # before any position (SITL, link cut both ways)
                 continue
             if tracks[i] is None or not np.all(np.isfinite(pos[i])):
                 continue

@@ -12,6 +12,7 @@ field:
   k_theta: 5
   k_s: 1.25
   avoidance: paper
+  trigger: relative        # aircraft the GCS does not command are judged by their motion (loiter.yaml)
 coordination:
   graph: ring
   # Five evenly spaced slots, four used: w*_i = pi/20 + i 2pi/5. On this figure two virtual points meet at a

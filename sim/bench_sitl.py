@@ -66,13 +66,18 @@ def measure(count: int, window_s: float, workers: int | None = None, warmup_s: f
                 "rtf_mean": sum(factors) / len(factors), "aircraft_sim_s_per_wall_s": sum(factors),
                 "timed_packets_per_s": packets / window_s, "window_s": window_s}
     finally:
-        os.killpg(rig.pid, signal.SIGINT)
-        try:
-            rig.wait(20)
-        except subprocess.TimeoutExpired:
-            os.killpg(rig.pid, signal.SIGKILL)
-            rig.wait()
+        stop_rig(rig)
         gcs.close()
+
+
+def stop_rig(rig: subprocess.Popen) -> None:
+    """SIGINT to the rig's process group (it was started with start_new_session), SIGKILL after 20 s."""
+    os.killpg(rig.pid, signal.SIGINT)
+    try:
+        rig.wait(20)
+    except subprocess.TimeoutExpired:
+        os.killpg(rig.pid, signal.SIGKILL)
+        rig.wait()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,6 +4,8 @@ makes the difference. Scenarios are the benchmark's own rows (sim/scenarios.py),
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,8 @@ from dscvf_gcs.field.encounter import SAMPLES, clearance_bound, relative_clearan
 from dscvf_gcs.field.paths import Line
 from sim import kinematic, scenarios
 from sim.kinematic import arc_step
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _fly(name: str, **changes):
@@ -208,3 +212,34 @@ def test_bad_sensed_velocity_shape_is_named():
     with pytest.raises(ValueError, match="sensed.vel_mps"):
         dscvf_step([Line([0.0, 0.0], [10.0, 0.0])], robots, FieldMemory.initial(np.zeros(1)), Obstacles.none(),
                    sensed, Coordination(edges_graph(1, []), np.zeros(1)), FieldOptions(trigger="relative"), 0.02)
+
+
+# ---- an aircraft that does not avoid, loitering on the path (the ground station's case) --------------------------
+CENTRE = (0.0, -250.0)
+
+
+def _loiter_track(phase_rad: float, duration_s: float = 60.0) -> np.ndarray:
+    """An aircraft loitering clockwise at 22 m/s on an 80 m circle (the rig's WP_LOITER_RAD for the Aerosonde)
+    about (0, −250), a point of the loiter mission's circle, from `phase_rad` round it: rows t, e, n, v_e, v_n."""
+    t = np.arange(0.0, duration_s, 0.05)
+    a = phase_rad - 22.0 / 80.0 * t
+    return np.column_stack([t, CENTRE[0] + 80.0 * np.cos(a), CENTRE[1] + 80.0 * np.sin(a), 22.0 * np.sin(a),
+                            -22.0 * np.cos(a)])
+
+
+def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_trigger():
+    """The loiter mission flies `trigger: relative` for this case (SITL: a commanded aircraft came within 15 m of
+    one in RTL loitering round its home on the circle, and 18 m of one still waiting in LOITER, against 2 r_c = 20 m).
+    One commanded aircraft (kinematic, with the GCS's lag-margin radius and a roll-in, sim.bench_loiterers) starts
+    400 m of path before the loiter: seen as a static disc where it is, the paper's trigger lets it through the
+    loiter; judged by its motion, every phase of the loiter is passed outside 2 r_c."""
+    from dscvf_gcs.mission import load_plan
+    from sim.bench_loiterers import encounter
+    plan = load_plan(ROOT / "missions" / "loiter.yaml")
+    assert plan.options.trigger == "relative"
+    static = FieldOptions(**{**plan.options.__dict__, "trigger": "static"})
+    phases = np.radians(np.arange(0.0, 360.0, 30.0))
+    limit_m = 2 * float(plan.safety_radius_m[0])
+    assert min(encounter(plan, static, _loiter_track(p), 0.0, 400.0, near_m=CENTRE)[0] for p in phases) < limit_m   # the failure
+    relative = [encounter(plan, plan.options, _loiter_track(p), 0.0, 400.0, near_m=CENTRE)[0] for p in phases]
+    assert min(relative) >= limit_m, np.round(relative, 1)

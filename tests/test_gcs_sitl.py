@@ -407,8 +407,9 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
         assert close, [round(a["min_separation_m"], 1) for a in summary["aircraft"]]
         # KNOWN GAPS (issue 4, open), not the telemetry loss:
         # - the join: the engage gate (join with the traffic) took the crossings of commanded aircraft from 2 in 36
-        #   starts to 0 in 24, but an aircraft still waiting in LOITER is a moving obstacle the field treats as a
-        #   static disc, and a commanded one can meet it head-on (CI flow: 18 m apart at t = 4 s, against 20 m);
+        #   starts to 0 in 24, but an aircraft still waiting in LOITER moves, and a commanded one can meet it
+        #   head-on (CI flow with the paper's trigger: 18 m apart at t = 4 s, against 20 m; 30.2 m the closest in
+        #   14 runs with the mission's `trigger: relative`);
         # - two commanded aircraft converging by the tower while one of them is in a tower episode (one run in
         #   ~25: 10.7 m apart at t = 70 s).
         # Reported as XFAIL with the numbers.
@@ -531,10 +532,13 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
                 for k in np.flatnonzero(d < 2 * SAFETY_RADIUS_M):
                     close.append((i + 1, j + 1, float(t[k]), float(d[k])))
         assert close and not [c for c in close if t_lost - 3.0 <= c[2] <= t_taken], close
-        # KNOWN GAPS (issue 4, open), moving aircraft that do not avoid, seen as static discs (reported as XFAIL with
-        # the numbers): after the take-over, the RTL aircraft loitering round its home, which the rig puts on the
-        # circle (1 run in ~5 with the lag margin added; -14 m before it); before the cut, the join against an
-        # aircraft still waiting in LOITER (as in the telemetry-loss flight: 19.7 m at t = 6 s in one CI run).
+        # strict after the take-over for aircraft 3: in RTL it loiters round its home, which the rig puts on the
+        # circle, and the others pass it by its motion (the mission's `trigger: relative`; seen as a static disc it
+        # was passed closer than 20 m in 2 of 7 runs, down to 15.4 m)
+        assert not [c for c in close if 3 in c[:2] and c[2] >= t_taken], close
+        # KNOWN GAP (issue 4, open), reported as XFAIL with the numbers: the join before the cut, against an
+        # aircraft still waiting in LOITER (as in the telemetry-loss flight; 19.7 m at t = 6 s in one CI run with the
+        # paper's trigger, none closer than 20 m since the relative one)
         worst = min(close, key=lambda c: c[3])
         pytest.xfail(f"known gap: {worst[3]:.1f} m between {worst[:2]} at t = {worst[2]:.1f} s (link cut at "
                      f"{t_lost:.1f} s, RTL take-over at {t_taken:.1f} s)")

@@ -1,0 +1,176 @@
+"""Passing an aircraft that does not avoid: the paper's trigger against `trigger: relative` on the rig's own tracks.
+
+    python -m sim.bench_loiterers [--mission missions/loiter.yaml] [--record 150] [--out runs/bench_loiterers.json]
+
+An aircraft the ground station does not command (still waiting in LOITER, taken over, in RTL round its home) moves,
+and the field sees it as a disc. This records the JSBSim rig's aircraft loitering where the mission starts them
+(`sim.fleet`, GLOBAL_POSITION_INT over MAVLink, `--record` vehicle seconds: the spiral out from the loiter centre and
+the settled loiter), then replays each track as the other aircraft against one commanded aircraft in the kinematic
+model: it starts `--backs` metres of path before the loiter centre, `--offsets` seconds into the track, flies the
+mission's field with the GCS's lag-margin radius and a roll-in (ROLL_IN_DELAY_S, then first order ROLL_IN_TAU_S),
+and the closest centre distance is compared with 2 r_c. Starts inside a tower's repulsive disc are skipped (counted).
+Prints a table and writes JSON. A benchmark, not a test: tests/test_field_encounters.py asserts the synthetic case.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
+from dscvf_gcs.mission import load_plan  # noqa: E402
+from dscvf_gcs.service import TRACKING_LAG_S  # noqa: E402
+from sim.bench_sitl import stop_rig  # noqa: E402
+from sim.fleet import parse_ready_line  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+ROLL_IN_DELAY_S = 0.3        # the autopilot realises a turn rate ~0.8 s late (missions/loiter.yaml): delay ...
+ROLL_IN_TAU_S = 0.5          # ... then first order
+STEP_S = 0.05
+
+
+def record_tracks(mission: Path, record_s: float, speedup: float = 10.0) -> dict[int, np.ndarray]:
+    """The rig's aircraft as they fly from the start (no GCS commands; a GCS heartbeat every vehicle second):
+    sysid -> (T, 5) rows of vehicle time s, east m, north m, v_east, v_north (m/s)."""
+    frame = load_plan(mission).frame
+    count = len(load_plan(mission).sysids)
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    port = gcs.port.getsockname()[1]
+    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(mission), "--speedup", str(speedup),
+                            "--single-port", str(port), "--base-port", "0"], cwd=ROOT,
+                           env=dict(os.environ, JSBSIM_DEBUG="0"), stdout=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    rows: dict[int, list] = {}
+    try:
+        while parse_ready_line(rig.stdout.readline() or "x") is None:
+            if rig.poll() is not None:
+                raise RuntimeError("the rig did not start")
+        beat, deadline = 0.0, time.monotonic() + 4.0 * record_s / speedup + 30.0
+        while time.monotonic() < deadline:
+            if time.monotonic() - beat > 1.0 / speedup:
+                gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+                beat = time.monotonic()
+            msg = gcs.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.1)
+            if msg is None:
+                continue
+            e, n, _ = frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+            track = rows.setdefault(msg.get_srcSystem(), [])
+            track.append((msg.time_boot_ms * 1e-3, float(e), float(n), msg.vy * 1e-2, msg.vx * 1e-2))
+            if len(rows) == count and all(r[-1][0] - r[0][0] >= record_s for r in rows.values()):
+                break
+    finally:
+        stop_rig(rig)
+        gcs.close()
+    out = {}
+    for sysid, r in rows.items():
+        a = np.array(r, dtype=float)
+        a[:, 0] -= a[0, 0]
+        out[sysid] = a
+    return out
+
+
+def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, duration_s: float = 40.0,
+              near_m=None):
+    """One commanded aircraft (the plan's first: path, safety radius r_c, ū at its highest ground speed, flown at
+    that speed; kinematic with the roll-in lag and the radius r_c + v·TRACKING_LAG_S as the GCS flies it)
+    starting back_m of path before the point of the path nearest near_m (default: the track's first position, where
+    the rig's aircraft entered LOITER), against the other
+    aircraft replayed from track (rows t, e, n, ve, vn) from t_off_s, seen as a non-cooperative disc with the same
+    radius and its measured velocity. Returns (closest centre distance m, closest tower clearance m, the start's
+    clearance to the towers' repulsive discs m)."""
+    path = plan.paths[plan.path_index[0]]
+    speed_mps, u_bar = float(plan.ground_speed_max_mps[0]), float(plan.turn_limit_rps[0])
+    obstacles = plan.obstacles()
+    grid = np.linspace(0.0, 2.0 * math.pi, 3601) if path.period_w else np.linspace(-10, 10, 20001)
+    near_m = track[0, 1:3] if near_m is None else np.asarray(near_m, dtype=float)
+    w_c = float(grid[np.argmin(np.hypot(*(path.f(grid) - near_m).T))])
+    w0 = w_c - back_m / float(np.hypot(*path.df(np.array(w_c))))
+    pos = np.array(path.f(np.array([w0]))[0], dtype=float)
+    tangent = path.df(np.array([w0]))[0]
+    course, u_now = float(math.atan2(tangent[1], tangent[0])), 0.0
+    queued = [0.0] * int(round(ROLL_IN_DELAY_S / STEP_S))
+    r_field = float(plan.safety_radius_m[0]) + speed_mps * TRACKING_LAG_S
+    start_clear = float(np.min(np.hypot(*(obstacles.center_m - pos).T) - options.k_s * obstacles.radius_m
+                               - r_field)) if len(obstacles.radius_m) else math.inf
+    memory = FieldMemory.initial(np.array([w0]))
+    coordination = Coordination(laplacian=np.zeros((1, 1)), w_star=np.zeros(1))
+    closest, tower = math.inf, math.inf
+    for k in range(int(duration_s / STEP_S)):
+        t = t_off_s + k * STEP_S
+        other = np.array([np.interp(t, track[:, 0], track[:, c]) for c in (1, 2, 3, 4)])
+        sensed = Sensed(other[None, :2], np.array([r_field]), np.array([1]), np.array([False]), other[None, 2:])
+        robots = RobotStates(pos[None], np.array([course]), np.array([speed_mps]),
+                             np.array([u_bar]), np.array([r_field]), np.array([0]),
+                             np.array([plan.path_index[0]]))
+        cmd, memory = dscvf_step(plan.paths, robots, memory, obstacles, sensed, coordination, options, STEP_S)
+        queued.append(float(cmd.turn_rate_cmd_rps[0]))
+        u_now += (queued.pop(0) - u_now) * STEP_S / ROLL_IN_TAU_S
+        course += u_now * STEP_S
+        pos = pos + speed_mps * STEP_S * np.array([math.cos(course), math.sin(course)])
+        closest = min(closest, float(np.hypot(*(pos - other[:2]))))
+        if len(obstacles.radius_m):
+            tower = min(tower, float(np.min(np.hypot(*(obstacles.center_m - pos).T) - obstacles.radius_m)))
+    return closest, tower, start_clear
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sim.bench_loiterers", description=__doc__.splitlines()[0])
+    p.add_argument("--mission", default=str(ROOT / "missions" / "loiter.yaml"))
+    p.add_argument("--record", type=float, default=120.0, help="vehicle seconds of rig tracks to record")
+    p.add_argument("--offsets", type=float, nargs="+", default=list(range(0, 100, 5)),
+                   help="seconds into each track at which the encounter starts")
+    p.add_argument("--backs", type=float, nargs="+", default=[400.0, 250.0],
+                   help="metres of path between the commanded aircraft's start and the loiter centre")
+    p.add_argument("--out", default="runs/bench_loiterers.json")
+    args = p.parse_args(argv)
+    if max(args.offsets) + 40.0 > args.record:
+        p.error(f"--record must cover the last offset + 40 s of encounter ({max(args.offsets) + 40.0:g} s)")
+    plan = load_plan(args.mission)
+    tracks = record_tracks(Path(args.mission), args.record)
+    methods = {"static": dataclasses.replace(plan.options, trigger="static"),
+               "relative": dataclasses.replace(plan.options, trigger="relative")}
+    limit_m = 2 * float(plan.safety_radius_m[0])
+    rows = []
+    for name, options in methods.items():
+        closest, towers, skipped, runs = [], [], 0, []
+        for sysid, track in sorted(tracks.items()):
+            for back in args.backs:
+                for t_off in args.offsets:
+                    d, tower, start_clear = encounter(plan, options, track, t_off, back)
+                    if start_clear < 0:
+                        skipped += 1
+                        continue
+                    closest.append(d)
+                    towers.append(tower)
+                    runs.append({"sysid": sysid, "back_m": back, "offset_s": t_off, "closest_m": round(d, 2),
+                                 "tower_clearance_m": round(tower, 2)})
+        c = np.array(closest)
+        rows.append({"trigger": name, "encounters": len(c), "skipped_inside_tower": skipped,
+                     "closer_than_2rc": int(np.sum(c < limit_m)), "closest_m": float(c.min()),
+                     "p10_m": float(np.percentile(c, 10)), "tower_clearance_min_m": float(min(towers)), "runs": runs})
+    print(f"{'trigger':<9} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower min m':>12}")
+    for r in rows:
+        print(f"{r['trigger']:<9} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
+              f"{r['p10_m']:>7.1f} {r['tower_clearance_min_m']:>12.1f}")
+    print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per trigger)")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "w", encoding="utf-8") as fh:
+        json.dump({"benchmark": "passing a loitering aircraft that does not avoid", "mission": args.mission,
+                   "record_s": args.record, "limit_m": limit_m, "rows": rows}, fh, indent=2)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

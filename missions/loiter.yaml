@@ -18,7 +18,7 @@ field:
   # Other aircraft are judged by their motion (beyond DSCVF.md; docs/RESULTS.md, "Passing an aircraft that does not
   # avoid"): one the GCS does not command (still waiting in LOITER, taken over, in RTL) moves, while the paper's
   # trigger sees a static disc. `python -m sim.bench_loiterers`, the rig's loiter tracks replayed against one
-  # commanded aircraft, 140 encounters: 15 closer than 2 r_c = 20 m with the paper's trigger (down to 0.4 m), none
+  # commanded aircraft, 140 encounters: 15 closer than 2 r_c = 20 m with the paper's trigger (down to 0.1 m), none
   # with this one (26.5 m). It does not change how towers are judged; on S0-S7 it was never worse.
   trigger: relative
 coordination: {graph: ring, offsets: even}

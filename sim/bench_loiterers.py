@@ -29,7 +29,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
-from dscvf_gcs.mission import load_plan  # noqa: E402
+from dscvf_gcs.mission import load_plan, nearest_w  # noqa: E402
 from dscvf_gcs.service import TRACKING_LAG_S  # noqa: E402
 from sim.bench_sitl import stop_rig  # noqa: E402
 from sim.fleet import parse_ready_line  # noqa: E402
@@ -43,8 +43,8 @@ STEP_S = 0.05
 def record_tracks(mission: Path, record_s: float, speedup: float = 10.0) -> dict[int, np.ndarray]:
     """The rig's aircraft as they fly from the start (no GCS commands; a GCS heartbeat every vehicle second):
     sysid -> (T, 5) rows of vehicle time s, east m, north m, v_east, v_north (m/s)."""
-    frame = load_plan(mission).frame
-    count = len(load_plan(mission).sysids)
+    plan = load_plan(mission)
+    frame, count = plan.frame, len(plan.sysids)
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
     port = gcs.port.getsockname()[1]
     rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(mission), "--speedup", str(speedup),
@@ -83,24 +83,24 @@ def record_tracks(mission: Path, record_s: float, speedup: float = 10.0) -> dict
 def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, duration_s: float = 40.0,
               near_m=None):
     """One commanded aircraft (the plan's first: path, safety radius r_c, ū at its highest ground speed, flown at
-    that speed; kinematic with the roll-in lag and the radius r_c + v·TRACKING_LAG_S as the GCS flies it)
-    starting back_m of path before the point of the path nearest near_m (default: the track's first position, where
-    the rig's aircraft entered LOITER), against the other
-    aircraft replayed from track (rows t, e, n, ve, vn) from t_off_s, seen as a non-cooperative disc with the same
-    radius and its measured velocity. Returns (closest centre distance m, closest tower clearance m, the start's
-    clearance to the towers' repulsive discs m)."""
+    that speed; kinematic with the roll-in lag and the radius r_c + v·TRACKING_LAG_S as the GCS flies it) starts
+    back_m of path before the path point nearest near_m (default: the track's first position, where the rig's
+    aircraft entered LOITER). The other aircraft is replayed from track (rows t, e, n, v_e, v_n) from t_off_s, as a
+    non-cooperative disc of the same radius with its measured velocity. Returns (closest centre distance m, tower
+    clearance m: distance − radius − r_c as in summary.json, the start's clearance to the towers' repulsive
+    discs m)."""
     path = plan.paths[plan.path_index[0]]
     speed_mps, u_bar = float(plan.ground_speed_max_mps[0]), float(plan.turn_limit_rps[0])
     obstacles = plan.obstacles()
-    grid = np.linspace(0.0, 2.0 * math.pi, 3601) if path.period_w else np.linspace(-10, 10, 20001)
     near_m = track[0, 1:3] if near_m is None else np.asarray(near_m, dtype=float)
-    w_c = float(grid[np.argmin(np.hypot(*(path.f(grid) - near_m).T))])
+    w_c = nearest_w(path, near_m, 0.0)
     w0 = w_c - back_m / float(np.hypot(*path.df(np.array(w_c))))
     pos = np.array(path.f(np.array([w0]))[0], dtype=float)
     tangent = path.df(np.array([w0]))[0]
     course, u_now = float(math.atan2(tangent[1], tangent[0])), 0.0
     queued = [0.0] * int(round(ROLL_IN_DELAY_S / STEP_S))
-    r_field = float(plan.safety_radius_m[0]) + speed_mps * TRACKING_LAG_S
+    r_c = float(plan.safety_radius_m[0])
+    r_field = r_c + speed_mps * TRACKING_LAG_S
     start_clear = float(np.min(np.hypot(*(obstacles.center_m - pos).T) - options.k_s * obstacles.radius_m
                                - r_field)) if len(obstacles.radius_m) else math.inf
     memory = FieldMemory.initial(np.array([w0]))
@@ -120,7 +120,7 @@ def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, d
         pos = pos + speed_mps * STEP_S * np.array([math.cos(course), math.sin(course)])
         closest = min(closest, float(np.hypot(*(pos - other[:2]))))
         if len(obstacles.radius_m):
-            tower = min(tower, float(np.min(np.hypot(*(obstacles.center_m - pos).T) - obstacles.radius_m)))
+            tower = min(tower, float(np.min(np.hypot(*(obstacles.center_m - pos).T) - obstacles.radius_m)) - r_c)
     return closest, tower, start_clear
 
 
@@ -159,11 +159,12 @@ def main(argv: list[str] | None = None) -> int:
         rows.append({"trigger": name, "encounters": len(c), "skipped_inside_tower": skipped,
                      "closer_than_2rc": int(np.sum(c < limit_m)), "closest_m": float(c.min()),
                      "p10_m": float(np.percentile(c, 10)), "tower_clearance_min_m": float(min(towers)), "runs": runs})
-    print(f"{'trigger':<9} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower min m':>12}")
+    print(f"{'trigger':<9} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower clearance m':>18}")
     for r in rows:
         print(f"{r['trigger']:<9} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
-              f"{r['p10_m']:>7.1f} {r['tower_clearance_min_m']:>12.1f}")
-    print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per trigger)")
+              f"{r['p10_m']:>7.1f} {r['tower_clearance_min_m']:>18.1f}")
+    print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per trigger; tower "
+          f"clearance = distance − radius − r_c, < 0 is a violation)")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w", encoding="utf-8") as fh:
         json.dump({"benchmark": "passing a loitering aircraft that does not avoid", "mission": args.mission,

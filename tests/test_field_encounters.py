@@ -240,6 +240,7 @@ def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_tri
     static = FieldOptions(**{**plan.options.__dict__, "trigger": "static"})
     phases = np.radians(np.arange(0.0, 360.0, 30.0))
     limit_m = 2 * float(plan.safety_radius_m[0])
-    assert min(encounter(plan, static, _loiter_track(p), 0.0, 400.0, near_m=CENTRE)[0] for p in phases) < limit_m   # the failure
+    static_m = [encounter(plan, static, _loiter_track(p), 0.0, 400.0, near_m=CENTRE)[0] for p in phases]
+    assert min(static_m) < limit_m                                                    # the measured failure
     relative = [encounter(plan, plan.options, _loiter_track(p), 0.0, 400.0, near_m=CENTRE)[0] for p in phases]
     assert min(relative) >= limit_m, np.round(relative, 1)

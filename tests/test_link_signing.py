@@ -97,9 +97,12 @@ def test_an_unsigned_gcs_gets_nothing_through_to_a_vehicle_that_requires_signing
     plane = signed(FakePlane(gcs.local_ports()[0], sysid=1)).start()
     try:
         assert gcs.wait_for_vehicles({1}, 5.0) == {1}      # its signed packets are readable without the key ...
-        time.sleep(1.0)
+        deadline = time.monotonic() + 20.0                  # it did send (heartbeats): 5 of them, however loaded
+        while gcs.packets_tx < 5 and time.monotonic() < deadline:   # the machine (CI: 4 in 1 s once)
+            time.sleep(0.05)
+        time.sleep(0.3)                                     # the last one's delivery on loopback
+        assert gcs.packets_tx >= 5
         assert not any(m.get_srcSystem() == mav.GCS_SYSID for m in plane.received)   # ... ours are refused
-        assert gcs.packets_tx >= 5                          # (it did send: heartbeats, stream requests)
     finally:
         plane.stop()
         gcs.close()

@@ -409,7 +409,7 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
         # - the join: the engage gate (join with the traffic) took the crossings of commanded aircraft from 2 in 36
         #   starts to 0 in 24, but an aircraft still waiting in LOITER moves, and a commanded one can meet it
         #   head-on (CI flow with the paper's trigger: 18 m apart at t = 4 s, against 20 m; with the mission's
-        #   `trigger: relative` no violation in 22 runs, but 7.2 m once in 22 link-cut flights, below);
+        #   `trigger: relative` no violation in 31 runs, but 7.2 m once in 31 link-cut flights, below);
         # - two commanded aircraft converging by the tower while one of them is in a tower episode (one run in
         #   ~25: 10.7 m apart at t = 70 s).
         # Reported as XFAIL with the numbers.
@@ -538,7 +538,7 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
         assert not [c for c in close if 3 in c[:2] and c[2] >= t_taken], close
         # KNOWN GAP (issue 4, open), reported as XFAIL with the numbers: the join before the cut, against an
         # aircraft still waiting in LOITER (as in the telemetry-loss flight; 19.7 m at t = 6 s in one CI run with the
-        # paper's trigger; with the relative one 1 flight in 22: 7.2 m at t = 5.5 s, head-on with an aircraft
+        # paper's trigger; with the relative one 1 flight in 31: 7.2 m at t = 5.5 s, head-on with an aircraft
         # spiralling out of its loiter centre while the relays delivered its telemetry in ~0.4 vehicle-s bursts)
         worst = min(close, key=lambda c: c[3])
         pytest.xfail(f"known gap: {worst[3]:.1f} m between {worst[:2]} at t = {worst[2]:.1f} s (link cut at "

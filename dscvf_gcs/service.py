@@ -397,7 +397,7 @@ class GroundStation:
         self.last_commands = None
         self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
                                         for a in setup.aircraft], dtype=float)
-        self._status_r_c = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)
+        self.safety_radius_m = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)   # r_c
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -724,8 +724,9 @@ class GroundStation:
         waiting = [i for i in range(self.n) if known[i] and states_before[i] is State.WAITING]
         # join with the traffic: an aircraft flying against its path's direction turns up to 180° after the
         # take-over, sweeping both limit circles - at a tower's trigger range the latched γ then sends it round the
-        # wrong side (SITL join scan: two aircraft 7.1 m apart against 20 m, one of them into the tower's disc). A loitering aircraft's
-        # course sweeps every direction once a loiter turn (~20 s for an Aerosonde), so the wait is bounded.
+        # wrong side (SITL join scan: two aircraft 7.1 m apart against 20 m, one of them into the tower's disc).
+        # A loitering aircraft's course sweeps every direction once a loiter turn (~20 s for an Aerosonde), so the
+        # wait is bounded.
         for i in waiting:
             path = self.setup.paths[self.setup.aircraft[i].path_index]
             tangent = path.df(np.array(nearest_w(path, pos[i], count=720)))
@@ -944,11 +945,10 @@ class GroundStation:
         # the other aircraft's own safety radius: the lag margin is the avoider's (its r_c in RobotStates), counted
         # once - with both it was r_Q = 95 m between Aerosondes, and at a crowded join the episodes flung them
         # across the circle into each other (SITL: 3 of 9 joins violated separation; 0 of 9 with it counted once)
-        r_c = np.array([a.safety_radius_m for a in self.setup.aircraft], dtype=float)
         # ... but an aircraft that does not avoid (taken over, not engaged, silent) moves on during the avoider's
         # lag as well: its own lag margin is added (SITL: an aircraft in RTL, loitering round its home on the
         # circle, came within 6 m of a commanded one seen as a plain 10 m disc)
-        r_c = np.where(controlled, r_c, self.field_radius_m)
+        r_c = np.where(controlled, self.safety_radius_m, self.field_radius_m)
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
         blind = np.where(stale, v_max * age_s, 0.0)
         radius = r_c + np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)   # NaN: not a silent track
@@ -1126,7 +1126,7 @@ class GroundStation:
     # -- reporting -----------------------------------------------------------------------------------------------
     def _update_rows(self, tracks, states, pos_m, commands, age_s, known) -> None:
         rows = []
-        labels = _nearest_labels(pos_m, known, self._status_r_c, self.setup, self.sysids)
+        labels = _nearest_labels(pos_m, known, self.safety_radius_m, self.setup, self.sysids)
         for i, sysid in enumerate(self.sysids):
             tr = tracks[i]
             near = labels[i]

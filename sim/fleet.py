@@ -67,6 +67,7 @@ MAX_CLOCK_SKEW_S = 0.1               # between workers
 PARENT_CHECK_WALL_S = 0.5           # workers exit by themselves this soon after the launcher disappears
 CATCH_UP_MAX_WALL_S = 0.05           # behind the speed-up by more than this (wall): the clock resumes from where it
                                      # is (a 1 s allowance let a starved rig burst 8 vehicle s through the failsafe)
+RELAY_RCVBUF_BYTES = 4 << 20         # the GCS relay's receive buffer (Launcher.start), capped at rmem_max
 IO_POLL_WALL_S = 0.002               # at 'max' speed, poll sockets at most this often (wall clock)
 TCP_MAX_BUFFER_BYTES = 1 << 20       # per client; a client that stops reading loses whole packets beyond this
 DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)   # lat, lon, alt AMSL (ArduPilot's SITL default site)
@@ -456,7 +457,7 @@ class Launcher:
             self.udp_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             # the GCS's commands and heartbeats arrive in bursts; the default ~200 KB buffer overflowed while the
             # workers were busy, and lost heartbeats sent the fleet to RTL (GCS failsafe) - capped at rmem_max
-            self.udp_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            self.udp_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RELAY_RCVBUF_BYTES)
             self.udp_sock.bind((self.opts.tcp_host, 0))
             self.udp_sock.setblocking(False)
         ctx = multiprocessing.get_context("fork")

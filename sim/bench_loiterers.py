@@ -80,20 +80,17 @@ def record_tracks(mission: Path, record_s: float, speedup: float = 10.0) -> dict
     return out
 
 
-def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, duration_s: float = 40.0,
-              near_m=None):
+def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.0, other=None) -> dict:
     """One commanded aircraft (the plan's first: path, safety radius r_c, ū at its highest ground speed, flown at
     that speed; kinematic with the roll-in lag and the radius r_c + v·TRACKING_LAG_S as the GCS flies it) starts
-    back_m of path before the path point nearest near_m (default: the track's first position, where the rig's
-    aircraft entered LOITER). The other aircraft is replayed from track (rows t, e, n, v_e, v_n) from t_off_s, as a
-    non-cooperative disc of the same radius with its measured velocity. Returns (closest centre distance m, tower
-    clearance m: distance − radius − r_c as in summary.json, the start's clearance to the towers' repulsive
-    discs m)."""
+    back_m of path before the path point nearest near_m, on its path and along it. other(t) -> (e, n, v_e, v_n) or
+    None: another aircraft, a non-cooperative disc of the same radius with that velocity. Returns the flight at the
+    STEP_S steps: "t_s", "pos_m" (T, 2), "w" (T,), "avoiding" (T,), "path_error_m" (T,), "other_m" (T, 2) or None,
+    and "r_c_m", "start_clearance_m" (the start's clearance to the towers' repulsive discs)."""
     path = plan.paths[plan.path_index[0]]
     speed_mps, u_bar = float(plan.ground_speed_max_mps[0]), float(plan.turn_limit_rps[0])
     obstacles = plan.obstacles()
-    near_m = track[0, 1:3] if near_m is None else np.asarray(near_m, dtype=float)
-    w_c = nearest_w(path, near_m, 0.0)
+    w_c = nearest_w(path, np.asarray(near_m, dtype=float), 0.0)
     w0 = w_c - back_m / float(np.hypot(*path.df(np.array(w_c))))
     pos = np.array(path.f(np.array([w0]))[0], dtype=float)
     tangent = path.df(np.array([w0]))[0]
@@ -105,11 +102,14 @@ def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, d
                                - r_field)) if len(obstacles.radius_m) else math.inf
     memory = FieldMemory.initial(np.array([w0]))
     coordination = Coordination(laplacian=np.zeros((1, 1)), w_star=np.zeros(1))
-    closest, tower = math.inf, math.inf
+    rows = {"t_s": [], "pos_m": [], "w": [], "avoiding": [], "path_error_m": [], "other_m": []}
     for k in range(int(duration_s / STEP_S)):
-        t = t_off_s + k * STEP_S
-        other = np.array([np.interp(t, track[:, 0], track[:, c]) for c in (1, 2, 3, 4)])
-        sensed = Sensed(other[None, :2], np.array([r_field]), np.array([1]), np.array([False]), other[None, 2:])
+        t = k * STEP_S
+        sensed = Sensed.none()
+        if other is not None:
+            o = np.asarray(other(t), dtype=float)
+            sensed = Sensed(o[None, :2], np.array([r_field]), np.array([1]), np.array([False]), o[None, 2:])
+            rows["other_m"].append(o[:2])
         robots = RobotStates(pos[None], np.array([course]), np.array([speed_mps]),
                              np.array([u_bar]), np.array([r_field]), np.array([0]),
                              np.array([plan.path_index[0]]))
@@ -118,10 +118,35 @@ def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, d
         u_now += (queued.pop(0) - u_now) * STEP_S / ROLL_IN_TAU_S
         course += u_now * STEP_S
         pos = pos + speed_mps * STEP_S * np.array([math.cos(course), math.sin(course)])
-        closest = min(closest, float(np.hypot(*(pos - other[:2]))))
-        if len(obstacles.radius_m):
-            tower = min(tower, float(np.min(np.hypot(*(obstacles.center_m - pos).T) - obstacles.radius_m)) - r_c)
-    return closest, tower, start_clear
+        for key, value in (("t_s", t + STEP_S), ("pos_m", pos), ("w", float(memory.w[0])),
+                           ("avoiding", bool(cmd.avoiding[0])), ("path_error_m", float(cmd.path_error_m[0]))):
+            rows[key].append(value)
+    out = {k: np.array(v) for k, v in rows.items()}
+    out["other_m"] = out["other_m"] if other is not None else None
+    out.update(r_c_m=r_c, start_clearance_m=start_clear)
+    return out
+
+
+def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, duration_s: float = 40.0,
+              near_m=None):
+    """roll_in_flight against the track (rows t, e, n, v_e, v_n) replayed from t_off_s, starting back_m of path
+    before the path point nearest near_m (default: the track's first position, where the rig's aircraft entered
+    LOITER). Returns (closest centre distance m, tower clearance m: distance − radius − r_c as in summary.json, the
+    start's clearance to the towers' repulsive discs m)."""
+    near_m = track[0, 1:3] if near_m is None else near_m
+    flight = roll_in_flight(plan, options, back_m, near_m, duration_s,
+                            other=lambda t: [np.interp(t_off_s + t, track[:, 0], track[:, c]) for c in (1, 2, 3, 4)])
+    closest = float(np.min(np.hypot(*(flight["pos_m"] - flight["other_m"]).T)))
+    return closest, tower_clearance_m(plan, flight), flight["start_clearance_m"]
+
+
+def tower_clearance_m(plan, flight) -> float:
+    """The flight's smallest distance to a tower minus its radius and r_c (summary.json's clearance), inf if none."""
+    obstacles = plan.obstacles()
+    if not len(obstacles.radius_m):
+        return math.inf
+    d = np.hypot(*(flight["pos_m"][:, None, :] - obstacles.center_m[None]).transpose(2, 0, 1))
+    return float(np.min(d - obstacles.radius_m[None])) - flight["r_c_m"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -88,12 +88,12 @@ def apply_overrides(options: FieldOptions, gamma=None, reactive=None, law=None, 
 def parse_gamma(text):
     if isinstance(text, (int, float)):
         return float(text)
-    if text in ("adaptive", "adaptive-unlatched"):
+    if text in ("adaptive", "adaptive-unlatched", "reachable"):
         return text
     try:
         return float(text)
     except ValueError:
-        raise ValueError(f"gamma: {text!r} is not valid. Fix: use adaptive, adaptive-unlatched or a number")
+        raise ValueError(f"gamma: {text!r} is not valid. Fix: use adaptive, adaptive-unlatched, reachable or a number")
 
 
 # ---------------------------------------------------------------- results
@@ -427,7 +427,7 @@ def scenario_from_mission(mission_file, dt_s=None, duration_s=None, seed=None, s
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim.kinematic", description=__doc__.splitlines()[0])
     p.add_argument("--mission", required=True, help="mission YAML file")
-    p.add_argument("--gamma", help="adaptive | adaptive-unlatched | NUMBER (overrides the mission)")
+    p.add_argument("--gamma", help="adaptive | adaptive-unlatched | reachable | NUMBER (overrides the mission)")
     p.add_argument("--reactive", choices=["default", "literal"])
     p.add_argument("--law", choices=["paper", "feedforward"])
     p.add_argument("--avoidance", choices=["paper", "symmetric", "off"])

@@ -197,11 +197,14 @@ def _s0(spec, sc, seed):
     mission = {"fig4": "paper_circle.yaml", "fig5": "paper_lissajous.yaml"}[spec.params["mission"]]
     if spec.scale == "uav":
         # UAV counterparts of the two figures; k_θ = 2 at the 10 Hz control rate (k_θ·dt = 0.2). The missions fly
-        # `trigger: relative` for aircraft the GCS does not command; here the method sets the trigger (paper's R4
-        # unless the method is a relative one).
+        # options beyond DSCVF.md (`trigger: relative` for aircraft the GCS does not command); here the method sets
+        # those options: the paper's unless the method is one of the others.
         mission = {"fig4": "loiter.yaml", "fig5": "lissajous.yaml"}[spec.params["mission"]]
         scen = kinematic.scenario_from_mission(MISSIONS_DIR / mission, dt_s=sc["dt_s"], duration_s=300.0)
-        scen.options = dataclasses.replace(scen.options, k_theta=sc["k_theta"], trigger="static")
+        paper = FieldOptions()
+        scen.options = dataclasses.replace(scen.options, k_theta=sc["k_theta"], trigger=paper.trigger,
+                                           gamma=paper.gamma, gamma_margin_m=paper.gamma_margin_m,
+                                           w_episode=paper.w_episode)
     else:
         scen = kinematic.scenario_from_mission(MISSIONS_DIR / mission)
     scen.name = spec.name

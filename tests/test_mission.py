@@ -161,7 +161,8 @@ def test_field_defaults_are_the_field_librarys(profile_dir):
     plan = resolve(base_mission(), profile_dir)
     defaults = FieldOptions()
     for name in ("k1", "k2", "k_c", "k_r", "k_s", "k_theta", "gamma", "reactive", "bump", "law", "avoidance",
-                 "wdot_max", "exit_margin", "sensing_range_m", "trigger", "trigger_horizon_turns", "gamma_margin_m"):
+                 "wdot_max", "exit_margin", "sensing_range_m", "trigger", "trigger_horizon_turns", "gamma_margin_m",
+                 "w_episode"):
         assert getattr(plan.options, name) == getattr(defaults, name), name
     assert plan.options.length_scale_m == pytest.approx(250.0 / 5.0)   # auto ℓ = extent / 5
 
@@ -174,6 +175,9 @@ def test_field_settings_reach_the_options(profile_dir):
     data = edit(lambda d: d.update(field={"trigger": "relative", "trigger_horizon_turns": 0.25, "gamma_margin_m": 10}))
     o = resolve(data, profile_dir).options
     assert (o.trigger, o.trigger_horizon_turns, o.gamma_margin_m) == ("relative", 0.25, 10.0)
+    data = edit(lambda d: d.update(field={"gamma": "reachable", "gamma_margin_m": 20, "w_episode": "abreast"}))
+    o = resolve(data, profile_dir).options
+    assert (o.gamma, o.gamma_margin_m, o.w_episode) == ("reachable", 20.0, "abreast")
 
 
 def test_encounter_options_with_bad_values_name_the_field(profile_dir):
@@ -181,6 +185,10 @@ def test_encounter_options_with_bad_values_name_the_field(profile_dir):
         resolve(edit(lambda d: d.update(field={"trigger": "ahead"})), profile_dir)
     with pytest.raises(Exception, match="gamma_margin_m"):
         resolve(edit(lambda d: d.update(field={"gamma": 1.0, "gamma_margin_m": 10})), profile_dir)
+    with pytest.raises(Exception, match="w_episode(.|\n)*abreast"):
+        resolve(edit(lambda d: d.update(field={"w_episode": "ahead"})), profile_dir)
+    with pytest.raises(Exception, match="gamma(.|\n)*reachable"):
+        resolve(edit(lambda d: d.update(field={"gamma": "reach"})), profile_dir)
 
 
 def test_default_w0_is_nearest_point_on_the_lap_of_w_star(profile_dir):

@@ -9,15 +9,16 @@ Read top to bottom, `dscvf_step` does:
     end beyond the level by a margin or when course and X_P recede                      (R5, R6, R8, episodes.py)
  6. Reactive fields X_Rj = s·E∇φ − k_r(φ − γ)∇φ, bumps ⊔ / ⊓                         (eq. 13, R7, R9, reactive.py)
  7. Composite 𝔛 = (Π⊔)·X̂_P + Σ⊓·[X̂_R, 0]; degenerate fallback                        (R10, compose.py)
- 8. θ_d = atan2(𝔛_2, 𝔛_1), ẇ = (v/ℓ)·𝔛_3/‖𝔛_12‖ clamped                              (R11, R12)
+ 8. θ_d = atan2(𝔛_2, 𝔛_1), ẇ = (v/ℓ)·𝔛_3/‖𝔛_12‖ clamped (`abreast`: see _wdot_abreast)  (R11, R12)
  9. u = Sat(k_θ·wrap(θ_d − θ)) or the feed-forward law                               (section 5, heading.py)
 10. w ← w + ẇ·dt in the returned memory; the caller applies u to its robots.
 
 No loop over robots or pairs: everything is flat numpy arrays (pairs merged with the episode table by integer key).
 Options beyond DSCVF.md (defaults off = the paper's, bit for bit): `trigger: relative` judges sensed discs in the
 frame moving with them (δ± over a look-ahead, approach / recede on the relative velocity; encounter.py; their
-velocities come from Sensed.vel_mps) and `gamma_margin_m` triggers against r_Q + m and floors the latched γ there
-(reactive.py).
+velocities come from Sensed.vel_mps), `gamma_margin_m` triggers against r_Q + m and floors the latched γ there,
+`gamma: reachable` latches a tower's γ at that circle as a floor (reactive.py; other robots keep the adaptive latch)
+and `w_episode: abreast` keeps f(w) abreast of an avoiding robot (_wdot_abreast).
 """
 from __future__ import annotations
 
@@ -34,8 +35,8 @@ from .heading import feedforward_law, paper_law, wrap_angle
 from .encounter import clearance_bound, relative_clearance
 from .limit_circles import limit_circle_clearance
 from .options import FieldOptions
-from .reactive import (bumps_constant, bumps_smooth, choose_side, exit_level, level, margin_level, reactive_field,
-                       start_gamma)
+from .reactive import (bumps_constant, bumps_smooth, choose_side, exit_level, floor_gain, level, margin_level,
+                       reactive_field, start_gamma)
 
 FD_STEP_N = 1e-6   # feed-forward finite-difference displacement, normalised units
 
@@ -230,7 +231,14 @@ def _path_and_pairs(paths, robots, pos_n, w, c, pairs, options):
 def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=None):
     """𝔛 (N, 3), X_P (N, 3) and the path error (N, 2) at (pos_n, w) with the episodes fixed."""
     xp, err, phi, grad = pre or _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
-    xr = reactive_field(phi[act], grad[act], gamma[act], side[act], options.k_r, options.reactive)  # eq. 13, R7
+    floor_only = _reachable(options, pairs)[act]
+    k_r = options.k_r
+    if np.any(floor_only):                   # a tower's floor: its push sized to the turn radius (reactive.py)
+        robot = pairs.robot[act]
+        rho_n = robots.speed_mps[robot] / robots.turn_limit_rps[robot] / options.length_scale_m
+        k_r = np.where(floor_only, floor_gain(options.k_r, gamma[act], pairs.repulsive_n[act], rho_n), k_r)
+    xr = reactive_field(phi[act], grad[act], gamma[act], side[act], k_r, options.reactive,  # eq. 13, R7
+                        floor_only=floor_only)
     if options.bump == "constant":
         cup, cap = bumps_constant(phi[act], options.bump_a, options.bump_b)      # R9
     else:
@@ -238,6 +246,11 @@ def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=Non
                                 options.bump_smooth_l)
     x = composite(unit_rows(xp), pairs.robot[act], cup, cap, unit_rows(xr))     # R10
     return x, xp, err
+
+
+def _reachable(options, pairs) -> np.ndarray:
+    """Per pair: flown with `gamma: reachable` (static obstacles; sensed discs keep the adaptive latch)."""
+    return (pairs.kind != KIND_SENSED) & (options.gamma == "reachable")
 
 
 def _other_clearance(robot, delta, n):
@@ -306,15 +319,20 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     trigger = (dplus <= reach_step_n) & (dminus <= reach_step_n) | also_fires if gamma_fixed is None \
         else phi <= gamma_fixed
     floor = margin_level(pairs.repulsive_n, margin) if margin > 0 else 0.0
-    if options.gamma == "adaptive":
+    if options.gamma in ("adaptive", "reachable"):
         continuing = gamma_prev
     else:
         continuing = start_gamma(phi, options.gamma, floor)
+    new_gamma = start_gamma(phi, options.gamma, floor)
+    exit_phi = exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin)
+    if options.gamma == "reachable":        # towers: the level Q + m, its level exit only while receding (reactive.py)
+        reach = _reachable(options, pairs)
+        new_gamma = np.where(reach, new_gamma, start_gamma(phi, "adaptive", floor))
+        exit_phi = np.where(reach & (radial <= 0.0), np.inf, exit_phi)
     new_side = _new_sides(pairs, dplus, dminus, ~was, n)
     active, gamma, side, started, ended = ep.update(
         was, gamma_prev, side_prev, phi, inside_q, trigger, radial < 0.0, radial > 0.0,
-        field_away, start_gamma(phi, options.gamma, floor), new_side, continuing,
-        exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin), pairs.kind == KIND_SENSED)
+        field_away, new_gamma, new_side, continuing, exit_phi, pairs.kind == KIND_SENSED)
     table = ep.EpisodeTable(pairs.code[active], gamma[active], side[active])
     act = np.flatnonzero(active)
     # 6-7. reactive fields, bumps and the composite (eq. 13, R7, R9, R10)
@@ -324,6 +342,9 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     degenerate = norm12 < options.degenerate_eps
     course_cmd = np.where(degenerate, robots.course_rad, np.arctan2(x[:, 1], x[:, 0]))
     wdot = np.where(degenerate, 0.0, v_n * x[:, 2] / np.maximum(norm12, options.degenerate_eps))
+    avoiding = np.bincount(r[act], minlength=n) > 0
+    if options.w_episode == "abreast" and np.any(avoiding):
+        wdot = np.where(avoiding, _wdot_abreast(paths, robots, pos_n, w, c, heading, v_n, options), wdot)
     wdot = np.clip(wdot, -options.wdot_max, options.wdot_max)
     # 9. heading law (section 5)
     if options.law == "paper":
@@ -343,11 +364,26 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     np.maximum.at(gamma_max, r[act], gamma[act])
     commands = Commands(
         course_cmd_rad=course_cmd, turn_rate_cmd_rps=u, wdot=wdot, saturated=saturated,
-        avoiding=np.bincount(r[act], minlength=n) > 0,
+        avoiding=avoiding,
         gamma=np.where(np.isfinite(gamma_max), gamma_max, np.nan),
         path_error_m=np.hypot(err[:, 0], err[:, 1]) * scale, coordination_error=np.asarray(c, dtype=float),
         degenerate=degenerate, episodes_started=int(np.count_nonzero(started)))
     return commands, FieldMemory(w + wdot * dt_s, table)
+
+
+def _wdot_abreast(paths, robots, pos_n, w, c, heading, v_n, options):
+    """`w_episode: abreast`: ẇ = (v/ℓ)·(cos χ + k1·e1·f̃1′ + k2·e2·f̃2′ + k_c·c)/‖f̃′‖, with χ the angle between the
+    course and the path's tangent at w and e = ξ̃ − f̃(w). It is X_P's own w-rate near the path (eqs. 4-8: X_P3 over
+    ‖X_P12‖ ≈ ‖f̃′‖) with the 1 (the robot on its path, flying along it) replaced by cos χ: f(w) stays abreast of
+    the robot while it goes round a disc, and the consensus still acts. R10 gives the reactive field a zero
+    w-component, so w crawls at ⊔ = a of X_P's rate (and stops inside Q) while the robot flies on; its neighbours
+    are then held back by the consensus, and it comes out of the episode with f(w) behind it."""
+    f_n, df_n = path_points(paths, robots.path_index, w, options.length_scale_m)
+    norm = np.maximum(np.hypot(df_n[:, 0], df_n[:, 1]), 1e-12)
+    e = pos_n - f_n
+    along = np.sum(heading * df_n, axis=1) / norm
+    return v_n * (along + options.k1 * e[:, 0] * df_n[:, 0] + options.k2 * e[:, 1] * df_n[:, 1]
+                  + options.k_c * c) / norm
 
 
 def _relative_encounters(pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, margin, options, dt_s, was, static):

@@ -2,22 +2,26 @@
 
 Every gain, radius and level here is in normalised units (positions divided by ``length_scale_m``, R2), except
 ``length_scale_m``, ``sensing_range_m`` and ``gamma_margin_m`` (metres), ``wdot_max`` (w units per second) and
-``trigger_horizon_turns`` (turns). Two options beyond DSCVF.md, both off by default (the paper's behaviour, bit for
-bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, encounter.py) and
+``trigger_horizon_turns`` (turns). Options beyond DSCVF.md, all off by default (the paper's behaviour, bit for
+bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, encounter.py),
 ``gamma_margin_m`` (a radial margin outside Q for the adaptive γ and its trigger, reactive.py; metres, because
-what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ).
+what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ),
+``gamma="reachable"`` (a tower's level latched at the circle the trigger certified, Q + margin, as a floor;
+reactive.py) and ``w_episode="abreast"`` (during an episode w follows the robot's progress along its path instead of
+stalling; dscvf.py step 8).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-GAMMA_MODES = ("adaptive", "adaptive-unlatched")
+GAMMA_MODES = ("adaptive", "adaptive-unlatched", "reachable")
 REACTIVE_MODES = ("default", "literal")
 BUMP_MODES = ("constant", "smooth")
 LAW_MODES = ("paper", "feedforward")
 AVOIDANCE_MODES = ("paper", "symmetric", "off")
 TRIGGER_MODES = ("static", "relative")
+W_EPISODE_MODES = ("paper", "abreast")
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -42,7 +46,7 @@ class FieldOptions:
     k_r: float = 1.0                     # reactive gain (eq. 13)
     k_s: float = 1.0                     # r_Q = k_s*r_j + r_c (R3); robots: r_Q = k_s*(r_ci + r_cj)
     k_theta: float = 100.0               # heading gain (section 5)
-    gamma: str | float = "adaptive"      # "adaptive" (latched, R5) | "adaptive-unlatched" | fixed level
+    gamma: str | float = "adaptive"      # "adaptive" (latched, R5) | "adaptive-unlatched" | "reachable" | fixed level
     reactive: str = "default"            # "default" (φ-γ, R7) | "literal" (printed eq. 13)
     bump: str = "constant"               # "constant" (a, b; R9) | "smooth" (Yao TAC 2022)
     bump_a: float = 0.1
@@ -57,6 +61,8 @@ class FieldOptions:
     trigger: str = "static"              # "static" (R4, the paper's) | "relative" (moving discs, encounter.py)
     trigger_horizon_turns: float = 0.5   # `relative`: look-ahead as a fraction of a full turn (T = 2π·this/ū)
     gamma_margin_m: float = 0.0          # adaptive γ: keep the latched level ≥ the circle r_Q + margin (reactive.py)
+    w_episode: str = "paper"             # ẇ during an episode: "paper" (R10: the reactive field's w-component is 0)
+                                         # | "abreast" (w follows the robot's progress along its path, step 8)
 
     def __post_init__(self):
         for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m"):
@@ -67,16 +73,17 @@ class FieldOptions:
         if isinstance(self.gamma, str):
             if self.gamma not in GAMMA_MODES:
                 raise ValueError(f"FieldOptions.gamma={self.gamma!r} is unknown; use 'adaptive', "
-                                 "'adaptive-unlatched' or a number >= 0 (a fixed level)")
+                                 "'adaptive-unlatched', 'reachable' or a number >= 0 (a fixed level)")
         elif isinstance(self.gamma, bool) or not isinstance(self.gamma, (int, float)) or not (
                 math.isfinite(self.gamma) and self.gamma >= 0):
-            raise ValueError(f"FieldOptions.gamma={self.gamma!r}: use 'adaptive', 'adaptive-unlatched' "
-                             "or a finite number >= 0 (a fixed level in normalised units)")
+            raise ValueError(f"FieldOptions.gamma={self.gamma!r}: use 'adaptive', 'adaptive-unlatched', "
+                             "'reachable' or a finite number >= 0 (a fixed level in normalised units)")
         _check_choice("reactive", self.reactive, REACTIVE_MODES)
         _check_choice("bump", self.bump, BUMP_MODES)
         _check_choice("law", self.law, LAW_MODES)
         _check_choice("avoidance", self.avoidance, AVOIDANCE_MODES)
         _check_choice("trigger", self.trigger, TRIGGER_MODES)
+        _check_choice("w_episode", self.w_episode, W_EPISODE_MODES)
         _check_positive("trigger_horizon_turns", self.trigger_horizon_turns)
         if self.trigger_horizon_turns > 1.0:
             raise ValueError(f"FieldOptions.trigger_horizon_turns={self.trigger_horizon_turns!r} is beyond one full "

@@ -22,7 +22,7 @@ FIX_HINTS = {
     "roll_limit_deg": "give the bank limit in degrees, e.g. 35",
     "course_deg": "give the start course in degrees, counter-clockwise from east (not a compass heading)",
     "length_scale_m": "use 'auto' (path extent / 5) or a length in metres",
-    "gamma": "use adaptive, adaptive-unlatched or a number (fixed level, normalised units)",
+    "gamma": "use adaptive, adaptive-unlatched, reachable or a number (fixed level, normalised units)",
     "graph": "use ring, complete, line or {edges: [[sysid, sysid], ...]}",
     "offsets": "use even or a list with one w* per vehicle, in vehicle order",
     "edges": "list pairs of vehicle sysids, e.g. [[1, 2], [2, 3]]",

@@ -93,10 +93,10 @@ def _auto_or_positive(v: Any) -> Any:
 
 
 def _gamma(v: Any) -> Any:
-    if v in ("adaptive", "adaptive-unlatched"):
+    if v in ("adaptive", "adaptive-unlatched", "reachable"):
         return v
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-        raise ValueError(f"must be 'adaptive', 'adaptive-unlatched' or a fixed level >= 0 (got {v!r})")
+        raise ValueError(f"must be 'adaptive', 'adaptive-unlatched', 'reachable' or a fixed level >= 0 (got {v!r})")
     return float(v)
 
 
@@ -180,6 +180,7 @@ class FieldSettings(Strict):
     trigger: Literal["static", "relative"] | None = None      # beyond DSCVF.md: moving discs by relative motion
     trigger_horizon_turns: Positive | None = None              # relative trigger's look-ahead (fraction of a turn)
     gamma_margin_m: NonNegative | None = None                  # beyond DSCVF.md: latched level this far outside Q
+    w_episode: Literal["paper", "abreast"] | None = None       # beyond DSCVF.md: w keeps up while avoiding
 
 
 class EdgesGraph(Strict):

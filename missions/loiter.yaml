@@ -21,6 +21,16 @@ field:
   # commanded aircraft, 140 encounters: 15 closer than 2 r_c = 20 m with the paper's trigger (down to 0.1 m), none
   # with this one (26.5 m). It does not change how towers are judged; on S0-S7 it was never worse.
   trigger: relative
+  # The tower stands on the path (beyond DSCVF.md too; docs/RESULTS.md, "A tower on the path"). With the paper's
+  # latched level (the one through the aircraft at the trigger, ~125 m from the tower's centre, which it cannot
+  # hold: closest approach sqrt(d^2 + rho^2) - rho = 70 m) every aircraft dived into Q, was thrown out past the level
+  # and came back 190-210 m off its circle, its w stalled (R10) and its neighbours held back by the consensus.
+  # gamma: reachable flies a lone tower episode on Q itself, as a floor whose push is sized to the turn radius (the
+  # GCS's lag margin inside r_c covers the dive below it); w_episode: abreast keeps f(w) beside the aircraft.
+  # SITL acceptance, 300 s: path-error p95 112-113 m (198-212 m before), free p95 19.5-20.1 m (28.9-31.0 m),
+  # coordination max 0.37-0.38 rad (0.48-0.55 rad), tower clearance 14.2-18.1 m (12.3-15.3 m), 0 violations.
+  gamma: reachable
+  w_episode: abreast
 coordination: {graph: ring, offsets: even}
 obstacles:
   # On the circle at 45 deg (between the first two starts): f(pi/4) = (176.78, 176.78).

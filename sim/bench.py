@@ -69,7 +69,7 @@ METHODS = {
     "dscvf-margin": dscvf_variant(gamma_margin_m=SAFETY_RADIUS),
     "dscvf-rel-margin": dscvf_variant(trigger="relative", gamma_margin_m=SAFETY_RADIUS),
     # w kept abreast while avoiding; with it, a tower's level at the circle the trigger certified (gamma: reachable)
-    # and the relative trigger (docs/RESULTS.md, "A tower on the path"; no mission flies them yet)
+    # and the relative trigger: the options missions/loiter.yaml flies (docs/RESULTS.md, "A tower on the path")
     "dscvf-abreast": dscvf_variant(w_episode="abreast"),
     "dscvf-rel-reach": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast"),
     "gvf-only": gvf_only_step,

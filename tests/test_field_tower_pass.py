@@ -1,8 +1,8 @@
 """Passing a tower that stands on the path with a real autopilot's lag: `gamma: reachable` and `w_episode: abreast`
-(field options beyond DSCVF.md, off by default, not flown by a mission yet). The flight is the loiter mission's first
-aircraft with both options set, 400 m of path before the tower, in the kinematic model with the roll-in lag the GCS
-measured (sim.bench_loiterers.roll_in_flight).
-Each flight test also flies the paper's option, so it shows the option is what makes the difference.
+(field options beyond DSCVF.md, off by default; missions/loiter.yaml flies them). The flight is the loiter mission's
+first aircraft with both options set, 400 m of path before the tower, in the kinematic model with the roll-in lag
+the GCS measured (sim.bench_loiterers.roll_in_flight). Each flight test also flies the paper's option, so it shows
+the option is what makes the difference.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.field import FieldOptions
-from dscvf_gcs.field.reactive import margin_level, start_gamma
+from dscvf_gcs.field.reactive import floor_gain, margin_level, reactive_field, start_gamma
 from dscvf_gcs.mission import load_plan, nearest_w
 from dscvf_gcs.service import TRACKING_LAG_S
 from sim.bench_loiterers import STEP_S, roll_in_flight, tower_clearance_m
@@ -47,13 +47,21 @@ def _along_lag_m(plan, flight) -> np.ndarray:
 
 
 # ---- the options themselves --------------------------------------------------------------------------------------
-def test_reachable_latches_the_circle_the_trigger_certified_not_the_level_through_the_robot():
-    phi = np.array([3.19, 0.4, -0.2])                   # the robot at its trigger, just outside Q, inside Q
+def test_reachable_latches_the_papers_level_and_its_floor_pushes_only_below_it():
     r_q = np.array([1.75, 1.75, 1.75])
-    floor = margin_level(r_q, 0.4)
-    np.testing.assert_allclose(start_gamma(phi, "reachable", floor), floor)
-    np.testing.assert_allclose(start_gamma(phi, "reachable", 0.0), 0.0)      # no margin: Q itself
-    np.testing.assert_allclose(start_gamma(phi, "adaptive", floor), np.maximum(phi, floor))
+    floor = margin_level(r_q, 0.4)                       # 1.56
+    phi = np.array([3.19, 1.8, -0.2])                   # the robot at its trigger, just outside the floor, inside Q
+    np.testing.assert_allclose(start_gamma(phi, "reachable", floor), np.maximum(phi, floor))   # R5, stored
+    grad = np.array([[2.0, 0.0], [2.0, 0.0], [2.0, 0.0]])                # ∇φ along +x (the robot east of o)
+    side = np.ones(3)
+    x = reactive_field(phi, grad, floor, side, 1.0, "default", floor_only=True)
+    radial = x[:, 0]
+    assert radial[0] == 0.0 and radial[1] == 0.0        # outside the floor (φ > γ): circulation only, no pull in
+    assert radial[2] > 0.0                              # below it: pushed out
+    two_sided = reactive_field(phi, grad, floor, side, 1.0, "default")
+    assert two_sided[0, 0] < 0.0                         # the paper's term pulls a robot outside its level in
+    assert floor_gain(1.0, floor, r_q, np.full(3, 1.52))[0] == pytest.approx(1.0 / (np.sqrt(floor[0] + r_q[0] ** 2)
+                                                                                  * 1.52))
 
 
 def test_the_new_options_are_checked_by_name():
@@ -85,9 +93,10 @@ def test_abreast_keeps_the_virtual_point_beside_the_aircraft_round_the_tower(pla
 
 
 def test_reachable_comes_back_to_the_path_sooner_than_the_latched_level(plan):
-    """gamma: reachable with w_episode: abreast against the paper's latched γ, both at the mission's gains. The aircraft triggers ~125 m from the tower's centre with ρ = 76 m: it cannot hold that level (closest
-    approach √(d² + ρ²) − ρ = 70 m), dives, and the latched level's radial term throws it out beyond it; at the level
-    the trigger certified the reactive field circulates instead. Both clear the tower (summary.json's clearance)."""
+    """gamma: reachable with w_episode: abreast against the paper's latched γ, both at the mission's gains. The
+    aircraft triggers ~125 m from the tower's centre with ρ = 76 m: it cannot hold that level (closest approach
+    √(d² + ρ²) − ρ = 70 m), dives, and the latched level's radial term throws it out beyond it; at the level the
+    trigger certified the reactive field circulates instead. Both clear the tower (summary.json's clearance)."""
     radius_m = 250.0
     latched = _pass(plan, gamma="adaptive", w_episode="paper")
     reach = _pass(plan, gamma="reachable", w_episode="abreast")

@@ -231,13 +231,14 @@ def _path_and_pairs(paths, robots, pos_n, w, c, pairs, options):
 def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=None):
     """𝔛 (N, 3), X_P (N, 3) and the path error (N, 2) at (pos_n, w) with the episodes fixed."""
     xp, err, phi, grad = pre or _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
-    floor_only = _reachable(options, pairs)[act]
-    k_r = options.k_r
-    if np.any(floor_only):                   # a tower's floor: its push sized to the turn radius (reactive.py)
-        robot = pairs.robot[act]
+    robot = pairs.robot[act]
+    floor_only = _reachable(options, pairs)[act] & (np.bincount(robot, minlength=len(pos_n))[robot] == 1)
+    k_r, level_gamma = options.k_r, gamma[act]
+    if np.any(floor_only):                   # a lone tower episode: its floor, the push sized to the turn (reactive.py)
+        level_gamma = np.where(floor_only, _floor_level(options, pairs)[act], level_gamma)
         rho_n = robots.speed_mps[robot] / robots.turn_limit_rps[robot] / options.length_scale_m
-        k_r = np.where(floor_only, floor_gain(options.k_r, gamma[act], pairs.repulsive_n[act], rho_n), k_r)
-    xr = reactive_field(phi[act], grad[act], gamma[act], side[act], k_r, options.reactive,  # eq. 13, R7
+        k_r = np.where(floor_only, floor_gain(options.k_r, level_gamma, pairs.repulsive_n[act], rho_n), k_r)
+    xr = reactive_field(phi[act], grad[act], level_gamma, side[act], k_r, options.reactive,  # eq. 13, R7
                         floor_only=floor_only)
     if options.bump == "constant":
         cup, cap = bumps_constant(phi[act], options.bump_a, options.bump_b)      # R9
@@ -251,6 +252,11 @@ def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=Non
 def _reachable(options, pairs) -> np.ndarray:
     """Per pair: flown with `gamma: reachable` (static obstacles; sensed discs keep the adaptive latch)."""
     return (pairs.kind != KIND_SENSED) & (options.gamma == "reachable")
+
+
+def _floor_level(options, pairs) -> np.ndarray:
+    """Per pair: `reachable`'s floor, φ on the circle r_Q + gamma_margin_m (0: Q itself)."""
+    return margin_level(pairs.repulsive_n, options.gamma_margin_m / options.length_scale_m)
 
 
 def _other_clearance(robot, delta, n):
@@ -325,10 +331,13 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         continuing = start_gamma(phi, options.gamma, floor)
     new_gamma = start_gamma(phi, options.gamma, floor)
     exit_phi = exit_level(gamma_prev, pairs.repulsive_n, options.exit_margin)
-    if options.gamma == "reachable":        # towers: the level Q + m, its level exit only while receding (reactive.py)
-        reach = _reachable(options, pairs)
-        new_gamma = np.where(reach, new_gamma, start_gamma(phi, "adaptive", floor))
-        exit_phi = np.where(reach & (radial <= 0.0), np.inf, exit_phi)
+    if options.gamma == "reachable":
+        # every pair latches the paper's level (R5); a tower episode that is its robot's only one flies its floor
+        # instead (_field), and then leaves on the floor's level exit, only while receding (reactive.py)
+        lone = _reachable(options, pairs) & (np.bincount(r[was], minlength=n)[r] <= 1)
+        floor_exit = np.where(radial > 0.0, exit_level(_floor_level(options, pairs), pairs.repulsive_n,
+                                                       options.exit_margin), np.inf)
+        exit_phi = np.where(lone, floor_exit, exit_phi)
     new_side = _new_sides(pairs, dplus, dminus, ~was, n)
     active, gamma, side, started, ended = ep.update(
         was, gamma_prev, side_prev, phi, inside_q, trigger, radial < 0.0, radial > 0.0,

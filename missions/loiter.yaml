@@ -27,7 +27,7 @@ field:
   # and came back 190-210 m off its circle, its w stalled (R10) and its neighbours held back by the consensus.
   # gamma: reachable flies a lone tower episode on Q itself, as a floor whose push is sized to the turn radius (the
   # GCS's lag margin inside r_c covers the dive below it); w_episode: abreast keeps f(w) beside the aircraft.
-  # SITL acceptance, 300 s: path-error p95 112-113 m (198-212 m before), free p95 19.5-20.1 m (28.9-31.0 m),
+  # SITL acceptance, 300 s: path-error p95 111-113 m (198-212 m before), free p95 19.3-20.1 m (28.9-31.0 m),
   # coordination max 0.37-0.38 rad (0.48-0.55 rad), tower clearance 14.2-18.1 m (12.3-15.3 m), 0 violations.
   gamma: reachable
   w_episode: abreast

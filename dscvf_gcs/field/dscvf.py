@@ -231,10 +231,10 @@ def _path_and_pairs(paths, robots, pos_n, w, c, pairs, options):
 def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=None):
     """𝔛 (N, 3), X_P (N, 3) and the path error (N, 2) at (pos_n, w) with the episodes fixed."""
     xp, err, phi, grad = pre or _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
-    robot = pairs.robot[act]
-    floor_only = _reachable(options, pairs)[act] & (np.bincount(robot, minlength=len(pos_n))[robot] == 1)
-    k_r, level_gamma = options.k_r, gamma[act]
-    if np.any(floor_only):                   # a lone tower episode: its floor, the push sized to the turn (reactive.py)
+    k_r, level_gamma, floor_only = options.k_r, gamma[act], False
+    if options.gamma == "reachable":         # a lone tower episode: its floor, the push sized to the turn (reactive.py)
+        robot = pairs.robot[act]
+        floor_only = _reachable(options, pairs)[act] & (np.bincount(robot, minlength=len(pos_n))[robot] == 1)
         level_gamma = np.where(floor_only, _floor_level(options, pairs)[act], level_gamma)
         rho_n = robots.speed_mps[robot] / robots.turn_limit_rps[robot] / options.length_scale_m
         k_r = np.where(floor_only, floor_gain(options.k_r, level_gamma, pairs.repulsive_n[act], rho_n), k_r)
@@ -335,8 +335,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         # every pair latches the paper's level (R5); a tower episode that is its robot's only one flies its floor
         # instead (_field), and then leaves on the floor's level exit, only while receding (reactive.py)
         lone = _reachable(options, pairs) & (np.bincount(r[was], minlength=n)[r] <= 1)
-        floor_exit = np.where(radial > 0.0, exit_level(_floor_level(options, pairs), pairs.repulsive_n,
-                                                       options.exit_margin), np.inf)
+        floor_exit = np.where(radial > 0.0, exit_level(floor, pairs.repulsive_n, options.exit_margin), np.inf)
         exit_phi = np.where(lone, floor_exit, exit_phi)
     new_side = _new_sides(pairs, dplus, dminus, ~was, n)
     active, gamma, side, started, ended = ep.update(

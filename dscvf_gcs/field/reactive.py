@@ -60,7 +60,8 @@ def reactive_field(phi, grad, gamma, side, k_r: float, mode: str, floor_only=Fal
     """X_Rj (eq. 13 with R7), shape (P, 2). floor_only (bool or (P,), `gamma: reachable`): the level is a floor,
     the radial term only pushes out below it, min(φ − γ, 0)."""
     level_err = phi - gamma if mode == "default" else phi
-    level_err = np.where(floor_only, np.minimum(level_err, 0.0), level_err)
+    if np.any(floor_only):
+        level_err = np.where(floor_only, np.minimum(level_err, 0.0), level_err)
     x = np.empty_like(grad)
     x[:, 0] = -side * grad[:, 1] - k_r * level_err * grad[:, 0]
     x[:, 1] = side * grad[:, 0] - k_r * level_err * grad[:, 1]

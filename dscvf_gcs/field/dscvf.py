@@ -221,16 +221,16 @@ def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s)
 
 # ---- the field at a state with fixed episodes --------------------------------------------------------------------
 def _path_and_pairs(paths, robots, pos_n, w, c, pairs, options):
-    """X_P (N, 3) and the path error (N, 2) (eqs. 4-8), the pair levels φ_j (P,) and ∇φ_j (P, 2)."""
+    """X_P (N, 3) and the path error (N, 2) (eqs. 4-8), the pair levels φ_j (P,) and ∇φ_j (P, 2), and f̃′(w) (N, 2)."""
     f_n, df_n = path_points(paths, robots.path_index, w, options.length_scale_m)
     xp, err = cooperative_field(pos_n, f_n, df_n, c, options)
     phi, grad = level(pos_n[pairs.robot], pairs.center_n, pairs.repulsive_n)
-    return xp, err, phi, grad
+    return xp, err, phi, grad, df_n
 
 
 def _field(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, pre=None):
     """𝔛 (N, 3), X_P (N, 3) and the path error (N, 2) at (pos_n, w) with the episodes fixed."""
-    xp, err, phi, grad = pre or _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
+    xp, err, phi, grad, _ = pre or _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
     k_r, level_gamma, floor_only = options.k_r, gamma[act], False
     if options.gamma == "reachable":         # a lone tower episode: its floor, the push sized to the turn (reactive.py)
         robot = pairs.robot[act]
@@ -305,7 +305,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     r = pairs.robot
     # 4. pair geometry at the measured state (the trigger against r_Q + gamma_margin_m/ℓ, reactive.py)
     pre = _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)
-    xp, _, phi, grad = pre
+    xp, _, phi, grad, df_n = pre
     margin = options.gamma_margin_m / scale
     dplus, dminus = limit_circle_clearance(pos_n[r], robots.course_rad[r], rho_n[r], pairs.center_n,
                                            pairs.repulsive_n + margin)
@@ -352,7 +352,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     wdot = np.where(degenerate, 0.0, v_n * x[:, 2] / np.maximum(norm12, options.degenerate_eps))
     avoiding = np.bincount(r[act], minlength=n) > 0
     if options.w_episode == "abreast" and np.any(avoiding):
-        wdot = np.where(avoiding, _wdot_abreast(paths, robots, pos_n, w, c, heading, v_n, options), wdot)
+        wdot = np.where(avoiding, _wdot_abreast(err, df_n, c, heading, v_n, options), wdot)
     wdot = np.clip(wdot, -options.wdot_max, options.wdot_max)
     # 9. heading law (section 5)
     if options.law == "paper":
@@ -379,16 +379,15 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     return commands, FieldMemory(w + wdot * dt_s, table)
 
 
-def _wdot_abreast(paths, robots, pos_n, w, c, heading, v_n, options):
+def _wdot_abreast(e, df_n, c, heading, v_n, options):
     """`w_episode: abreast`: ẇ = (v/ℓ)·(cos χ + k1·e1·f̃1′ + k2·e2·f̃2′ + k_c·c)/‖f̃′‖, with χ the angle between the
     course and the path's tangent at w and e = ξ̃ − f̃(w). It is X_P's own w-rate near the path (eqs. 4-8: X_P3 over
     ‖X_P12‖ ≈ ‖f̃′‖) with the 1 (the robot on its path, flying along it) replaced by cos χ: f(w) stays abreast of
     the robot while it goes round a disc, and the consensus still acts. R10 gives the reactive field a zero
     w-component, so w crawls at ⊔ = a of X_P's rate (and stops inside Q) while the robot flies on; its neighbours
-    are then held back by the consensus, and it comes out of the episode with f(w) behind it."""
-    f_n, df_n = path_points(paths, robots.path_index, w, options.length_scale_m)
+    are then held back by the consensus, and it comes out of the episode with f(w) behind it. e and f̃′ are the step's
+    own (_path_and_pairs)."""
     norm = np.maximum(np.hypot(df_n[:, 0], df_n[:, 1]), 1e-12)
-    e = pos_n - f_n
     along = np.sum(heading * df_n, axis=1) / norm
     return v_n * (along + options.k1 * e[:, 0] * df_n[:, 0] + options.k2 * e[:, 1] * df_n[:, 1]
                   + options.k_c * c) / norm

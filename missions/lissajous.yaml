@@ -13,6 +13,7 @@ field:
   k_s: 1.25
   avoidance: paper
   trigger: relative        # aircraft the GCS does not command are judged by their motion (loiter.yaml)
+  guard: towers            # no turn gives up the last full turn clear of the towers in reach (loiter.yaml)
 coordination:
   graph: ring
   # Five evenly spaced slots, four used: w*_i = pi/20 + i 2pi/5. On this figure two virtual points meet at a

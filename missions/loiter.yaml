@@ -27,10 +27,17 @@ field:
   # and came back 190-210 m off its circle, its w stalled (R10) and its neighbours held back by the consensus.
   # gamma: reachable flies a lone tower episode on Q itself, as a floor whose push is sized to the turn radius (the
   # GCS's lag margin inside r_c covers the dive below it); w_episode: abreast keeps f(w) beside the aircraft.
-  # SITL acceptance, 300 s: path-error p95 111-113 m (198-212 m before), free p95 19.3-20.1 m (28.9-31.0 m),
-  # coordination max 0.37-0.38 rad (0.48-0.55 rad), tower clearance 14.2-18.1 m (12.3-15.3 m), 0 violations.
+  # Without the guard below, SITL acceptance, 300 s: path-error p95 111-113 m (198-212 m with the paper's field),
+  # free p95 19.3-20.1 m (28.9-31.0 m), coordination max 0.37-0.38 rad (0.48-0.55 rad).
   gamma: reachable
   w_episode: abreast
+  # With a second disc at once (an aircraft loitering just before the tower) the fields add up (R10) and the other
+  # one's can turn the aircraft into the tower (13 m inside its safety radius, kinematic replay). guard: towers lets
+  # no turn command give up the last full turn that clears every tower in reach (a control-barrier filter on the
+  # turn rate; docs/RESULTS.md, "Two discs at once: the tower guard"). It turns a lone aircraft away before the
+  # tower's trigger fires. SITL acceptance, 300 s: path-error p95 88-89 m (111-113 m without it), free p95 12.8 m,
+  # coordination max 0.38 rad (0.61 in 1 of 9 runs), tower clearance 33-40 m (14-18 m), 0 violations.
+  guard: towers
 coordination: {graph: ring, offsets: even}
 obstacles:
   # On the circle at 45 deg (between the first two starts): f(pi/4) = (176.78, 176.78).

@@ -72,6 +72,10 @@ METHODS = {
     # and the relative trigger: the options missions/loiter.yaml flies (docs/RESULTS.md, "A tower on the path")
     "dscvf-abreast": dscvf_variant(w_episode="abreast"),
     "dscvf-rel-reach": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast"),
+    # the turn command keeps a full turn clear of the towers being avoided (docs/RESULTS.md, "Two episodes at once"):
+    # alone on the paper's field, and with the options above (what missions/loiter.yaml flies)
+    "dscvf-guard": dscvf_variant(guard="towers"),
+    "dscvf-rel-reach-guard": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast", guard="towers"),
     "gvf-only": gvf_only_step,
     "composite": composite_gvf_step,
     "cbf": cbf_filter_step,

@@ -1,6 +1,7 @@
 """Passing an aircraft that does not avoid: the paper's trigger against `trigger: relative` on the rig's own tracks.
 
     python -m sim.bench_loiterers [--mission missions/loiter.yaml] [--record 150] [--out runs/bench_loiterers.json]
+    python -m sim.bench_loiterers --synthetic [--out runs/bench_loiterers_synthetic.json]
 
 An aircraft the ground station does not command (still waiting in LOITER, taken over, in RTL round its home) moves,
 and the field sees it as a disc. This records the JSBSim rig's aircraft loitering where the mission starts them
@@ -9,7 +10,12 @@ the settled loiter), then replays each track as the other aircraft against one c
 model: it starts `--backs` metres of path before the loiter centre, `--offsets` seconds into the track, flies the
 mission's field with the GCS's lag-margin radius and a roll-in (ROLL_IN_DELAY_S, then first order ROLL_IN_TAU_S),
 and the closest centre distance is compared with 2 r_c. Starts inside a tower's repulsive disc are skipped (counted).
-Prints a table and writes JSON. A benchmark, not a test: tests/test_field_encounters.py asserts the synthetic case.
+`--synthetic` replaces the rig's tracks by ideal loiters (loiter_track: `--radius` m at the aircraft's cruise,
+clockwise as ArduPlane's default and counter-clockwise) centred on the path `--before` metres of path ahead of the
+first tower, every 30° of phase: the loiterer next to the tower, where the two episodes overlap. Methods: the
+mission's options with the paper's trigger, with the relative one, and with the relative one but `guard: off`.
+Prints a table and writes JSON. A benchmark, not a test: tests/test_field_encounters.py and tests/test_field_guard.py
+assert the synthetic cases.
 """
 from __future__ import annotations
 
@@ -80,6 +86,25 @@ def record_tracks(mission: Path, record_s: float, speedup: float = 10.0) -> dict
     return out
 
 
+def loiter_track(centre_m, radius_m: float = 80.0, speed_mps: float = 22.0, phase_rad: float = 0.0,
+                 clockwise: bool = True, duration_s: float = 200.0) -> np.ndarray:
+    """An ideal loiter about centre_m from phase_rad round it (80 m: the rig's WP_LOITER_RAD for the Aerosonde):
+    rows t, e, n, v_e, v_n at STEP_S."""
+    t = np.arange(0.0, duration_s, STEP_S)
+    rate = (-1.0 if clockwise else 1.0) * speed_mps / radius_m
+    a = phase_rad + rate * t
+    return np.column_stack([t, centre_m[0] + radius_m * np.cos(a), centre_m[1] + radius_m * np.sin(a),
+                            -radius_m * rate * np.sin(a), radius_m * rate * np.cos(a)])
+
+
+def path_point_before(plan, point_m, before_m: float) -> np.ndarray:
+    """The point of the plan's first path before_m metres of path before the path point nearest point_m."""
+    path = plan.paths[plan.path_index[0]]
+    w_c = nearest_w(path, np.asarray(point_m, dtype=float), 0.0)
+    w = w_c - before_m / float(np.hypot(*path.df(np.array(w_c))))
+    return np.array(path.f(np.array([w]))[0], dtype=float)
+
+
 def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.0, other=None) -> dict:
     """One commanded aircraft (the plan's first: path, safety radius r_c, ū at its highest ground speed, flown at
     that speed; kinematic with the roll-in lag and the radius r_c + v·TRACKING_LAG_S as the GCS flies it) starts
@@ -92,7 +117,7 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
     obstacles = plan.obstacles()
     w_c = nearest_w(path, np.asarray(near_m, dtype=float), 0.0)
     w0 = w_c - back_m / float(np.hypot(*path.df(np.array(w_c))))
-    pos = np.array(path.f(np.array([w0]))[0], dtype=float)
+    pos = path_point_before(plan, near_m, back_m)
     tangent = path.df(np.array([w0]))[0]
     course, u_now = float(math.atan2(tangent[1], tangent[0])), 0.0
     queued = [0.0] * int(round(ROLL_IN_DELAY_S / STEP_S))
@@ -149,52 +174,79 @@ def tower_clearance_m(plan, flight) -> float:
     return float(np.min(d - obstacles.radius_m[None])) - flight["r_c_m"]
 
 
+def _cases(args, plan):
+    """(label dict, track, t_off_s, back_m, near_m) per encounter."""
+    if not args.synthetic:
+        tracks = record_tracks(Path(args.mission), args.record)
+        return [({"sysid": sysid, "back_m": back, "offset_s": t_off}, track, t_off, back, None)
+                for sysid, track in sorted(tracks.items()) for back in args.backs for t_off in args.offsets]
+    tower = plan.obstacles().center_m[0]
+    speed = float(plan.speed_mps[0])                    # the loiterer at cruise (airspeed)
+    cases = []
+    for before in args.before:
+        centre = path_point_before(plan, tower, before)
+        for clockwise in (True, False):
+            for phase in range(0, 360, 30):
+                track = loiter_track(centre, args.radius, speed, np.radians(phase), clockwise)
+                cases.append(({"before_m": before, "clockwise": clockwise, "phase_deg": phase}, track, 0.0,
+                              args.backs[0], centre))
+    return cases
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sim.bench_loiterers", description=__doc__.splitlines()[0])
     p.add_argument("--mission", default=str(ROOT / "missions" / "loiter.yaml"))
-    p.add_argument("--record", type=float, default=120.0, help="vehicle seconds of rig tracks to record")
+    p.add_argument("--record", type=float, default=140.0, help="vehicle seconds of rig tracks to record")
     p.add_argument("--offsets", type=float, nargs="+", default=list(range(0, 100, 5)),
                    help="seconds into each track at which the encounter starts")
     p.add_argument("--backs", type=float, nargs="+", default=[400.0, 250.0],
                    help="metres of path between the commanded aircraft's start and the loiter centre")
-    p.add_argument("--out", default="runs/bench_loiterers.json")
+    p.add_argument("--synthetic", action="store_true", help="ideal loiters next to the first tower instead")
+    p.add_argument("--before", type=float, nargs="+", default=[160.0, 190.0, 220.0, 250.0, 280.0],
+                   help="--synthetic: metres of path between the loiter centre and the tower")
+    p.add_argument("--radius", type=float, default=80.0, help="--synthetic: loiter radius, m")
+    p.add_argument("--out", default=None, help="default runs/bench_loiterers[_synthetic].json")
     args = p.parse_args(argv)
-    if max(args.offsets) + 40.0 > args.record:
+    if not args.synthetic and max(args.offsets) + 40.0 > args.record:
         p.error(f"--record must cover the last offset + 40 s of encounter ({max(args.offsets) + 40.0:g} s)")
+    out = args.out or f"runs/bench_loiterers{'_synthetic' if args.synthetic else ''}.json"
     plan = load_plan(args.mission)
-    tracks = record_tracks(Path(args.mission), args.record)
+    if args.synthetic and not len(plan.obstacles().radius_m):
+        p.error(f"--synthetic needs a tower in the mission; {args.mission} has none")
+    cases = _cases(args, plan)
     methods = {"static": dataclasses.replace(plan.options, trigger="static"),
-               "relative": dataclasses.replace(plan.options, trigger="relative")}
+               "relative": dataclasses.replace(plan.options, trigger="relative"),
+               "relative, guard off": dataclasses.replace(plan.options, trigger="relative", guard="off")}
     limit_m = 2 * float(plan.safety_radius_m[0])
     rows = []
     for name, options in methods.items():
         closest, towers, skipped, runs = [], [], 0, []
-        for sysid, track in sorted(tracks.items()):
-            for back in args.backs:
-                for t_off in args.offsets:
-                    d, tower, start_clear = encounter(plan, options, track, t_off, back)
-                    if start_clear < 0:
-                        skipped += 1
-                        continue
-                    closest.append(d)
-                    towers.append(tower)
-                    runs.append({"sysid": sysid, "back_m": back, "offset_s": t_off, "closest_m": round(d, 2),
-                                 "tower_clearance_m": round(tower, 2)})
-        c = np.array(closest)
-        rows.append({"trigger": name, "encounters": len(c), "skipped_inside_tower": skipped,
+        for label, track, t_off, back, near in cases:
+            d, tower, start_clear = encounter(plan, options, track, t_off, back, near_m=near)
+            if start_clear < 0:
+                skipped += 1
+                continue
+            closest.append(d)
+            towers.append(tower)
+            runs.append({**label, "closest_m": round(d, 2), "tower_clearance_m": round(tower, 2)})
+        c, tw = np.array(closest), np.array(towers)
+        rows.append({"method": name, "encounters": len(c), "skipped_inside_tower": skipped,
                      "closer_than_2rc": int(np.sum(c < limit_m)), "closest_m": float(c.min()),
-                     "p10_m": float(np.percentile(c, 10)), "tower_clearance_min_m": float(min(towers)), "runs": runs})
-    print(f"{'trigger':<9} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower clearance m':>18}")
+                     "p10_m": float(np.percentile(c, 10)), "tower_entries": int(np.sum(tw < 0.0)),
+                     "tower_clearance_min_m": float(tw.min()), "runs": runs})
+    print(f"{'method':<20} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower < 0':>9} "
+          f"{'tower clearance m':>18}")
     for r in rows:
-        print(f"{r['trigger']:<9} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
-              f"{r['p10_m']:>7.1f} {r['tower_clearance_min_m']:>18.1f}")
-    print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per trigger; tower "
+        print(f"{r['method']:<20} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
+              f"{r['p10_m']:>7.1f} {r['tower_entries']:>9} {r['tower_clearance_min_m']:>18.1f}")
+    print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per method; tower "
           f"clearance = distance − radius − r_c, < 0 is a violation)")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "w", encoding="utf-8") as fh:
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", encoding="utf-8") as fh:
         json.dump({"benchmark": "passing a loitering aircraft that does not avoid", "mission": args.mission,
-                   "record_s": args.record, "limit_m": limit_m, "rows": rows}, fh, indent=2)
-    print(f"wrote {args.out}")
+                   "synthetic": args.synthetic, "record_s": None if args.synthetic else args.record,
+                   "limit_m": limit_m, "rows": rows}, fh, indent=2)
+    print(f"wrote {out}")
     return 0
 
 

@@ -204,7 +204,7 @@ def _s0(spec, sc, seed):
         paper = FieldOptions()
         scen.options = dataclasses.replace(scen.options, k_theta=sc["k_theta"], trigger=paper.trigger,
                                            gamma=paper.gamma, gamma_margin_m=paper.gamma_margin_m,
-                                           w_episode=paper.w_episode)
+                                           w_episode=paper.w_episode, guard=paper.guard)
     else:
         scen = kinematic.scenario_from_mission(MISSIONS_DIR / mission)
     scen.name = spec.name

@@ -27,7 +27,9 @@ def plan():
     return load_plan(LOITER)
 
 
-TOWER_OPTIONS = {"gamma": "reachable", "w_episode": "abreast"}    # docs/RESULTS.md, "A tower on the path"
+# docs/RESULTS.md, "A tower on the path". The mission also flies `guard: towers`, which turns the lone aircraft away
+# before the tower's trigger fires (tests/test_field_guard.py); off here, so that these flights are the episode's.
+TOWER_OPTIONS = {"gamma": "reachable", "w_episode": "abreast", "guard": "off"}
 
 
 def _pass(plan, **changes):

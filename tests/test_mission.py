@@ -162,7 +162,7 @@ def test_field_defaults_are_the_field_librarys(profile_dir):
     defaults = FieldOptions()
     for name in ("k1", "k2", "k_c", "k_r", "k_s", "k_theta", "gamma", "reactive", "bump", "law", "avoidance",
                  "wdot_max", "exit_margin", "sensing_range_m", "trigger", "trigger_horizon_turns", "gamma_margin_m",
-                 "w_episode"):
+                 "w_episode", "guard"):
         assert getattr(plan.options, name) == getattr(defaults, name), name
     assert plan.options.length_scale_m == pytest.approx(250.0 / 5.0)   # auto ℓ = extent / 5
 
@@ -178,6 +178,10 @@ def test_field_settings_reach_the_options(profile_dir):
     data = edit(lambda d: d.update(field={"gamma": "reachable", "gamma_margin_m": 20, "w_episode": "abreast"}))
     o = resolve(data, profile_dir).options
     assert (o.gamma, o.gamma_margin_m, o.w_episode) == ("reachable", 20.0, "abreast")
+    assert resolve(edit(lambda d: d.update(field={"guard": "towers"})), profile_dir).options.guard == "towers"
+    # YAML 1.1 reads an unquoted `off` as false: it means the option "off"
+    o = resolve(edit(lambda d: d.update(field={"guard": False, "avoidance": False})), profile_dir).options
+    assert (o.guard, o.avoidance) == ("off", "off")
 
 
 def test_encounter_options_with_bad_values_name_the_field(profile_dir):
@@ -189,6 +193,8 @@ def test_encounter_options_with_bad_values_name_the_field(profile_dir):
         resolve(edit(lambda d: d.update(field={"w_episode": "ahead"})), profile_dir)
     with pytest.raises(Exception, match="gamma(.|\n)*reachable"):
         resolve(edit(lambda d: d.update(field={"gamma": "reach"})), profile_dir)
+    with pytest.raises(Exception, match="field.guard(.|\n)*towers"):
+        resolve(edit(lambda d: d.update(field={"guard": True})), profile_dir)
 
 
 def test_default_w0_is_nearest_point_on_the_lap_of_w_star(profile_dir):

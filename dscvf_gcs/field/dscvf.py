@@ -10,7 +10,8 @@ Read top to bottom, `dscvf_step` does:
  6. Reactive fields X_Rj = s·E∇φ − k_r(φ − γ)∇φ, bumps ⊔ / ⊓                         (eq. 13, R7, R9, reactive.py)
  7. Composite 𝔛 = (Π⊔)·X̂_P + Σ⊓·[X̂_R, 0]; degenerate fallback                        (R10, compose.py)
  8. θ_d = atan2(𝔛_2, 𝔛_1), ẇ = (v/ℓ)·𝔛_3/‖𝔛_12‖ clamped (`abreast`: see _wdot_abreast)  (R11, R12)
- 9. u = Sat(k_θ·wrap(θ_d − θ)) or the feed-forward law                               (section 5, heading.py)
+ 9. u = Sat(k_θ·wrap(θ_d − θ)) or the feed-forward law                               (section 5, heading.py);
+    `guard: towers` then keeps a full turn clear of every tower within reach                  (guard.py)
 10. w ← w + ẇ·dt in the returned memory; the caller applies u to its robots.
 
 No loop over robots or pairs: everything is flat numpy arrays (pairs merged with the episode table by integer key).
@@ -18,7 +19,8 @@ Options beyond DSCVF.md (defaults off = the paper's, bit for bit): `trigger: rel
 frame moving with them (δ± over a look-ahead, approach / recede on the relative velocity; encounter.py; their
 velocities come from Sensed.vel_mps), `gamma_margin_m` triggers against r_Q + m and floors the latched γ there,
 `gamma: reachable` latches a tower's γ at that circle as a floor (reactive.py; other robots keep the adaptive latch)
-and `w_episode: abreast` keeps f(w) abreast of an avoiding robot (_wdot_abreast).
+`w_episode: abreast` keeps f(w) abreast of an avoiding robot (_wdot_abreast) and `guard: towers` filters u by the
+limit-circle certificate of the towers within reach (guard.py).
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ from . import episodes as ep
 from .avoidance import KIND_SENSED, candidate_pairs
 from .compose import composite, degenerate_turn_sign, unit_rows
 from .cooperative import consensus_term, cooperative_field, path_points
+from .guard import guard_turn
 from .heading import feedforward_law, paper_law, wrap_angle
 from .encounter import clearance_bound, relative_clearance
 from .limit_circles import limit_circle_clearance
@@ -132,7 +135,7 @@ class Commands:
     turn_rate_cmd_rps: np.ndarray   # (N,) u, |u| ≤ ū
     wdot: np.ndarray                # (N,) ẇ used to advance w
     saturated: np.ndarray           # (N,) bool
-    avoiding: np.ndarray            # (N,) bool
+    avoiding: np.ndarray            # (N,) bool: an active episode, or the tower guard changed u (guard.py)
     gamma: np.ndarray               # (N,) largest latched γ of the active episodes, nan if none
     path_error_m: np.ndarray        # (N,) ‖ξ − f(w)‖
     coordination_error: np.ndarray  # (N,) c_i
@@ -367,6 +370,13 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         sign = degenerate_turn_sign(n, r[act], dplus[act], dminus[act])
         u = np.where(degenerate, sign * robots.turn_limit_rps, u)
         saturated = saturated | degenerate
+    if options.guard == "towers":
+        towers = np.flatnonzero(pairs.kind != KIND_SENSED)      # every tower within reach (candidate_pairs)
+        if len(towers):
+            u, changed = guard_turn(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, r[towers],
+                                    pairs.center_n[towers], pairs.repulsive_n[towers], dt_s)
+            saturated = saturated | (changed & (np.abs(u) >= robots.turn_limit_rps))
+            avoiding = avoiding | changed          # the guard turned it away from a tower: it is avoiding
     # outputs and 10. w ← w + ẇ·dt
     gamma_max = np.full(n, -np.inf)
     np.maximum.at(gamma_max, r[act], gamma[act])

@@ -7,8 +7,9 @@ bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, 
 ``gamma_margin_m`` (a radial margin outside Q for the adaptive γ and its trigger, reactive.py; metres, because
 what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ),
 ``gamma="reachable"`` (a tower's level latched at the circle the trigger certified, Q + margin, as a floor;
-reactive.py) and ``w_episode="abreast"`` (during an episode w follows the robot's progress along its path instead of
-stalling; dscvf.py step 8).
+reactive.py), ``w_episode="abreast"`` (during an episode w follows the robot's progress along its path instead of
+stalling; dscvf.py step 8) and ``guard="towers"`` (the turn command keeps a full turn clear of every tower the robot
+is avoiding; guard.py).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ LAW_MODES = ("paper", "feedforward")
 AVOIDANCE_MODES = ("paper", "symmetric", "off")
 TRIGGER_MODES = ("static", "relative")
 W_EPISODE_MODES = ("paper", "abreast")
+GUARD_MODES = ("off", "towers")
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -63,6 +65,7 @@ class FieldOptions:
     gamma_margin_m: float = 0.0          # adaptive γ: keep the latched level ≥ the circle r_Q + margin (reactive.py)
     w_episode: str = "paper"             # ẇ during an episode: "paper" (R10: the reactive field's w-component is 0)
                                          # | "abreast" (w follows the robot's progress along its path, step 8)
+    guard: str = "off"                   # "off" | "towers" (u keeps a full turn clear of the active towers, guard.py)
 
     def __post_init__(self):
         for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m"):
@@ -84,6 +87,7 @@ class FieldOptions:
         _check_choice("avoidance", self.avoidance, AVOIDANCE_MODES)
         _check_choice("trigger", self.trigger, TRIGGER_MODES)
         _check_choice("w_episode", self.w_episode, W_EPISODE_MODES)
+        _check_choice("guard", self.guard, GUARD_MODES)
         _check_positive("trigger_horizon_turns", self.trigger_horizon_turns)
         if self.trigger_horizon_turns > 1.0:
             raise ValueError(f"FieldOptions.trigger_horizon_turns={self.trigger_horizon_turns!r} is beyond one full "

@@ -28,7 +28,7 @@ def plan_text(plan) -> str:
     lines.append(f"field: length scale {o.length_scale_m:.4g} m, k1 {o.k1:g}, k2 {o.k2:g}, k_c {o.k_c:g}, "
                  f"k_r {o.k_r:g}, k_s {o.k_s:g}, k_theta {o.k_theta:g}, gamma {gamma}, reactive {o.reactive}, "
                  f"bump {o.bump}, law {o.law}, avoidance {o.avoidance}, sensing {o.sensing_range_m:g} m, "
-                 f"trigger {o.trigger}, gamma margin {o.gamma_margin_m:g} m, w_episode {o.w_episode}")
+                 f"trigger {o.trigger}, gamma margin {o.gamma_margin_m:g} m, w_episode {o.w_episode}, guard {o.guard}")
     w = m.wind
     lines.append(f"wind: {w.speed_mps:g} m/s from {w.from_deg:g} deg, turbulence {w.turbulence}; "
                  f"control: {m.control.command} at {m.control.rate_hz:g} Hz, {m.control.duration_s:g} s "

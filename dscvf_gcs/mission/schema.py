@@ -92,6 +92,11 @@ def _auto_or_positive(v: Any) -> Any:
     return float(v)
 
 
+def _yaml_off(v: Any) -> Any:
+    """YAML 1.1 reads an unquoted `off` as false: take it as the option "off"."""
+    return "off" if v is False else v
+
+
 def _gamma(v: Any) -> Any:
     if v in ("adaptive", "adaptive-unlatched", "reachable"):
         return v
@@ -173,7 +178,7 @@ class FieldSettings(Strict):
     bump_b: NonNegative | None = None
     bump_smooth_l: Positive | None = None
     law: Literal["paper", "feedforward"] | None = None
-    avoidance: Literal["paper", "symmetric", "off"] | None = None
+    avoidance: Annotated[Literal["paper", "symmetric", "off"], BeforeValidator(_yaml_off)] | None = None
     sensing_range_m: Annotated[float, AfterValidator(_positive_or_inf)] | None = None
     wdot_max: Positive | None = None
     exit_margin: NonNegative | None = None
@@ -181,6 +186,8 @@ class FieldSettings(Strict):
     trigger_horizon_turns: Positive | None = None              # relative trigger's look-ahead (fraction of a turn)
     gamma_margin_m: NonNegative | None = None                  # beyond DSCVF.md: latched level this far outside Q
     w_episode: Literal["paper", "abreast"] | None = None       # beyond DSCVF.md: w keeps up while avoiding
+    guard: Annotated[Literal["off", "towers"], BeforeValidator(_yaml_off)] | None = None   # beyond DSCVF.md:
+    # u keeps a full turn clear of the towers in reach (field/guard.py)
 
 
 class EdgesGraph(Strict):

@@ -652,7 +652,8 @@ class GroundStation:
         u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
         silent_extra_m = self._silent_discs(tracks, states, known & ~old_data, pos, course, speed, u_bar, wind,
                                             age_s, pos_dr)
-        sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m, course_dr, speed)
+        sensed = self._sensed(pos_dr, known, controlled, stale, age_s, silent_extra_m, course_dr, speed,
+                              np.clip(turn_rate, -u_bar, u_bar))
         # blind steering (silent.py): a silent aircraft is steered on its steered hypothesis, on a w of its own
         # (its w stays frozen, R11), with its own r_c: the hypothesis' uncertainty is in the others' disc only
         blind, robot_pos, robot_course, robot_speed, w_field = self._blind_rows(
@@ -936,11 +937,14 @@ class GroundStation:
                    failsafe_rtl=fs.rtl, home_known=home is not None, growth_mps=round(track_.growth_mps, 2))
         return track_
 
-    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps):
+    def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps, turn_rate_rps):
         """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
         everybody avoids: silent ones the GCS steered with their dead-reckoned disc (silent.py), the rest (not
         engaged, taken over, old data) with r_c + v_max·age at their last position. Ground velocities (for the
-        field's `trigger: relative`): the dead-reckoned course at the measured ground speed; zero when stale."""
+        field's `trigger: relative`): the dead-reckoned course at the measured ground speed; zero when stale.
+        Turn rates (the same trigger predicts a turning disc on its arc): the coordinated turn of the measured
+        roll, clipped to the aircraft's ū, for the aircraft the GCS does not command (a loiter, an RTL, a pilot's
+        turn); zero for the commanded ones (they avoid, and their next turn is the field's) and when stale."""
         idx = np.flatnonzero(known)
         # the other aircraft's own safety radius: the lag margin is the avoider's (its r_c in RobotStates), counted
         # once - with both it was r_Q = 95 m between Aerosondes, and at a crowded join the episodes flung them
@@ -954,8 +958,9 @@ class GroundStation:
         radius = r_c + np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)   # NaN: not a silent track
         heading = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)
         vel = np.where((known & ~stale)[:, None], np.asarray(speed_mps, dtype=float)[:, None] * heading, 0.0)
+        turn = np.where(known & ~stale & ~controlled, np.asarray(turn_rate_rps, dtype=float), 0.0)
         return self.fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
-                               cooperative=controlled[idx], vel_mps=vel[idx])
+                               cooperative=controlled[idx], vel_mps=vel[idx], turn_rate_rps=turn[idx])
 
     # -- setpoints -----------------------------------------------------------------------------------------------
     def _send(self, i: int, heading_rate_rps: float, bank_rad: float, course_now_rad: float,

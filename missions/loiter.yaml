@@ -17,9 +17,10 @@ field:
   k2: 2.0
   # Other aircraft are judged by their motion (beyond DSCVF.md; docs/RESULTS.md, "Passing an aircraft that does not
   # avoid"): one the GCS does not command (still waiting in LOITER, taken over, in RTL) moves, while the paper's
-  # trigger sees a static disc. `python -m sim.bench_loiterers`, the rig's loiter tracks replayed against one
-  # commanded aircraft, 140 encounters: 15 closer than 2 r_c = 20 m with the paper's trigger (down to 0.1 m), none
-  # with this one (26.5 m). It does not change how towers are judged; on S0-S7 it was never worse.
+  # trigger sees a static disc. The GCS gives it its velocity and the turn of its roll, so a loiterer is predicted on
+  # its arc. `python -m sim.bench_loiterers`, the rig's loiter tracks replayed against one commanded aircraft, 140
+  # encounters: 9 closer than 2 r_c = 20 m with the paper's trigger (down to 0.1 m), none with this one (49.3 m).
+  # It does not change how towers are judged; on S0-S7 it was never worse.
   trigger: relative
   # The tower stands on the path (beyond DSCVF.md too; docs/RESULTS.md, "A tower on the path"). With the paper's
   # latched level (the one through the aircraft at the trigger, ~125 m from the tower's centre, which it cannot

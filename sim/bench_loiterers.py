@@ -12,8 +12,10 @@ mission's field with the GCS's lag-margin radius and a roll-in (ROLL_IN_DELAY_S,
 and the closest centre distance is compared with 2 r_c. Starts inside a tower's repulsive disc are skipped (counted).
 `--synthetic` replaces the rig's tracks by ideal loiters (loiter_track: `--radius` m at the aircraft's cruise,
 clockwise as ArduPlane's default and counter-clockwise) centred on the path `--before` metres of path ahead of the
-first tower, every 30° of phase: the loiterer next to the tower, where the two episodes overlap. Methods: the
-mission's options with the paper's trigger, with the relative one, and with the relative one but `guard: off`.
+first tower, every 30° of phase: the loiterer next to the tower, where the two episodes overlap. Methods (both
+modes): the mission's options with the paper's trigger; with the relative one, the loiterer's turn rate known (as the GCS
+gives it, from the roll of an aircraft it does not command); the same predicting it straight on; and that with
+`guard: off` (the fifth session's mission).
 Prints a table and writes JSON. A benchmark, not a test: tests/test_field_encounters.py and tests/test_field_guard.py
 assert the synthetic cases.
 """
@@ -133,7 +135,8 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
         sensed = Sensed.none()
         if other is not None:
             o = np.asarray(other(t), dtype=float)
-            sensed = Sensed(o[None, :2], np.array([r_field]), np.array([1]), np.array([False]), o[None, 2:])
+            sensed = Sensed(o[None, :2], np.array([r_field]), np.array([1]), np.array([False]), o[None, 2:4],
+                            o[4:5] if len(o) > 4 else None)
             rows["other_m"].append(o[:2])
         robots = RobotStates(pos[None], np.array([course]), np.array([speed_mps]),
                              np.array([u_bar]), np.array([r_field]), np.array([0]),
@@ -152,15 +155,23 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
     return out
 
 
+def track_turn_rate_rps(track: np.ndarray) -> np.ndarray:
+    """The track's course rate (rad/s, CCW positive) from its velocities (rows t, e, n, v_e, v_n)."""
+    course = np.unwrap(np.arctan2(track[:, 4], track[:, 3]))
+    return np.gradient(course, track[:, 0]) if len(track) > 1 else np.zeros(len(track))
+
+
 def encounter(plan, options, track: np.ndarray, t_off_s: float, back_m: float, duration_s: float = 40.0,
-              near_m=None):
+              near_m=None, turning: bool = False):
     """roll_in_flight against the track (rows t, e, n, v_e, v_n) replayed from t_off_s, starting back_m of path
     before the path point nearest near_m (default: the track's first position, where the rig's aircraft entered
-    LOITER). Returns (closest centre distance m, tower clearance m: distance − radius − r_c as in summary.json, the
-    start's clearance to the towers' repulsive discs m)."""
+    LOITER); turning: the field is also given the track's turn rate (Sensed.turn_rate_rps). Returns (closest
+    centre distance m, tower clearance m: distance − radius − r_c as in summary.json, the start's clearance to the
+    towers' repulsive discs m)."""
     near_m = track[0, 1:3] if near_m is None else near_m
+    cols = [track[:, c] for c in (1, 2, 3, 4)] + ([track_turn_rate_rps(track)] if turning else [])
     flight = roll_in_flight(plan, options, back_m, near_m, duration_s,
-                            other=lambda t: [np.interp(t_off_s + t, track[:, 0], track[:, c]) for c in (1, 2, 3, 4)])
+                            other=lambda t: [np.interp(t_off_s + t, track[:, 0], col) for col in cols])
     closest = float(np.min(np.hypot(*(flight["pos_m"] - flight["other_m"]).T)))
     return closest, tower_clearance_m(plan, flight), flight["start_clearance_m"]
 
@@ -214,15 +225,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.synthetic and not len(plan.obstacles().radius_m):
         p.error(f"--synthetic needs a tower in the mission; {args.mission} has none")
     cases = _cases(args, plan)
-    methods = {"static": dataclasses.replace(plan.options, trigger="static"),
-               "relative": dataclasses.replace(plan.options, trigger="relative"),
-               "relative, guard off": dataclasses.replace(plan.options, trigger="relative", guard="off")}
+    relative = dataclasses.replace(plan.options, trigger="relative")
+    methods = {"static": (dataclasses.replace(plan.options, trigger="static"), True),   # (options, turn rate)
+               "relative": (relative, True),
+               "relative, straight": (relative, False),
+               "relative, straight, no guard": (dataclasses.replace(relative, guard="off"), False)}
     limit_m = 2 * float(plan.safety_radius_m[0])
     rows = []
-    for name, options in methods.items():
+    for name, (options, turning) in methods.items():
         closest, towers, skipped, runs = [], [], 0, []
         for label, track, t_off, back, near in cases:
-            d, tower, start_clear = encounter(plan, options, track, t_off, back, near_m=near)
+            d, tower, start_clear = encounter(plan, options, track, t_off, back, near_m=near, turning=turning)
             if start_clear < 0:
                 skipped += 1
                 continue
@@ -234,10 +247,10 @@ def main(argv: list[str] | None = None) -> int:
                      "closer_than_2rc": int(np.sum(c < limit_m)), "closest_m": float(c.min()),
                      "p10_m": float(np.percentile(c, 10)), "tower_entries": int(np.sum(tw < 0.0)),
                      "tower_clearance_min_m": float(tw.min()), "runs": runs})
-    print(f"{'method':<20} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower < 0':>9} "
+    print(f"{'method':<28} {'encounters':>10} {'< 2 r_c':>8} {'closest m':>10} {'p10 m':>7} {'tower < 0':>9} "
           f"{'tower clearance m':>18}")
     for r in rows:
-        print(f"{r['method']:<20} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
+        print(f"{r['method']:<28} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
               f"{r['p10_m']:>7.1f} {r['tower_entries']:>9} {r['tower_clearance_min_m']:>18.1f}")
     print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per method; tower "
           f"clearance = distance − radius − r_c, < 0 is a violation)")

@@ -86,6 +86,54 @@ def test_clearance_bound_never_exceeds_the_clearance():
         assert np.mean(b > -r_q) > 0.2          # and not trivially −r_Q everywhere (it does cull pairs)
 
 
+def test_a_turning_disc_is_predicted_on_its_arc():
+    """disc_track: a disc turning at ω stays on its circle of radius |v|/ω about o + E v/ω, at angle ω·t; ω = 0 is
+    the straight line, bit for bit, and so is relative_clearance with zero turn rates."""
+    from dscvf_gcs.field.encounter import disc_track
+    center, vel = np.array([[1.0, 2.0], [0.0, 0.0]]), np.array([[0.0, -2.0], [3.0, 1.0]])
+    t = np.tile(np.linspace(0.0, 9.0, 40), (2, 1))
+    x, y = disc_track(center, vel, np.array([-0.5, 0.0]), t)
+    pivot = center[0] + np.array([vel[0, 1], -vel[0, 0]]) / 0.5      # o + E v/ω with E v = (−v_y, v_x), ω = −0.5
+    np.testing.assert_allclose(np.hypot(x[0] - pivot[0], y[0] - pivot[1]), 2.0 / 0.5, rtol=1e-12)
+    np.testing.assert_array_equal(x[1], center[1, 0] + vel[1, 0] * t[1])
+    np.testing.assert_array_equal(y[1], center[1, 1] + vel[1, 1] * t[1])
+    rng = np.random.default_rng(5)
+    p = 60
+    args = (rng.normal(0, 2, (p, 2)), rng.uniform(-np.pi, np.pi, p), rng.uniform(0.2, 2.0, p), rng.uniform(0.5, 2, p),
+            rng.normal(0, 2, (p, 2)), rng.normal(0, 1.5, (p, 2)), rng.uniform(0.1, 1.0, p))
+    for straight, zero in zip(relative_clearance(*args), relative_clearance(*args, disc_turn_rps=np.zeros(p))):
+        np.testing.assert_array_equal(straight, zero)
+
+
+def test_clearance_bound_stays_a_lower_bound_for_turning_discs():
+    rng = np.random.default_rng(9)
+    p = 500
+    args = (rng.normal(0, 2, (p, 2)), rng.uniform(-np.pi, np.pi, p), rng.uniform(0.2, 2.0, p), rng.uniform(0.5, 2, p),
+            rng.normal(0, 2, (p, 2)), rng.normal(0, 1.5, (p, 2)), rng.uniform(0.1, 1.0, p))
+    turn = rng.uniform(-1.5, 1.5, p)
+    exact = relative_clearance(*args, disc_turn_rps=turn)
+    bound = clearance_bound(*args, disc_turn_rps=turn)
+    for e, b in zip(exact, bound):
+        assert np.all(b <= e + 1e-12)
+    # the exact one is the brute-force minimum over the turn (to the refinement of the sampled minimum)
+    pos, course, rho, speed, center, vel, r_q = args
+    psi = np.linspace(0.0, np.pi, 4001)
+    t = psi[None, :] * (rho / speed)[:, None]
+    from dscvf_gcs.field.encounter import disc_track
+    dx, dy = disc_track(center, vel, turn, t)
+    normal = np.stack([-np.sin(course), np.cos(course)], 1)
+    for sign, e in ((1.0, exact[0]), (-1.0, exact[1])):
+        c = pos + sign * rho[:, None] * normal
+        ang = course[:, None] + sign * psi[None, :]
+        px, py = c[:, 0:1] + sign * rho[:, None] * np.sin(ang), c[:, 1:2] - sign * rho[:, None] * np.cos(ang)
+        brute = np.min(np.hypot(px - dx, py - dy), axis=1) - r_q
+        # the true minimum lies within half a sample step h of a sample, and per radian of turn the relative
+        # position moves at most ρ (the robot) + |v_j|·ρ/v_i (the disc): the sampled minimum is within that of it,
+        # and the parabola's refinement moves it less than the step it interpolates (brute force: 4000 steps)
+        step = (np.pi / (SAMPLES - 1) + np.pi / 4000) / 2 * (rho + np.hypot(*vel.T) * rho / speed)
+        assert np.all(np.abs(e - brute) <= step), np.max(np.abs(e - brute) / step)
+
+
 # ---- flights: the relative trigger -------------------------------------------------------------------------------
 @pytest.mark.parametrize("avoidance", ["paper", "symmetric"])
 @pytest.mark.parametrize("row", ["S1-uav-mixed_rhoF-offset_rho0", "S2-uav-angle_deg90"])
@@ -212,6 +260,11 @@ def test_bad_sensed_velocity_shape_is_named():
     with pytest.raises(ValueError, match="sensed.vel_mps"):
         dscvf_step([Line([0.0, 0.0], [10.0, 0.0])], robots, FieldMemory.initial(np.zeros(1)), Obstacles.none(),
                    sensed, Coordination(edges_graph(1, []), np.zeros(1)), FieldOptions(trigger="relative"), 0.02)
+    for bad in (np.zeros(3), np.array([0.1, np.nan])):          # wrong shape, not finite
+        sensed = Sensed(np.ones((2, 2)), np.ones(2), np.array([3, 4]), np.ones(2, bool), np.zeros((2, 2)), bad)
+        with pytest.raises(ValueError, match="sensed.turn_rate_rps"):
+            dscvf_step([Line([0.0, 0.0], [10.0, 0.0])], robots, FieldMemory.initial(np.zeros(1)), Obstacles.none(),
+                       sensed, Coordination(edges_graph(1, []), np.zeros(1)), FieldOptions(trigger="relative"), 0.02)
 
 
 # ---- an aircraft that does not avoid, loitering on the path (the ground station's case) --------------------------
@@ -244,3 +297,19 @@ def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_tri
     assert min(static_m) < limit_m                                                    # the measured failure
     relative = [encounter(plan, plan.options, _loiter_track(p), 0.0, 400.0, near_m=CENTRE)[0] for p in phases]
     assert min(relative) >= limit_m, np.round(relative, 1)
+
+
+def test_a_loiterer_turning_into_the_path_is_passed_clear_once_its_turn_is_known():
+    """A counter-clockwise 80 m loiter 220 m of path before the loiter mission's tower, from 120° round it: predicted
+    straight on, the loiterer turns into the commanded aircraft's path and is passed inside 2 r_c; with its turn
+    rate (what the GCS gives an aircraft it does not command, from its roll) it is passed clear, and so is the tower."""
+    from dscvf_gcs.mission import load_plan
+    from sim.bench_loiterers import encounter, loiter_track, path_point_before
+    plan = load_plan(ROOT / "missions" / "loiter.yaml")
+    centre = path_point_before(plan, plan.obstacles().center_m[0], 220.0)
+    track = loiter_track(centre, 80.0, float(plan.speed_mps[0]), np.radians(120.0), clockwise=False)
+    limit_m = 2 * float(plan.safety_radius_m[0])
+    straight, _, _ = encounter(plan, plan.options, track, 0.0, 400.0, near_m=centre)
+    assert straight < limit_m                                              # the measured failure
+    closest, tower, _ = encounter(plan, plan.options, track, 0.0, 400.0, near_m=centre, turning=True)
+    assert closest >= limit_m and tower >= 0.0

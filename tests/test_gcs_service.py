@@ -243,11 +243,16 @@ def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):
     speed = np.array([22.0, 20.0, 24.0, 21.0])
     known = np.ones(n, bool)
     stale = np.array([False, False, True, False])
-    sensed = st._sensed(pos, known, known, stale, np.zeros(n), np.full(n, np.nan), course, speed)
+    turn = np.array([0.1, -0.2, 0.3, -0.25])
+    controlled = np.array([True, False, False, False])
+    sensed = st._sensed(pos, known, controlled, stale, np.zeros(n), np.full(n, np.nan), course, speed, turn)
     expect = speed[:, None] * np.stack([np.cos(course), np.sin(course)], axis=-1)
     expect[2] = 0.0
     assert np.allclose(sensed.vel_mps, expect)
     assert np.linalg.norm(sensed.vel_mps[0]) == pytest.approx(22.0)
+    # the turn of an aircraft the GCS does not command (from its roll) goes with it; none for a commanded or a
+    # stale one
+    np.testing.assert_array_equal(sensed.turn_rate_rps, [0.0, -0.2, 0.0, -0.25])
 
 
 def test_an_aircraft_loitering_toward_the_tower_is_engaged_only_once_it_can_turn_clear(station):

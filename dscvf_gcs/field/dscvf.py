@@ -73,6 +73,7 @@ class Sensed:
     priority: np.ndarray         # (K,) int, unique; equal to robot i's priority = robot i itself
     cooperative: np.ndarray      # (K,) bool
     vel_mps: np.ndarray | None = None   # (K, 2) ground velocity (ENU); None = zeros. Used by `trigger: relative`
+    turn_rate_rps: np.ndarray | None = None   # (K,) course rate, CCW positive; None = zeros (`trigger: relative`)
 
     @classmethod
     def none(cls) -> "Sensed":
@@ -104,7 +105,7 @@ def with_robot_velocities(sensed: Sensed, robots: RobotStates) -> Sensed:
         at = np.minimum(np.searchsorted(prio[order], sensed.priority), len(prio) - 1)
         found = prio[order][at] == sensed.priority
         vel[found] = robot_velocities(robots)[order[at[found]]]
-    return Sensed(sensed.pos_m, sensed.radius_m, sensed.priority, sensed.cooperative, vel)
+    return Sensed(sensed.pos_m, sensed.radius_m, sensed.priority, sensed.cooperative, vel, sensed.turn_rate_rps)
 
 
 @dataclass
@@ -205,7 +206,9 @@ def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s)
                priority=_ids("sensed.priority", sensed.priority, (max(k, 0),)),
                cooperative=np.asarray(sensed.cooperative, dtype=bool),
                vel_mps=np.zeros((max(k, 0), 2)) if sensed.vel_mps is None else
-               _arr("sensed.vel_mps", sensed.vel_mps, (max(k, 0), 2)))
+               _arr("sensed.vel_mps", sensed.vel_mps, (max(k, 0), 2)),
+               turn_rate_rps=None if sensed.turn_rate_rps is None else
+               _arr("sensed.turn_rate_rps", sensed.turn_rate_rps, (max(k, 0),)))
     if s.cooperative.shape != (max(k, 0),):
         raise ValueError(f"sensed.cooperative must have shape {(max(k, 0),)}, got {s.cooperative.shape}")
     if np.any(s.radius_m < 0):
@@ -321,7 +324,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         also_fires = (dplus <= reach_step_n) & (dminus <= reach_step_n)
         dplus, dminus, radial, field_away, reach_step_n = _relative_encounters(
             pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, margin, options, dt_s, was,
-            (dplus, dminus, radial, field_away, reach_step_n))
+            (dplus, dminus, radial, field_away, reach_step_n), sensed.turn_rate_rps)
     # 5. episodes (R5, R6, R8)
     inside_q = phi <= 0.0
     gamma_fixed = options.gamma_fixed
@@ -403,7 +406,8 @@ def _wdot_abreast(e, df_n, c, heading, v_n, options):
                   + options.k_c * c) / norm
 
 
-def _relative_encounters(pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, margin, options, dt_s, was, static):
+def _relative_encounters(pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, margin, options, dt_s, was, static,
+                         turn_rate_rps=None):
     """`trigger: relative`: the sensed pairs' δ±, approach / recede gates and step slack in the frame moving with
     the disc (encounter.py). Obstacle pairs keep R4 (static). Returns (δ+, δ−, radial, field_away, step).
     The sampled δ±_rel is computed only where it can matter — active episodes, pairs inside Q, and approaching pairs
@@ -422,15 +426,17 @@ def _relative_encounters(pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, ma
     field_away[mv] = np.sum(grad[mv] * rel_field, axis=1) >= 0.0
     step_n[mv] = (v_n[r] + np.hypot(vel[:, 0], vel[:, 1])) * dt_s      # the gap can close this much in one step
     repulsive = pairs.repulsive_n[mv] + margin
+    turn = None if turn_rate_rps is None else turn_rate_rps[pairs.target[mv]]
     args = (pos_n[r], robots.course_rad[r], rho_n[r], v_n[r], pairs.center_n[mv], vel, repulsive,
             options.trigger_horizon_turns)
-    lb_plus, lb_minus = clearance_bound(*args)
+    lb_plus, lb_minus = clearance_bound(*args, disc_turn_rps=turn)
     dplus[mv], dminus[mv] = lb_plus, lb_minus
     inside_q = np.sum(grad[mv] ** 2, axis=1) <= 4.0 * pairs.repulsive_n[mv] ** 2      # ‖∇φ/2‖ ≤ r_Q: a start (R8)
     could_fire = (radial[mv] < 0.0) & (lb_plus <= step_n[mv]) & (lb_minus <= step_n[mv])
     need = np.flatnonzero(was[mv] | inside_q | could_fire)
     if len(need):
-        dplus[mv[need]], dminus[mv[need]] = relative_clearance(*(a[need] for a in args[:-1]), args[-1])
+        dplus[mv[need]], dminus[mv[need]] = relative_clearance(*(a[need] for a in args[:-1]), args[-1],
+                                                               disc_turn_rps=None if turn is None else turn[need])
     return dplus, dminus, radial, field_away, step_n
 
 

@@ -17,6 +17,12 @@ S1-uav D = 0: with a one-turn horizon the pair passes 213 m apart, against 2.9 m
 one full turn this is exactly R4's δ± (the min over a circle of the distance to a point is |‖o − c‖ − ρ|), which a
 test checks.
 
+A disc that turns (Sensed.turn_rate_rps ≠ 0: the GCS gives an aircraft it does not command the coordinated turn of
+its measured roll) is predicted on its arc instead, o_j + S·v_j + C·E v_j with S = sin(ω_j t)/ω_j and
+C = (1 − cos ω_j t)/ω_j (disc_track). Straight on, a loiterer turning into the robot's path is seen too late:
+measured in the roll-in replay of the loiter mission (sim.bench_loiterers), a counter-clockwise 80 m loiter 220 m
+before the tower was passed at 13.6 m, and one of the rig's own loiters at 14.6 m, against 2 r_c = 20 m.
+
 The trigger under `trigger: relative` (dscvf.py): a sensed pair fires when both δ±_rel ≤ (v_i + |v_j|)·dt (the gap
 closes at most that much in one step), OR when the paper's static test (R4) fires. The union keeps every trigger of
 the paper and adds the earlier ones of closing discs. R4 is kept because the reactive field
@@ -49,10 +55,22 @@ def _min_refined(d2: np.ndarray) -> np.ndarray:
     return np.maximum(y1 - np.minimum(drop, y1), 0.0)
 
 
+def disc_track(center, vel, turn_rate, t):
+    """(x, y), each (P, K): the disc's predicted centre at times t (P, K), flying at vel (P, 2) and turning at
+    turn_rate (P,) rad/s (0: straight). On the arc o + ∫R(ωs)v ds = o + S·v + C·Ev, S = sin(ωt)/ω,
+    C = (1 − cos ωt)/ω, written with sinc so that ω → 0 is the straight line v·t."""
+    w = np.asarray(turn_rate, dtype=float)[:, None]
+    sin_t = t * np.sinc(w * t / np.pi)                              # sin(ωt)/ω
+    one_cos_t = t * (0.5 * w * t) * np.sinc(w * t / (2.0 * np.pi)) ** 2   # (1 − cos ωt)/ω
+    vx, vy = vel[:, 0:1], vel[:, 1:2]
+    return center[:, 0:1] + vx * sin_t - vy * one_cos_t, center[:, 1:2] + vy * sin_t + vx * one_cos_t
+
+
 def relative_clearance(pos, course, rho, speed, center, vel, repulsive, horizon_turns: float = 0.5,
-                       samples: int = SAMPLES):
+                       samples: int = SAMPLES, disc_turn_rps=None):
     """(δ+_rel, δ−_rel), each (P,): the closest the full left / right turn comes, over the horizon, to the disc
-    (center, repulsive) moving at vel. pos, center, vel (P, 2); course, rho, speed, repulsive (P,)."""
+    (center, repulsive) moving at vel, turning at disc_turn_rps (rad/s, CCW positive; None: straight).
+    pos, center, vel (P, 2); course, rho, speed, repulsive, disc_turn_rps (P,)."""
     pos = np.asarray(pos, dtype=float)
     center = np.asarray(center, dtype=float)
     vel = np.asarray(vel, dtype=float)
@@ -63,8 +81,8 @@ def relative_clearance(pos, course, rho, speed, center, vel, repulsive, horizon_
     t = psi[None, :] / np.maximum(turn_rate, 1e-300)[:, None]                     # (P, K) seconds to turn it
     t = np.where(turn_rate[:, None] > 0.0, t, 0.0)
     normal = np.stack([-np.sin(course), np.cos(course)], axis=1)
-    disc_x = center[:, 0:1] + vel[:, 0:1] * t
-    disc_y = center[:, 1:2] + vel[:, 1:2] * t
+    disc_turn = np.zeros(len(center)) if disc_turn_rps is None else np.asarray(disc_turn_rps, dtype=float)
+    disc_x, disc_y = disc_track(center, vel, disc_turn, t)
     out = []
     for sign in (1.0, -1.0):                                      # + left, − right (two sides, not a loop over pairs)
         centre = pos + sign * rho[:, None] * normal
@@ -76,9 +94,11 @@ def relative_clearance(pos, course, rho, speed, center, vel, repulsive, horizon_
     return out[0], out[1]
 
 
-def clearance_bound(pos, course, rho, speed, center, vel, repulsive, horizon_turns: float = 0.5):
+def clearance_bound(pos, course, rho, speed, center, vel, repulsive, horizon_turns: float = 0.5,
+                    disc_turn_rps=None):
     """Cheap lower bounds (P,) on (δ+_rel, δ−_rel): the turn stays on its circle (centre c±, radius ρ) and the disc
-    on the segment o_j → o_j + v_j·T, so δ± ≥ max(dist(c±, segment) − ρ, 0) − r_Q."""
+    on the segment o_j → o_j + v_j·T, so δ± ≥ max(dist(c±, segment) − ρ, 0) − r_Q. A turning disc (disc_turn_rps ≠ 0)
+    stays within |v_j|·T of o_j: there dist(c±, o_j) − |v_j|·T stands in for the distance to the segment."""
     pos = np.asarray(pos, dtype=float)
     center = np.asarray(center, dtype=float)
     vel = np.asarray(vel, dtype=float)
@@ -93,5 +113,8 @@ def clearance_bound(pos, course, rho, speed, center, vel, repulsive, horizon_tur
         rel = pos + sign * rho[:, None] * normal - center
         along = np.clip(np.sum(rel * seg, axis=1) / seg2, 0.0, 1.0)
         gap = np.hypot(rel[:, 0] - along * seg[:, 0], rel[:, 1] - along * seg[:, 1])
+        if disc_turn_rps is not None:
+            ball = np.hypot(rel[:, 0], rel[:, 1]) - np.sqrt(seg2)
+            gap = np.where(np.asarray(disc_turn_rps) != 0.0, ball, gap)
         out.append(np.maximum(gap - rho, 0.0) - repulsive)
     return out[0], out[1]

@@ -8,8 +8,8 @@ bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, 
 what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ),
 ``gamma="reachable"`` (a tower's level latched at the circle the trigger certified, Q + margin, as a floor;
 reactive.py), ``w_episode="abreast"`` (during an episode w follows the robot's progress along its path instead of
-stalling; dscvf.py step 8) and ``guard="towers"`` (the turn command keeps a full turn clear of every tower the robot
-is avoiding; guard.py).
+stalling; dscvf.py step 8) and ``guard="towers"`` (the turn command keeps a full turn clear of every tower within
+reach; guard.py).
 """
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ class FieldOptions:
     gamma_margin_m: float = 0.0          # adaptive γ: keep the latched level ≥ the circle r_Q + margin (reactive.py)
     w_episode: str = "paper"             # ẇ during an episode: "paper" (R10: the reactive field's w-component is 0)
                                          # | "abreast" (w follows the robot's progress along its path, step 8)
-    guard: str = "off"                   # "off" | "towers" (u keeps a full turn clear of the active towers, guard.py)
+    guard: str = "off"                   # "off" | "towers" (u keeps a full turn clear of the towers in reach, guard.py)
 
     def __post_init__(self):
         for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m"):

@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from dscvf_gcs.field import Commands, wrap_angle
 from dscvf_gcs.field.cooperative import consensus_term, cooperative_field, path_points
+from dscvf_gcs.field.guard import arc_step
 
 ROBOT_DISC_OFFSET = 1 << 20     # disc ids: obstacles 0..M−1, sensed robots ROBOT_DISC_OFFSET + priority
 
@@ -136,11 +137,7 @@ def commands(course_cmd_rad, u, saturated, coop: Cooperative, wdot, avoiding=Non
 
 def next_state(pos_m, course_rad, speed_mps, turn_rate_rps, dt_s):
     """Exact arc over dt with u held (the same motion as sim.kinematic.arc_step); broadcasts over candidates."""
-    half = 0.5 * np.asarray(turn_rate_rps) * dt_s
-    chord = np.asarray(speed_mps) * dt_s * np.sinc(half / np.pi)
-    mid = np.asarray(course_rad) + half
-    return (np.asarray(pos_m) + np.stack([chord * np.cos(mid), chord * np.sin(mid)], axis=-1),
-            np.asarray(course_rad) + 2.0 * half)
+    return arc_step(pos_m, course_rad, speed_mps, turn_rate_rps, dt_s)
 
 
 def lookup(sorted_codes, values, codes, missing):

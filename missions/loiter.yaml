@@ -38,7 +38,8 @@ field:
   # turn rate; docs/RESULTS.md, "Two discs at once: the tower guard"). It turns a lone aircraft away before the
   # tower's trigger fires. SITL acceptance, 300 s: path-error p95 88-89 m (111-113 m without it), free p95 12.8 m,
   # coordination max 0.38 rad (0.61 in 1 of 12 runs), tower clearance 33-40 m (14-18 m), 0 violations; with the
-  # GCS's spacing speed at +-5 m/s (service.py): free p95 11.1-11.8 m, coordination max 0.34 rad, clearance 39 m.
+  # GCS's spacing speed at +-5 m/s (service.py, 6 runs): free p95 11.0-11.8 m, coordination max 0.34 rad,
+  # clearance 39 m.
   guard: towers
 coordination: {graph: ring, offsets: even}
 obstacles:

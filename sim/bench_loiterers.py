@@ -99,12 +99,17 @@ def loiter_track(centre_m, radius_m: float = 80.0, speed_mps: float = 22.0, phas
                             -radius_m * rate * np.sin(a), radius_m * rate * np.cos(a)])
 
 
+def path_w_before(plan, point_m, before_m: float) -> float:
+    """w on the plan's first path before_m metres of path before the path point nearest point_m."""
+    path = plan.paths[plan.path_index[0]]
+    w_c = nearest_w(path, np.asarray(point_m, dtype=float), 0.0)
+    return w_c - before_m / float(np.hypot(*path.df(np.array(w_c))))
+
+
 def path_point_before(plan, point_m, before_m: float) -> np.ndarray:
     """The point of the plan's first path before_m metres of path before the path point nearest point_m."""
     path = plan.paths[plan.path_index[0]]
-    w_c = nearest_w(path, np.asarray(point_m, dtype=float), 0.0)
-    w = w_c - before_m / float(np.hypot(*path.df(np.array(w_c))))
-    return np.array(path.f(np.array([w]))[0], dtype=float)
+    return np.array(path.f(np.array([path_w_before(plan, point_m, before_m)]))[0], dtype=float)
 
 
 def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.0, other=None) -> dict:
@@ -117,9 +122,8 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
     path = plan.paths[plan.path_index[0]]
     speed_mps, u_bar = float(plan.ground_speed_max_mps[0]), float(plan.turn_limit_rps[0])
     obstacles = plan.obstacles()
-    w_c = nearest_w(path, np.asarray(near_m, dtype=float), 0.0)
-    w0 = w_c - back_m / float(np.hypot(*path.df(np.array(w_c))))
-    pos = path_point_before(plan, near_m, back_m)
+    w0 = path_w_before(plan, near_m, back_m)
+    pos = np.array(path.f(np.array([w0]))[0], dtype=float)
     tangent = path.df(np.array([w0]))[0]
     course, u_now = float(math.atan2(tangent[1], tangent[0])), 0.0
     queued = [0.0] * int(round(ROLL_IN_DELAY_S / STEP_S))

@@ -274,10 +274,8 @@ CENTRE = (0.0, -250.0)
 def _loiter_track(phase_rad: float, duration_s: float = 60.0) -> np.ndarray:
     """An aircraft loitering clockwise at 22 m/s on an 80 m circle (the rig's WP_LOITER_RAD for the Aerosonde)
     about (0, −250), a point of the loiter mission's circle, from `phase_rad` round it: rows t, e, n, v_e, v_n."""
-    t = np.arange(0.0, duration_s, 0.05)
-    a = phase_rad - 22.0 / 80.0 * t
-    return np.column_stack([t, CENTRE[0] + 80.0 * np.cos(a), CENTRE[1] + 80.0 * np.sin(a), 22.0 * np.sin(a),
-                            -22.0 * np.cos(a)])
+    from sim.bench_loiterers import loiter_track
+    return loiter_track(CENTRE, 80.0, 22.0, phase_rad, clockwise=True, duration_s=duration_s)
 
 
 def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_trigger():

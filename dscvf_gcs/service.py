@@ -44,7 +44,8 @@ GCS_HEARTBEAT_VEHICLE_S = 0.5    # GCS heartbeat period in VEHICLE seconds on a 
                                  # counts FS_LONG_TIMEOUT in vehicle seconds); never slower than 1 Hz wall
 HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
 TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics and link latency (~0.5-1 s): the
-                                 # field sees each safety radius grown by V_ground,max·lag (metrics use true r_c)
+                                 # field sees each safety radius grown by V_ground,max·lag (metrics use true r_c;
+                                 # towers with `guard: towers` the true r_c too: static_safety_radius_m)
 SPEED_RESEND_MPS = 0.1           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
 SPEED_MIN_PERIOD_S = 0.5         # ... at most twice per vehicle second
 SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
@@ -107,6 +108,16 @@ def recover_time_s(setup) -> np.ndarray:
     u_bar = turn_limit_rps([a.roll_limit_deg for a in setup.aircraft], [a.airspeed_mps for a in setup.aircraft],
                            setup.wind_speed_mps)
     return 2.0 * np.pi / u_bar
+
+
+def static_safety_radius_m(safety_radius_m, field_radius_m, options):
+    """r_c against the towers (RobotStates.static_safety_radius_m): with `guard: towers` the true r_c, else the
+    lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's barrier closes on a tower's Q no faster than
+    e^(−ū·t), so the roll-in lag costs a share of the clearance left, not a fixed V·lag (DSCVF's trigger alone fires
+    with a full turn grazing Q: it needs the margin). SITL, loiter mission: the detour 60 m off the circle instead of
+    90 m, clearance 9-10 m beyond r_c (docs/RESULTS.md, "The lag margin and the tower guard"). The discs of other
+    aircraft keep the margin: they are not guarded."""
+    return np.asarray(safety_radius_m if options.guard == "towers" else field_radius_m, dtype=float)
 
 
 def course_to_heading_rate_rps(course_rate_rps, ground_speed_mps, airspeed_mps, turn_limit):
@@ -400,6 +411,7 @@ class GroundStation:
         self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
                                         for a in setup.aircraft], dtype=float)
         self.safety_radius_m = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)   # r_c
+        self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -663,7 +675,7 @@ class GroundStation:
             np.maximum(speed, 1.0))
         robots = self.fld.RobotStates(
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
-            safety_radius_m=self.field_radius_m,
+            safety_radius_m=self.field_radius_m, static_safety_radius_m=self.static_radius_m,
             priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
@@ -746,7 +758,7 @@ class GroundStation:
         v_ground = np.maximum(np.asarray(speed)[idx], np.asarray(airspeed)[idx] + wind)
         rho = v_ground / turn_limit_rps(roll_limit, np.asarray(airspeed)[idx], wind)
         r_q = (self.setup.options.k_s * np.asarray(self.setup.obstacle_radius_m, dtype=float)[None, :]
-               + self.field_radius_m[idx][:, None])                                  # (K, M), R3
+               + self.static_radius_m[idx][:, None])                                 # (K, M), R3
         d_plus, d_minus = limit_circle_clearance(pos[idx][:, None, :], np.asarray(course)[idx][:, None],
                                                  rho[:, None], np.asarray(self.setup.obstacle_center_m)[None],
                                                  r_q)

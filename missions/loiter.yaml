@@ -26,8 +26,9 @@ field:
   # latched level (the one through the aircraft at the trigger, ~125 m from the tower's centre, which it cannot
   # hold: closest approach sqrt(d^2 + rho^2) - rho = 70 m) every aircraft dived into Q, was thrown out past the level
   # and came back 190-210 m off its circle, its w stalled (R10) and its neighbours held back by the consensus.
-  # gamma: reachable flies a lone tower episode on Q itself, as a floor whose push is sized to the turn radius (the
-  # GCS's lag margin inside r_c covers the dive below it); w_episode: abreast keeps f(w) beside the aircraft.
+  # gamma: reachable flies a lone tower episode on Q itself, as a floor whose push is sized to the turn radius
+  # (without the guard, the GCS's lag margin inside r_c covers the dive below it); w_episode: abreast keeps f(w)
+  # beside the aircraft.
   # Without the guard below, SITL acceptance, 300 s: path-error p95 111-113 m (198-212 m with the paper's field),
   # free p95 19.3-20.1 m (28.9-31.0 m), coordination max 0.37-0.38 rad (0.48-0.55 rad).
   gamma: reachable
@@ -36,10 +37,11 @@ field:
   # one's can turn the aircraft into the tower (13 m inside its safety radius, kinematic replay). guard: towers lets
   # no turn command give up the last full turn that clears every tower in reach (a control-barrier filter on the
   # turn rate; docs/RESULTS.md, "Two discs at once: the tower guard"). It turns a lone aircraft away before the
-  # tower's trigger fires. SITL acceptance, 300 s: path-error p95 88-89 m (111-113 m without it), free p95 12.8 m,
-  # coordination max 0.38 rad (0.61 in 1 of 12 runs), tower clearance 33-40 m (14-18 m), 0 violations; with the
-  # GCS's spacing speed at +-5 m/s (service.py, 6 runs): free p95 11.0-11.8 m, coordination max 0.34 rad,
-  # clearance 39 m.
+  # tower's trigger fires. With it the GCS judges the tower against the true r_c, without its lag margin (the
+  # barrier closes on the disc no faster than e^(-u t): service.static_safety_radius_m; docs/RESULTS.md, "The lag
+  # margin and the tower guard"). SITL acceptance, 300 s, 6 runs: path-error p95 60-61 m (90 m with the margin,
+  # 111-113 m without the guard), free p95 7.7-8.6 m (11.0-11.8 m), coordination max 0.22-0.30 rad (0.34 rad),
+  # tower clearance 9.4-9.9 m (39 m), 0 violations.
   guard: towers
 coordination: {graph: ring, offsets: even}
 obstacles:

@@ -8,8 +8,9 @@ and the field sees it as a disc. This records the JSBSim rig's aircraft loiterin
 (`sim.fleet`, GLOBAL_POSITION_INT over MAVLink, `--record` vehicle seconds: the spiral out from the loiter centre and
 the settled loiter), then replays each track as the other aircraft against one commanded aircraft in the kinematic
 model: it starts `--backs` metres of path before the loiter centre, `--offsets` seconds into the track, flies the
-mission's field with the GCS's lag-margin radius and a roll-in (ROLL_IN_DELAY_S, then first order ROLL_IN_TAU_S),
-and the closest centre distance is compared with 2 r_c. Starts inside a tower's repulsive disc are skipped (counted).
+mission's field with the GCS's radii and a roll-in (ROLL_IN_DELAY_S, then first order ROLL_IN_TAU_S), and the
+closest centre distance is compared with 2 r_c. Starts where the GCS would not take the aircraft over (its engage
+gate: a full turn must clear every tower's repulsive disc by ENGAGE_LEAD_S of flight) are skipped (counted).
 `--synthetic` replaces the rig's tracks by ideal loiters (loiter_track: `--radius` m at the aircraft's cruise,
 clockwise as ArduPlane's default and counter-clockwise) centred on the path `--before` metres of path ahead of the
 first tower, every 30° of phase: the loiterer next to the tower, where the two episodes overlap. Methods (both
@@ -37,8 +38,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
+from dscvf_gcs.field.limit_circles import limit_circle_clearance  # noqa: E402
 from dscvf_gcs.mission import load_plan, nearest_w  # noqa: E402
-from dscvf_gcs.service import TRACKING_LAG_S  # noqa: E402
+from dscvf_gcs.service import ENGAGE_LEAD_S, TRACKING_LAG_S, static_safety_radius_m  # noqa: E402
 from sim.bench_sitl import stop_rig  # noqa: E402
 from sim.fleet import parse_ready_line  # noqa: E402
 
@@ -112,13 +114,16 @@ def path_point_before(plan, point_m, before_m: float) -> np.ndarray:
     return np.array(path.f(np.array([path_w_before(plan, point_m, before_m)]))[0], dtype=float)
 
 
-def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.0, other=None) -> dict:
+def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.0, other=None,
+                   static_radius_m: float | None = None) -> dict:
     """One commanded aircraft (the plan's first: path, safety radius r_c, ū at its highest ground speed, flown at
-    that speed; kinematic with the roll-in lag and the radius r_c + v·TRACKING_LAG_S as the GCS flies it) starts
-    back_m of path before the path point nearest near_m, on its path and along it. other(t) -> (e, n, v_e, v_n) or
-    None: another aircraft, a non-cooperative disc of the same radius with that velocity. Returns the flight at the
-    STEP_S steps: "t_s", "pos_m" (T, 2), "w" (T,), "avoiding" (T,), "path_error_m" (T,), "other_m" (T, 2) or None,
-    and "r_c_m", "start_clearance_m" (the start's clearance to the towers' repulsive discs)."""
+    that speed; kinematic with the roll-in lag and the GCS's radii: r_c + v·TRACKING_LAG_S, and
+    static_safety_radius_m against the towers) starts back_m of path before the path point nearest near_m, on its
+    path and along it. other(t) -> (e, n, v_e, v_n) or None: another aircraft, a non-cooperative disc of the same
+    radius with that velocity. Returns the flight at the STEP_S steps: "t_s", "pos_m" (T, 2), "w" (T,),
+    "avoiding" (T,), "path_error_m" (T,), "other_m" (T, 2) or None, and "r_c_m", "start_clearance_m" (the start's
+    full-turn clearance to the towers' repulsive discs less ENGAGE_LEAD_S of flight: < 0, the GCS's engage gate
+    would not take it over there). static_radius_m: r_c against the towers instead of the GCS's."""
     path = plan.paths[plan.path_index[0]]
     speed_mps, u_bar = float(plan.ground_speed_max_mps[0]), float(plan.turn_limit_rps[0])
     obstacles = plan.obstacles()
@@ -129,8 +134,12 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
     queued = [0.0] * int(round(ROLL_IN_DELAY_S / STEP_S))
     r_c = float(plan.safety_radius_m[0])
     r_field = r_c + speed_mps * TRACKING_LAG_S
-    start_clear = float(np.min(np.hypot(*(obstacles.center_m - pos).T) - options.k_s * obstacles.radius_m
-                               - r_field)) if len(obstacles.radius_m) else math.inf
+    r_static = float(static_safety_radius_m(r_c, r_field, options) if static_radius_m is None else static_radius_m)
+    start_clear = math.inf
+    if len(obstacles.radius_m):
+        d_plus, d_minus = limit_circle_clearance(pos[None], np.array([course]), speed_mps / u_bar, obstacles.center_m,
+                                                 options.k_s * obstacles.radius_m + r_static)
+        start_clear = float(np.min(np.maximum(d_plus, d_minus))) - speed_mps * ENGAGE_LEAD_S
     memory = FieldMemory.initial(np.array([w0]))
     coordination = Coordination(laplacian=np.zeros((1, 1)), w_star=np.zeros(1))
     rows = {"t_s": [], "pos_m": [], "w": [], "avoiding": [], "path_error_m": [], "other_m": []}
@@ -144,7 +153,7 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
             rows["other_m"].append(o[:2])
         robots = RobotStates(pos[None], np.array([course]), np.array([speed_mps]),
                              np.array([u_bar]), np.array([r_field]), np.array([0]),
-                             np.array([plan.path_index[0]]))
+                             np.array([plan.path_index[0]]), np.array([r_static]))
         cmd, memory = dscvf_step(plan.paths, robots, memory, obstacles, sensed, coordination, options, STEP_S)
         queued.append(float(cmd.turn_rate_cmd_rps[0]))
         u_now += (queued.pop(0) - u_now) * STEP_S / ROLL_IN_TAU_S
@@ -247,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
             towers.append(tower)
             runs.append({**label, "closest_m": round(d, 2), "tower_clearance_m": round(tower, 2)})
         c, tw = np.array(closest), np.array(towers)
-        rows.append({"method": name, "encounters": len(c), "skipped_inside_tower": skipped,
+        rows.append({"method": name, "encounters": len(c), "skipped_not_engageable": skipped,
                      "closer_than_2rc": int(np.sum(c < limit_m)), "closest_m": float(c.min()),
                      "p10_m": float(np.percentile(c, 10)), "tower_entries": int(np.sum(tw < 0.0)),
                      "tower_clearance_min_m": float(tw.min()), "runs": runs})
@@ -256,8 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['method']:<28} {r['encounters']:>10} {r['closer_than_2rc']:>8} {r['closest_m']:>10.1f} "
               f"{r['p10_m']:>7.1f} {r['tower_entries']:>9} {r['tower_clearance_min_m']:>18.1f}")
-    print(f"({rows[0]['skipped_inside_tower']} starts inside a tower's repulsive disc skipped per method; tower "
-          f"clearance = distance − radius − r_c, < 0 is a violation)")
+    print("(starts skipped where the GCS's engage gate would not take the aircraft over: "
+          + ", ".join(f"{r['skipped_not_engageable']} ({r['method']})" for r in rows)
+          + "; tower clearance = distance − radius − r_c, < 0 is a violation)")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     with open(out, "w", encoding="utf-8") as fh:
         json.dump({"benchmark": "passing a loitering aircraft that does not avoid", "mission": args.mission,

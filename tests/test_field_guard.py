@@ -100,18 +100,42 @@ def test_a_loiterer_before_the_tower_no_longer_turns_the_aircraft_into_it():
     assert closest >= 2 * float(plan.safety_radius_m[0])
 
 
-def test_the_guard_does_not_cost_the_lone_tower_pass():
-    """The loiter mission's lone pass (roll-in model): the guard starts the turn before the trigger, so the pass is
-    no deeper into the tower and no farther off the circle than without it."""
+def _lone_pass(plan, guard, static_radius_m):
+    """The loiter mission's lone tower pass (roll-in model): (max distance off the circle m, tower clearance m)."""
     from sim.bench_loiterers import roll_in_flight, tower_clearance_m
+    flight = roll_in_flight(plan, dataclasses.replace(plan.options, guard=guard), 400.0, plan.obstacles().center_m[0],
+                            60.0, static_radius_m=static_radius_m)
+    return float(np.max(np.abs(np.hypot(*flight["pos_m"].T) - 250.0))), tower_clearance_m(plan, flight)
+
+
+def _lag_radius_m(plan):
+    from dscvf_gcs.service import TRACKING_LAG_S
+    return float(plan.safety_radius_m[0] + plan.ground_speed_max_mps[0] * TRACKING_LAG_S)
+
+
+def test_the_guard_does_not_cost_the_lone_tower_pass():
+    """At the same radius (r_c plus the GCS's lag margin) the guard starts the turn before the trigger, so the pass
+    is no deeper into the tower and no farther off the circle than without it."""
     plan = load_plan(ROOT / "missions" / "loiter.yaml")
-    tower = plan.obstacles().center_m[0]
-    flights = {g: roll_in_flight(plan, dataclasses.replace(plan.options, guard=g), 400.0, tower, 60.0)
-               for g in ("off", "towers")}
-    off_circle = {g: float(np.max(np.abs(np.hypot(*f["pos_m"].T) - 250.0))) for g, f in flights.items()}
-    clearance = {g: tower_clearance_m(plan, f) for g, f in flights.items()}
-    assert clearance["towers"] >= clearance["off"] >= 0.0
-    assert off_circle["towers"] <= off_circle["off"]
+    off_circle_off, clearance_off = _lone_pass(plan, "off", _lag_radius_m(plan))
+    off_circle_on, clearance_on = _lone_pass(plan, "towers", _lag_radius_m(plan))
+    assert clearance_on >= clearance_off >= 0.0
+    assert off_circle_on <= off_circle_off
+
+
+def test_with_the_guard_a_tower_needs_no_lag_margin():
+    """The GCS judges towers against the true r_c when the guard is on (service.static_safety_radius_m): the
+    barrier closes on Q no faster than e^(−ū·t), so the roll-in lag costs a share of the clearance left. Without the
+    guard the same radius is not enough: the trigger fires with a full turn grazing Q, and the lag carries the
+    aircraft into the tower. The margin's cost, the detour, shrinks by about the margin (v·TRACKING_LAG_S)."""
+    plan = load_plan(ROOT / "missions" / "loiter.yaml")
+    r_c = float(plan.safety_radius_m[0])
+    _, clearance_unguarded = _lone_pass(plan, "off", r_c)
+    assert clearance_unguarded < 0.0                       # the measured failure: the lag margin was needed
+    off_circle, clearance = _lone_pass(plan, "towers", None)    # the GCS's radius with the guard: r_c
+    assert clearance >= 0.0
+    off_circle_margin, _ = _lone_pass(plan, "towers", _lag_radius_m(plan))
+    assert off_circle <= off_circle_margin - 0.5 * (_lag_radius_m(plan) - r_c)
 
 
 # ---- clustered towers: S6 (20 towers on a closed path), the paper's field -------------------------------------------

@@ -141,3 +141,39 @@ def test_sensing_range_limits_who_is_avoided():
     blind, _ = dscvf_step(*args, FieldOptions(k_s=3.0, sensing_range_m=2.0), DT_S)
     assert list(near.avoiding) == [False, True]        # paper rule: only priority 1 yields
     assert not blind.avoiding.any()
+
+
+def test_a_static_safety_radius_changes_the_towers_discs_only():
+    """RobotStates.static_safety_radius_m is r_c against static obstacles (R3: r_Q = k_s·r_j + r_c); the discs of
+    sensed robots keep safety_radius_m (r_Q = k_s·(r_c,i + r_c,j)). None is safety_radius_m, bit for bit."""
+    from dscvf_gcs.field.avoidance import candidate_pairs
+    from dscvf_gcs.field.episodes import EpisodeTable
+    options = FieldOptions(k_s=1.5)
+    obstacles = Obstacles(np.array([[2.5, 0.0]]), np.array([0.5]))
+    sensed = Sensed(np.array([[0.0, 2.5]]), np.array([0.2]), np.array([7]), np.array([False]), np.zeros((1, 2)))
+    one = np.ones(1)
+    pairs = candidate_pairs(np.zeros((1, 2)), one, one * 0.4, one * 0.01, np.array([0]), obstacles, sensed,
+                            EpisodeTable(), options, None, one * 0.1)
+    by_kind = dict(zip(pairs.kind.tolist(), pairs.repulsive_n.tolist()))
+    assert by_kind[0] == pytest.approx(1.5 * 0.5 + 0.1)            # the tower: the static r_c
+    assert by_kind[1] == pytest.approx(1.5 * (0.4 + 0.2))          # the sensed disc: safety_radius_m
+    # through dscvf_step: a smaller static r_c lets the robot pass nearer the tower; None equals safety_radius_m
+    path = [Line((-6.0, 0.0), (1.0, 0.0))]
+    def fly(static):
+        robots = RobotStates(np.array([[-6.0, 0.0]]), np.zeros(1), one, one, one * 0.5, np.array([0]),
+                             np.array([0]), static)
+        mem, closest = FieldMemory.initial(np.zeros(1)), np.inf
+        for _ in range(int(14.0 / DT_S)):
+            cmd, mem = dscvf_step(path, robots, mem, Obstacles(np.array([[0.0, 0.0]]), np.array([1.0])),
+                                  Sensed.none(), Coordination(edges_graph(1, []), np.zeros(1)),
+                                  FieldOptions(k_theta=K_THETA, guard="towers"), DT_S)
+            robots.pos_m, robots.course_rad = arc_step(robots.pos_m, robots.course_rad, robots.speed_mps,
+                                                       cmd.turn_rate_cmd_rps, DT_S)
+            closest = min(closest, float(np.hypot(*robots.pos_m[0])))
+        return closest, robots.pos_m.copy()
+    closest_same, end_same = fly(None)
+    closest_given, end_given = fly(one * 0.5)
+    assert closest_given == closest_same and np.array_equal(end_given, end_same)
+    closest_small, _ = fly(one * 0.1)
+    assert 1.0 + 0.1 <= closest_small < closest_same                # outside its own r_Q, nearer than with 0.5
+    assert closest_same >= 1.0 + 0.5

@@ -44,6 +44,8 @@ def with_robot(**change):
     (with_robot(priority=np.array([0.0, 1.0, 2.0])), "robots.priority"),
     (with_robot(path_index=np.array([0, 1, 0])), "robots.path_index"),
     (with_robot(safety_radius_m=np.array([0.1, -0.1, 0.1])), "robots.safety_radius_m"),
+    (with_robot(static_safety_radius_m=np.array([0.1, -0.1, 0.1])), "robots.static_safety_radius_m"),
+    (with_robot(static_safety_radius_m=np.full(2, 0.1)), "robots.static_safety_radius_m"),
 ])
 def test_bad_robot_states_name_the_field(args, name):
     with pytest.raises(ValueError, match=name.replace(".", r"\.")):

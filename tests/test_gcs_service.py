@@ -402,3 +402,21 @@ def test_status_nearest_column_is_the_closest_clearance_to_an_aircraft_or_obstac
     known = np.array([True, True, True, False])
     labels = _nearest_labels(pos, known, np.full(4, 10.0), setup, [1, 2, 3, 4])
     assert labels == ["#2 10 m", "#1 10 m", "tower 10 m", "-"]     # 3: 60.2 - 40 - 10 to the tower, 68 m to 2
+
+
+def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(station):
+    """service.static_safety_radius_m: with `guard: towers` (the shipped missions) the field sees each tower's r_Q
+    with the aircraft's own r_c; without the guard, with r_c + V_ground,max·TRACKING_LAG_S like every disc. The
+    discs of other aircraft keep the lag margin either way."""
+    import dataclasses
+    from dscvf_gcs.service import TRACKING_LAG_S, static_safety_radius_m
+    st, _, _ = station
+    assert st.setup.options.guard == "towers"
+    np.testing.assert_array_equal(st.static_radius_m, st.safety_radius_m)
+    lag = np.array([a.safety_radius_m + (a.airspeed_mps + st.setup.wind_speed_mps) * TRACKING_LAG_S
+                    for a in st.setup.aircraft])
+    np.testing.assert_allclose(st.field_radius_m, lag)
+    assert np.all(st.field_radius_m > st.safety_radius_m + 30.0)       # the lag margin: 25 m/s x 1.5 s
+    off = dataclasses.replace(st.setup.options, guard="off")
+    np.testing.assert_array_equal(static_safety_radius_m(st.safety_radius_m, st.field_radius_m, off),
+                                  st.field_radius_m)

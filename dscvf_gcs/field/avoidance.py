@@ -93,12 +93,14 @@ def _lookup(sorted_ids, order, ids):
 
 
 def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sensed, table, options,
-                    lookahead_s=None) -> PairSet:
+                    lookahead_s=None, rc_static_n=None) -> PairSet:
     """Pairs within reach (step_n: distance flown per step, normalised) plus the active episodes' pairs.
-    lookahead_s (N,): per robot, the relative trigger's horizon plus one step (None: static trigger)."""
+    lookahead_s (N,): per robot, the relative trigger's horizon plus one step (None: static trigger).
+    rc_static_n (N,): the robots' r_c against static obstacles (None: rc_n, as against sensed discs)."""
     scale = options.length_scale_m
     gamma_fixed = options.gamma_fixed
     margin = options.gamma_margin_m / scale
+    rc_static_n = rc_n if rc_static_n is None else rc_static_n
     robot_tree = cKDTree(pos_n)
     obs_center_n = obstacles.center_m / scale
     obs_rq_n = options.k_s * obstacles.radius_m / scale
@@ -111,7 +113,7 @@ def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sense
     # static obstacles within reach (R3 radii)
     ri, oj = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if len(obs_center_n):
-        max_reach = float(_reach(rho_n.max(), obs_rq_n.max() + rc_n.max() + margin, gamma_fixed, step_n.max()))
+        max_reach = float(_reach(rho_n.max(), obs_rq_n.max() + rc_static_n.max() + margin, gamma_fixed, step_n.max()))
         ri, oj = _pairs_within(robot_tree, obstacle_tree(obstacles, scale), max_reach)
     # sensed discs within reach and sensing range
     si, sj = np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -139,7 +141,7 @@ def candidate_pairs(pos_n, rho_n, rc_n, step_n, robot_priority, obstacles, sense
     # obstacle pairs: new ones must be within reach (exact per-pair test)
     o_robot = np.concatenate([ri, e_idx[e_obs]])
     o_target = np.concatenate([oj, e_target[e_obs]])
-    o_rq = obs_rq_n[o_target] + rc_n[o_robot] if len(o_target) else np.zeros(0)
+    o_rq = obs_rq_n[o_target] + rc_static_n[o_robot] if len(o_target) else np.zeros(0)
     o_keep = np.ones(len(o_robot), bool)
     if len(ri):
         rel = pos_n[ri] - obs_center_n[oj]

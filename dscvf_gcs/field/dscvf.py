@@ -54,6 +54,7 @@ class RobotStates:
     safety_radius_m: np.ndarray  # (N,) r_c
     priority: np.ndarray         # (N,) int, unique, in [0, 2^20): identity and the paper rule's index
     path_index: np.ndarray       # (N,) int into the list of paths
+    static_safety_radius_m: np.ndarray | None = None   # (N,) r_c against static obstacles (R3); None: safety_radius_m
 
 
 @dataclass
@@ -184,13 +185,17 @@ def _check(paths, robots, w_mem, obstacles, sensed, coordination, options, dt_s)
         turn_limit_rps=_arr("robots.turn_limit_rps", robots.turn_limit_rps, (n,)),
         safety_radius_m=_arr("robots.safety_radius_m", robots.safety_radius_m, (n,)),
         priority=_ids("robots.priority", robots.priority, (n,)),
-        path_index=np.asarray(robots.path_index))
+        path_index=np.asarray(robots.path_index),
+        static_safety_radius_m=None if robots.static_safety_radius_m is None else
+        _arr("robots.static_safety_radius_m", robots.static_safety_radius_m, (n,)))
     if np.any(r.turn_limit_rps <= 0):
         raise ValueError("robots.turn_limit_rps must be > 0 (ū from the bank limit, R1)")
     if np.any(r.speed_mps < 0):
         raise ValueError("robots.speed_mps must be >= 0")
     if np.any(r.safety_radius_m < 0):
         raise ValueError("robots.safety_radius_m must be >= 0")
+    if r.static_safety_radius_m is not None and np.any(r.static_safety_radius_m < 0):
+        raise ValueError("robots.static_safety_radius_m must be >= 0")
     if r.path_index.shape != (n,) or (n and (not np.issubdtype(r.path_index.dtype, np.integer)
                                             or r.path_index.min() < 0 or r.path_index.max() >= len(paths))):
         raise ValueError(f"robots.path_index must be (N,) integers in 0..{len(paths) - 1}")
@@ -300,6 +305,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     pos_n = robots.pos_m / scale
     rho_n = robots.speed_mps / robots.turn_limit_rps / scale
     rc_n = robots.safety_radius_m / scale
+    rc_static_n = rc_n if robots.static_safety_radius_m is None else robots.static_safety_radius_m / scale
     v_n = robots.speed_mps / scale
     heading = np.stack([np.cos(robots.course_rad), np.sin(robots.course_rad)], axis=1)
     # 2. consensus (section 1) and 3. candidate pairs (section 4)
@@ -307,7 +313,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     relative = options.trigger == "relative"
     lookahead_s = 2.0 * np.pi * options.trigger_horizon_turns / robots.turn_limit_rps + dt_s if relative else None
     pairs = candidate_pairs(pos_n, rho_n, rc_n, v_n * dt_s, robots.priority, obstacles, sensed, w_mem.episodes, options,
-                            lookahead_s)
+                            lookahead_s, rc_static_n)
     r = pairs.robot
     # 4. pair geometry at the measured state (the trigger against r_Q + gamma_margin_m/ℓ, reactive.py)
     pre = _path_and_pairs(paths, robots, pos_n, w, c, pairs, options)

@@ -116,7 +116,8 @@ def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     e^(−ū·t), so the roll-in lag costs a share of the clearance left, not a fixed V·lag (DSCVF's trigger alone fires
     with a full turn grazing Q: it needs the margin). SITL, loiter mission: the detour 60 m off the circle instead of
     90 m, clearance 9-10 m beyond r_c (docs/RESULTS.md, "The lag margin and the tower guard"). The discs of other
-    aircraft keep the margin: they are not guarded."""
+    aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
+    (step())."""
     return np.asarray(safety_radius_m if options.guard == "towers" else field_radius_m, dtype=float)
 
 
@@ -412,6 +413,7 @@ class GroundStation:
                                         for a in setup.aircraft], dtype=float)
         self.safety_radius_m = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)   # r_c
         self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
+        self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -673,9 +675,16 @@ class GroundStation:
         blind, robot_pos, robot_course, robot_speed, w_field = self._blind_rows(
             states, stale, age_s, np.where(known[:, None], pos_dr, self._virtual_points()), course_dr,
             np.maximum(speed, 1.0))
+        # a blind aircraft's position is a hypothesis: against the towers its r_c grows with the hypothesis'
+        # radius (silent.py), up to the lag-margin radius (gradually: the guard turns it away as h shrinks)
+        static_radius = self.static_radius_m.copy()
+        for i in np.flatnonzero(blind):
+            static_radius[i] = min(self.field_radius_m[i],
+                                   static_radius[i] + self.live[i].silent.steered_radius(float(age_s[i])))
+        self.static_radius_step_m = static_radius
         robots = self.fld.RobotStates(
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
-            safety_radius_m=self.field_radius_m, static_safety_radius_m=self.static_radius_m,
+            safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
             priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)

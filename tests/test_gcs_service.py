@@ -357,6 +357,10 @@ def test_a_silent_aircraft_is_steered_blind_on_its_dead_reckoning_with_its_w_fro
     # the others avoid a disc that holds the steered state and the held-course one
     c, r = lv.silent.disc(lv.silent._steer[0])
     assert np.hypot(*(pos - c)) <= r + 1e-9
+    # against the tower (guard on: the true r_c) its r_c has grown with the hypothesis, up to the lag margin
+    static = st.static_radius_step_m
+    assert st.safety_radius_m[2] < static[2] <= st.field_radius_m[2]
+    np.testing.assert_array_equal(static[[0, 1, 3]], st.safety_radius_m[[0, 1, 3]])
 
 
 def test_an_aircraft_flying_against_its_path_is_engaged_only_once_its_loiter_turns_it_with_the_traffic(station):

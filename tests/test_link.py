@@ -663,6 +663,24 @@ def test_tlog_is_readable_by_pymavlink(tmp_path, planes):
         assert out.returncode == 0 and "HEARTBEAT" in out.stdout
 
 
+def test_tlog_records_stay_in_time_order_when_threads_interleave(tmp_path):
+    """A packet stamped at receipt (reader thread) may reach the writer after a later-stamped one (sender thread):
+    the record keeps the order of the file, with the later stamp, so the log is monotonic for mavlogdump."""
+    from dscvf_gcs.link.tlog import TlogWriter
+    path = tmp_path / "order.tlog"
+    writer = TlogWriter(str(path))
+    enc = mav.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    packet = enc.heartbeat_encode(1, 3, 0, 0, 0).pack(enc)
+    for wall_s in (100.000200, 100.000100, 100.000300, 99.0):
+        writer.write(packet, wall_s)
+    writer.close()
+    log = mavutil.mavlink_connection(str(path))
+    stamps = []
+    while (msg := log.recv_match()) is not None:
+        stamps.append(round(msg._timestamp, 6))
+    assert stamps == [100.0002, 100.0002, 100.0003, 100.0003]
+
+
 def _read_messages(sock, parser, wanted: set[str], timeout_s: float) -> dict[str, list]:
     """Read a stream socket until a message of every wanted type arrived (or timeout)."""
     got: dict[str, list] = {}

@@ -1,5 +1,6 @@
 """Telemetry log writer: each record is an 8-byte big-endian µs wall timestamp followed by the raw packet
-(the .tlog format pymavlink's mavlogdump reads; ARCHITECTURE.md, run folder)."""
+(the .tlog format pymavlink's mavlogdump reads; ARCHITECTURE.md, run folder). Records are in time order: a packet
+stamped at receipt by one thread and written after a later one from another gets the later stamp (µs apart)."""
 
 import os
 import struct
@@ -18,12 +19,14 @@ class TlogWriter:
         self._lock = threading.Lock()
         self.path = path
         self.packets_written = 0
+        self._last_us = 0
 
     def write(self, packet: bytes, wall_s: float | None = None) -> None:
         stamp_us = int((time.time() if wall_s is None else wall_s) * 1e6)
         with self._lock:
             if self._file.closed:
                 return
+            stamp_us = self._last_us = max(stamp_us, self._last_us)
             self._file.write(_STAMP.pack(stamp_us) + bytes(packet))
             self._file.flush()
             self.packets_written += 1

@@ -57,9 +57,10 @@ GROUND_SPEED_INT_MAX_MPS = 4.0   # low-passed measured V_g. Measured (no tower, 
                                  # 28-49 m with the triangle alone, 5-15 m with Kp 2.5 / Ki 0.5 (9-19 m: 0.8 / 0.15)
 SPACING_TIME_S = 5.0             # speed coordination: an aircraft Δs metres behind its neighbours (c_i/deg_i·|f'|)
 SPACING_SPEED_MAX_MPS = 5.0      # flies Δs/SPACING_TIME_S faster, at most this much: V_g stays near the design
-                                 # V_air + |W| of R1. Measured on the loiter mission with `guard: towers` (SITL,
-                                 # 300 s): coordination max 0.38 rad with ±3 m/s, 0.34 with ±5, 0.32 with ±7, tower
-                                 # clearance 39 m in all (without the guard, ±5 had cut it from 14 m to 8 m).
+                                 # V_air + |W| of R1. Measured on the loiter mission with `guard: towers` and the
+                                 # towers' lag margin (SITL, 300 s): coordination max 0.38 rad with ±3 m/s, 0.34
+                                 # with ±5, 0.32 with ±7, tower clearance 39 m in all (without the guard, ±5 had cut
+                                 # it from 14 m to 8 m); without the margin (static_safety_radius_m), ±5: 0.22-0.30.
                                  # SITL, loiter mission without the tower, 300 s: 10 s gave path-error p95 9.4 m and
                                  # coordination max 0.14 rad; 5 s 7.4-7.6 m and 0.118 rad; 3 s 8.3 m and 0.138 rad
 FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]

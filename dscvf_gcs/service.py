@@ -122,6 +122,17 @@ def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     return np.asarray(safety_radius_m if options.guard == "towers" else field_radius_m, dtype=float)
 
 
+def engage_clearance_m(pos_m, course_rad, ground_speed_mps, rho_m, center_m, repulsive_m) -> np.ndarray:
+    """Engage gate (K aircraft, M towers): the better full turn's clearance to each tower's repulsive disc
+    (limit-circle δ±, R4) less ENGAGE_LEAD_S of flight, (K, M); > 0 everywhere: it may be taken over here.
+    repulsive_m broadcasts to (K, M)."""
+    d_plus, d_minus = limit_circle_clearance(np.asarray(pos_m, dtype=float)[:, None, :],
+                                             np.asarray(course_rad, dtype=float)[:, None],
+                                             np.asarray(rho_m, dtype=float)[:, None],
+                                             np.asarray(center_m, dtype=float)[None], repulsive_m)
+    return np.maximum(d_plus, d_minus) - (np.asarray(ground_speed_mps, dtype=float) * ENGAGE_LEAD_S)[:, None]
+
+
 def course_to_heading_rate_rps(course_rate_rps, ground_speed_mps, airspeed_mps, turn_limit):
     """Heading rate ψ̇ that turns the ground course at χ̇ in wind: χ̇ = ψ̇·V_air·cos(ψ − χ)/V_g ≈ ψ̇·V_air/V_g, so
     ψ̇ = χ̇·V_g/V_air (the crab term cos(ψ − χ) ≥ cos 8° at 3 m/s is left out), clipped to ±ū (R1)."""
@@ -769,10 +780,8 @@ class GroundStation:
         rho = v_ground / turn_limit_rps(roll_limit, np.asarray(airspeed)[idx], wind)
         r_q = (self.setup.options.k_s * np.asarray(self.setup.obstacle_radius_m, dtype=float)[None, :]
                + self.static_radius_m[idx][:, None])                                 # (K, M), R3
-        d_plus, d_minus = limit_circle_clearance(pos[idx][:, None, :], np.asarray(course)[idx][:, None],
-                                                 rho[:, None], np.asarray(self.setup.obstacle_center_m)[None],
-                                                 r_q)
-        clear = np.maximum(d_plus, d_minus) > (v_ground * ENGAGE_LEAD_S)[:, None]
+        clear = engage_clearance_m(pos[idx], np.asarray(course)[idx], v_ground, rho,
+                                   self.setup.obstacle_center_m, r_q) > 0.0
         for k, i in enumerate(idx):
             bad = np.flatnonzero(~clear[k])
             if len(bad) and not holds[i]:

@@ -38,9 +38,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
-from dscvf_gcs.field.limit_circles import limit_circle_clearance  # noqa: E402
 from dscvf_gcs.mission import load_plan, nearest_w  # noqa: E402
-from dscvf_gcs.service import ENGAGE_LEAD_S, TRACKING_LAG_S, static_safety_radius_m  # noqa: E402
+from dscvf_gcs.service import TRACKING_LAG_S, engage_clearance_m, static_safety_radius_m  # noqa: E402
 from sim.bench_sitl import stop_rig  # noqa: E402
 from sim.fleet import parse_ready_line  # noqa: E402
 
@@ -135,11 +134,9 @@ def roll_in_flight(plan, options, back_m: float, near_m, duration_s: float = 40.
     r_c = float(plan.safety_radius_m[0])
     r_field = r_c + speed_mps * TRACKING_LAG_S
     r_static = float(static_safety_radius_m(r_c, r_field, options) if static_radius_m is None else static_radius_m)
-    start_clear = math.inf
-    if len(obstacles.radius_m):
-        d_plus, d_minus = limit_circle_clearance(pos[None], np.array([course]), speed_mps / u_bar, obstacles.center_m,
-                                                 options.k_s * obstacles.radius_m + r_static)
-        start_clear = float(np.min(np.maximum(d_plus, d_minus))) - speed_mps * ENGAGE_LEAD_S
+    start_clear = float(np.min(engage_clearance_m(pos[None], [course], [speed_mps], [speed_mps / u_bar],
+                                                  obstacles.center_m, options.k_s * obstacles.radius_m + r_static),
+                               initial=math.inf))
     memory = FieldMemory.initial(np.array([w0]))
     coordination = Coordination(laplacian=np.zeros((1, 1)), w_star=np.zeros(1))
     rows = {"t_s": [], "pos_m": [], "w": [], "avoiding": [], "path_error_m": [], "other_m": []}

@@ -67,7 +67,9 @@ class SimVehicle:
         self.crashed = False
         self._bind_nodes()
         self.autopilot = Autopilot(profile, self.sysid, self.frame)
+        self._gusts = None                        # calm while the spawn finds its trim
         self._spawn(start_alt_agl_m, start_heading_deg)
+        self._gusts = self.wind.gusts()           # this aircraft's own turbulence (sim/wind.py), None in calm air
 
     # ------------------------------------------------------------------ set-up
     def _bind_nodes(self) -> None:
@@ -84,6 +86,9 @@ class SimVehicle:
         self._set_elevator = n("fcs/elevator-cmd-norm").set_double_value
         self._set_rudder = n("fcs/rudder-cmd-norm").set_double_value
         self._set_throttle = n("fcs/throttle-cmd-norm").set_double_value
+        self._set_gust_n = n("atmosphere/gust-north-fps").set_double_value
+        self._set_gust_e = n("atmosphere/gust-east-fps").set_double_value
+        self._set_gust_d = n("atmosphere/gust-down-fps").set_double_value
         self._bind_getters(get)
 
     def _bind_getters(self, get: dict) -> None:
@@ -187,6 +192,12 @@ class SimVehicle:
                  self._g_vn() * M_PER_FT, self._g_ve() * M_PER_FT, self._g_vd() * M_PER_FT,
                  self._g_eas() * M_PER_FT, self._g_vt() * M_PER_FT, self._g_phi(), self._g_theta())
         self._set_throttle(ap.throttle)
+        if self._gusts is not None:
+            north, east, down = self._gusts.step(OUTER_DIVIDER / STEP_RATE_HZ, self._g_vt() * M_PER_FT,
+                                                 self._g_h() * M_PER_FT - self.home[2])
+            self._set_gust_n(north * FT_PER_M)
+            self._set_gust_e(east * FT_PER_M)
+            self._set_gust_d(down * FT_PER_M)
 
     # ------------------------------------------------------------------ state (SI, WGS-84)
     @property

@@ -10,7 +10,7 @@ field:
   # rate ~0.8 s late (roll-in), so the heading law's crossover must stay near 1 rad/s (phase margin ~45 deg):
   # k_theta = 1 with the feed-forward law (section 5), which supplies the path's own turn rate. The path gains set
   # the convergence time R / (k1 v) = 250 m / (2 x 22 m/s) = 5.7 s, ~3x the heading loop's, fast enough that light
-  # turbulence (gusts of ~2 m/s for ~20 s) moves the aircraft by less than 10 m.
+  # turbulence (MIL-F-8785C at 100 m: gusts of ~1 m/s over ~12 s) moves the aircraft by much less than 10 m.
   law: feedforward
   k_theta: 1.0
   k1: 2.0
@@ -41,7 +41,9 @@ field:
   # barrier closes on the disc no faster than e^(-u t): service.static_safety_radius_m; docs/RESULTS.md, "The lag
   # margin and the tower guard"). SITL acceptance, 300 s, 6 runs: path-error p95 60-61 m (90 m with the margin,
   # 111-113 m without the guard), free p95 7.7-8.6 m (11.0-11.8 m), coordination max 0.22-0.30 rad (0.34 rad),
-  # tower clearance 9.4-9.9 m (39 m), 0 violations.
+  # tower clearance 9.4-9.9 m (39 m), 0 violations. Those runs had JSBSim's turbulence, ~twice the standard's light;
+  # with the standard's (sim/wind.py), 3 runs: p95 59-61 m, free p95 5.6-6.0 m, coordination max 0.10-0.11 rad,
+  # tower clearance 8.3 m, 0 violations (docs/RESULTS.md, "The rig's turbulence").
   guard: towers
 coordination: {graph: ring, offsets: even}
 obstacles:

@@ -44,6 +44,7 @@ FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violat
               "curvature_violations", "failsafe_events", "path_error_p95_m", "path_error_free_p95_m",
               "coordination_error_max", "coordination_error_free_max"}
 PATH_ERROR_P95_MAX_M = 10.0                   # issue 4 acceptance: settled path-error p95
+COORDINATION_MAX_W = math.radians(5.0)        # issue 4 acceptance: 5° of spacing (w is the circle's angle)
 SAFETY_RADIUS_M = 10.0                        # the Aerosonde profile's safety radius r_c
 SILENT_BLIND_MPS = 30.0 + 3.0                 # its AIRSPEED_MAX plus the mission's wind: the old blind growth
 CIRCLE_RADIUS_M = 250.0                       # the loiter circle (w is its angle)
@@ -547,7 +548,9 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     """The loiter mission's circle, fleet, wind and light turbulence without the tower: 120 vehicle seconds, the
-    last 60 settled. Acceptance (issue 4): zero violations and a settled path-error p95 of at most 10 m."""
+    last 60 settled. Acceptance (issue 4): zero violations, a settled path-error p95 of at most 10 m and a
+    coordination error of at most 5° of spacing (300 s flights of it: p95 3.0-3.1 m, coordination max 0.038-0.042
+    rad, with the standard's light turbulence; docs/RESULTS.md, "The rig's turbulence")."""
     import yaml
 
     mission = yaml.safe_load(MISSION.read_text())
@@ -572,3 +575,5 @@ def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
         # nothing to avoid: every settled sample is free, and the two keys agree
         assert a["path_error_free_m"] == a["path_error_m"]
         assert a["path_error_free_m"]["p95"] <= PATH_ERROR_P95_MAX_M, a
+        assert a["coordination_samples"]["settled"] >= 0.9 * 60 * summary["control_rate_hz"]["target"]
+        assert a["coordination_error"]["max"] <= COORDINATION_MAX_W, a

@@ -55,17 +55,18 @@ class Gusts:
     def step(self, dt_s: float, airspeed_mps: float, h_agl_m: float) -> tuple[float, float, float]:
         """Advance by dt_s at this true airspeed and height; the gust (north, east, down) in m/s."""
         l_uv, l_w, s_uv, s_w = dryden_scales(h_agl_m, self.severity)
-        sigma = np.array([s_uv, s_uv, s_w])
-        nu = self._rng.standard_normal(3)
+        sigma = (s_uv, s_uv, s_w)
+        nu = self._rng.standard_normal(3).tolist()       # scalar maths below: this runs at 40 Hz per aircraft
         if self._uvw is None:
-            self._uvw = sigma * nu
+            self._uvw = [s * n for s, n in zip(sigma, nu)]
         else:
             v = max(float(airspeed_mps), 1.0)
-            tau = np.array([l_uv / v, l_uv / (2.0 * v), l_w / (2.0 * v)])
-            a = np.exp(-max(float(dt_s), 0.0) / tau)
-            self._uvw = a * self._uvw + sigma * np.sqrt(1.0 - a * a) * nu
+            dt = max(float(dt_s), 0.0)
+            for k, tau_s in enumerate((l_uv / v, l_uv / (2.0 * v), l_w / (2.0 * v))):
+                a = math.exp(-dt / tau_s)
+                self._uvw[k] = a * self._uvw[k] + sigma[k] * math.sqrt(1.0 - a * a) * nu[k]
         u, v_, w = self._uvw
-        return (self._cos * u - self._sin * v_, self._sin * u + self._cos * v_, float(w))
+        return (self._cos * u - self._sin * v_, self._sin * u + self._cos * v_, w)
 
 
 @dataclass(frozen=True)

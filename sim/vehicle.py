@@ -188,13 +188,13 @@ class SimVehicle:
     def _outer(self) -> None:
         ap = self.autopilot
         north_m, east_m = self.frame.to_ne(self._g_lat(), self._g_lon())
-        ap.outer(self._k / STEP_RATE_HZ, north_m, east_m, self._g_h() * M_PER_FT - self.home[2],
+        alt_rel_m, tas_mps = self._g_h() * M_PER_FT - self.home[2], self._g_vt() * M_PER_FT
+        ap.outer(self._k / STEP_RATE_HZ, north_m, east_m, alt_rel_m,
                  self._g_vn() * M_PER_FT, self._g_ve() * M_PER_FT, self._g_vd() * M_PER_FT,
-                 self._g_eas() * M_PER_FT, self._g_vt() * M_PER_FT, self._g_phi(), self._g_theta())
+                 self._g_eas() * M_PER_FT, tas_mps, self._g_phi(), self._g_theta())
         self._set_throttle(ap.throttle)
         if self._gusts is not None:
-            north, east, down = self._gusts.step(OUTER_DIVIDER / STEP_RATE_HZ, self._g_vt() * M_PER_FT,
-                                                 self._g_h() * M_PER_FT - self.home[2])
+            north, east, down = self._gusts.step(OUTER_DIVIDER / STEP_RATE_HZ, tas_mps, alt_rel_m)
             self._set_gust_n(north * FT_PER_M)
             self._set_gust_e(east * FT_PER_M)
             self._set_gust_d(down * FT_PER_M)

@@ -13,6 +13,7 @@ from dscvf_gcs.field.cooperative import complete_graph, ring_graph
 from dscvf_gcs.field.options import FieldOptions
 from dscvf_gcs.mission import (MissionError, load_mission, mission_from_dict, resolve_mission, resolved_dict,
                                turn_radius_m, turn_rate_limit_rps, validate_main)
+from dscvf_gcs.mission.checks import path_blocks
 from dscvf_gcs.mission.profiles import G_MPS2, PROJECT_AIRCRAFT_DIR, load_profile_file
 
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "missions"
@@ -477,3 +478,69 @@ def test_curvature_error_names_only_the_vehicles_that_cannot_turn(profile_dir):
     rho_m = 20.0 ** 2 / (G_MPS2 * math.tan(math.radians(8.0)))
     assert msg.startswith("missions/x.yaml: path: ") and f"sysid 2, testplane) ({rho_m:.4g} m)" in msg
     assert "sysid 1" not in msg and "sysid 3" not in msg
+
+
+# ---------------------------------------------------------------- an obstacle standing on the path
+def blocks_of(plan):
+    return path_blocks(plan.paths, plan.path_index, plan.speed_mps, plan.turn_limit_rps, plan.safety_radius_m,
+                       plan.obstacle_center_m, plan.obstacle_radius_m, plan.options.k_s)
+
+
+def test_a_tower_on_the_path_sets_a_floor_under_the_path_error(profile_dir):
+    # The base mission's tower (r 40 m, r_c 10 m) stands on the clockwise 250 m circle at (0, -250).
+    plan = resolve(base_mission(), profile_dir)
+    (b,) = blocks_of(plan)
+    assert b.obstacle == 0 and b.side == "either"
+    assert b.point_m == pytest.approx([0.0, -250.0], abs=0.2)
+    assert b.deviation_m == pytest.approx(50.0, abs=0.01)
+    rho = float(plan.speed_mps[0] / plan.turn_limit_rps[0])
+    assert b.turn_radius_m == pytest.approx(1.0 / (1.0 / rho + 1.0 / 200.0), rel=1e-3)  # κ/(1 − κD) = 1/200
+    lap = 2.0 * math.pi * 250.0
+    assert b.lap_m == pytest.approx(lap, rel=1e-6)
+    # y(s) >= D - s²/(2ρ') both ways: beyond t over 2√(2ρ'(D − t)), and the p95 floor is its inverse at 5 %.
+    assert b.off_path_length_m(10.0) == pytest.approx(2.0 * math.sqrt(2.0 * b.turn_radius_m * 40.0))
+    floor = b.percentile_floor_m(95.0)
+    assert b.off_path_length_m(floor) == pytest.approx(0.05 * b.lap_m, rel=1e-9)
+    assert b.off_path_length_m(50.0) == 0.0
+    # A tighter turn (a higher turn-rate limit) can only lower the floor.
+    faster = path_blocks(plan.paths, plan.path_index, plan.speed_mps, 2.0 * plan.turn_limit_rps,
+                         plan.safety_radius_m, plan.obstacle_center_m, plan.obstacle_radius_m, 1.0)[0]
+    assert faster.percentile_floor_m(95.0) < floor
+
+
+def test_a_tower_beside_the_path_is_passed_on_its_far_side(profile_dir):
+    # Centre 20 m inside the clockwise circle (on the travel's right): the cheap pass is outside, 50 - 20 m off.
+    data = edit(lambda d: d.update(obstacles=[{"center_m": [0, -230], "radius_m": 40}]))
+    (b,) = blocks_of(resolve(data, profile_dir))
+    assert b.side == "left" and b.deviation_m == pytest.approx(30.0, abs=0.05)
+    data["obstacles"][0]["center_m"] = [0, -270]           # 20 m outside: pass inside, on the right
+    (b,) = blocks_of(resolve(data, profile_dir))
+    assert b.side == "right" and b.deviation_m == pytest.approx(30.0, abs=0.05)
+    data["obstacles"][0]["center_m"] = [0, -305]           # 55 m out, beyond r_Q = 50 m: the path is free
+    assert blocks_of(resolve(data, profile_dir)) == []
+
+
+def test_validate_reports_the_floor_of_the_loiter_missions_tower(capsys):
+    assert validate_main(MISSIONS_DIR / "loiter.yaml") == 0
+    out = capsys.readouterr().out
+    (line,) = [x for x in out.splitlines() if "stands on path 0" in x]
+    plan = resolve_mission(load_mission(MISSIONS_DIR / "loiter.yaml"))
+    (b,) = blocks_of(plan)
+    assert f"{b.deviation_m:.3g} m off the path" in line and f"p95 below {b.percentile_floor_m(95):.3g} m" in line
+    assert b.percentile_floor_m(95) > 10.0     # the acceptance's 10 m p95 cannot hold over whole laps (issue 4)
+
+
+def test_the_floor_is_below_what_the_field_flies_past_the_tower():
+    """The bound is a lower bound: DSCVF's own kinematic passes of the loiter mission's tower (each aircraft once in
+    80 s) stay farther off the circle than it, at every threshold."""
+    from sim import kinematic
+    plan = resolve_mission(load_mission(MISSIONS_DIR / "loiter.yaml"))
+    (b,) = blocks_of(plan)
+    res = kinematic.run(kinematic.scenario_from_mission(MISSIONS_DIR / "loiter.yaml", duration_s=80.0), record_hz=20)
+    pos = res.pos_m
+    off = np.abs(np.hypot(pos[..., 0], pos[..., 1]) - 250.0)
+    step = np.hypot(*np.diff(pos, axis=0).transpose(2, 0, 1))             # (T-1, N) track length per sample
+    assert off.max(axis=0).min() >= b.deviation_m                         # every aircraft passed the tower
+    for threshold in (10.0, 25.0, 40.0):
+        flown = np.sum(step * (off[1:] > threshold), axis=0)
+        assert np.all(flown >= b.off_path_length_m(threshold)), (threshold, flown, b.off_path_length_m(threshold))

@@ -4,7 +4,9 @@ Inputs are plain arrays in metres; `labels[i]` names vehicle i (e.g. "vehicles[1
 """
 from __future__ import annotations
 
+import math
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
@@ -149,4 +151,65 @@ def check_planned_conflicts(paths, path_index: np.ndarray, w_star: np.ndarray, s
                                f"{where_m[1]:.4g}) m, inside their repulsive radius {r_q[p]:.3g} m: avoidance must "
                                "separate them on every lap. Fix: choose offsets whose differences do not bring both "
                                "to a self-crossing of the path together"))
+    return out
+
+
+@dataclass
+class PathBlock:
+    """An obstacle whose repulsive disc covers part of a closed path: what any pass of it costs in path error.
+
+    Along the track (arc length s) the distance y to the path has |y''| ≤ 1/ρ' with 1/ρ' = 1/ρ + κ/(1 − κ·D): the
+    turn rate ū at the planned speed V (ρ = V/ū) relative to a path frame that bends at most κ/(1 − κy) there. From
+    the pass's farthest point (y' = 0, y ≥ D) y(s) ≥ D − s²/(2ρ') both ways, whatever the controller."""
+    path: int                  # path index
+    obstacle: int              # obstacle index
+    point_m: np.ndarray        # the path point nearest the obstacle's centre
+    deviation_m: float         # D: the least distance off the path abeam the centre (on the cheaper side)
+    side: str                  # that side of the direction of travel: "left", "right" or "either"
+    turn_radius_m: float       # ρ' (0 when the path bends round the disc tighter than 1/D there)
+    lap_m: float               # the path's length per period
+
+    def off_path_length_m(self, threshold_m: float) -> float:
+        """Least length of track flown farther than threshold_m off the path in one pass: 2·√(2ρ'·(D − t))."""
+        return 2.0 * math.sqrt(2.0 * self.turn_radius_m * max(self.deviation_m - threshold_m, 0.0))
+
+    def percentile_floor_m(self, percentile: float) -> float:
+        """The path error one pass per lap keeps exceeded over (100 − percentile) % of the lap's length (the inverse
+        of off_path_length_m): at constant speed no lap's path-error percentile is below it."""
+        length = (1.0 - percentile / 100.0) * self.lap_m
+        if self.turn_radius_m <= 0:
+            return 0.0
+        return max(0.0, self.deviation_m - length ** 2 / (8.0 * self.turn_radius_m))
+
+
+def path_blocks(paths, path_index: np.ndarray, speed_mps: np.ndarray, turn_limit_rps: np.ndarray,
+                safety_radius_m: np.ndarray, center_m: np.ndarray, radius_m: np.ndarray, k_s: float,
+                count: int = 8192) -> list[PathBlock]:
+    """Obstacles standing on a closed path: repulsive radius r_Q = k_s·r + r_c (R3, the smallest r_c on the path);
+    abeam the centre a pass is at least D = r_Q − |s| off the path (s: the centre's offset from it). ρ is the
+    smallest V/ū on the path (PathBlock)."""
+    out = []
+    for k, path in enumerate(paths):
+        members = np.flatnonzero(np.asarray(path_index) == k)
+        if path.period_w is None or len(members) == 0 or len(radius_m) == 0:
+            continue
+        w = path.sample_w(count)
+        pts, d1 = path.f(w), path.df(w)
+        lap_m = float(np.sum(np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)))
+        rho = float(np.min(np.asarray(speed_mps)[members] / np.asarray(turn_limit_rps)[members]))
+        r_c = float(np.min(np.asarray(safety_radius_m)[members]))
+        for j in range(len(radius_m)):
+            rel = center_m[j] - pts
+            at = int(np.argmin(np.hypot(rel[:, 0], rel[:, 1])))
+            r_q = k_s * float(radius_m[j]) + r_c
+            if math.hypot(*rel[at]) >= r_q:
+                continue
+            tangent = d1[at] / max(float(np.hypot(*d1[at])), 1e-12)
+            offset = float(tangent[0] * rel[at, 1] - tangent[1] * rel[at, 0])      # + left of the travel
+            side = "either" if abs(offset) < 0.01 * r_q else ("right" if offset > 0 else "left")
+            deviation = r_q - abs(offset)
+            kappa = float(path.curvature_1pm(w[at:at + 1])[0])
+            bend = 1.0 - kappa * deviation
+            radius = 1.0 / (1.0 / rho + kappa / bend) if bend > 0 else 0.0
+            out.append(PathBlock(k, j, pts[at].copy(), deviation, side, radius, lap_m))
     return out

@@ -5,6 +5,10 @@ import math
 
 import numpy as np
 
+from .checks import path_blocks
+
+PATH_ERROR_PERCENTILE = 95.0   # summary.json's path_error_m p95
+
 
 def _num(x: float) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.4g}"
@@ -51,11 +55,23 @@ def plan_text(plan) -> str:
     deltas = [f"{sysid[a]}-{sysid[b]}: {plan.w_star[a] - plan.w_star[b]:.4g}" for a, b in plan.edges]
     lines.append("  offsets Δ_ij = w*_i − w*_j: " + (", ".join(deltas) or "none"))
     if len(plan.obstacle_radius_m):
+        blocks = path_blocks(plan.paths, plan.path_index, plan.speed_mps, plan.turn_limit_rps, plan.safety_radius_m,
+                             plan.obstacle_center_m, plan.obstacle_radius_m, o.k_s)
         lines.append("obstacles:")
         for j, name in enumerate(plan.obstacle_names):
             c = plan.obstacle_center_m[j]
             lines.append(f"  {name}: centre ({c[0]:.4g}, {c[1]:.4g}) m, radius {plan.obstacle_radius_m[j]:.4g} m, "
                          f"repulsive radius k_s*r + r_c = {o.k_s * plan.obstacle_radius_m[j]:.4g} m + r_c")
+            for b in blocks:
+                if b.obstacle == j:
+                    floor = b.percentile_floor_m(PATH_ERROR_PERCENTILE)
+                    tail = 100 - PATH_ERROR_PERCENTILE
+                    cost = (f"it stays > {floor:.3g} m off for {tail:g} % of a lap: at constant speed no controller "
+                            f"flies a lap with path-error p{PATH_ERROR_PERCENTILE:g} below {floor:.3g} m" if floor > 0
+                            else f"the pass can take under {tail:g} % of a lap")
+                    lines.append(f"    stands on path {b.path} at ({b.point_m[0]:.4g}, {b.point_m[1]:.4g}) m: a pass is "
+                                 f">= {b.deviation_m:.3g} m off the path abeam it ({b.side} side); at the planned speed and "
+                                 f"turn-rate limit (radius {b.turn_radius_m:.3g} m relative to the path) {cost}")
     for p in plan.warnings:
         lines.append(p.text(plan.source))
     return "\n".join(lines)

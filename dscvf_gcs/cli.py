@@ -13,10 +13,12 @@ Exit codes: 0 normal end, 1 fatal error during the flight (aircraft released), 2
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
 import threading
+from pathlib import Path
 
 
 def _run_parser() -> argparse.ArgumentParser:
@@ -115,8 +117,28 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(s, h)
         recorder.event("exit", run_dir=str(recorder.run_dir))
         recorder.close()
+    late = late_loop_warning(recorder.run_dir / "summary.json")
+    if late:
+        print(late, file=sys.stderr)
     print(f"dscvf-gcs: run folder {recorder.run_dir} (summary.json){'' if code == 0 else ' - FAILED, see events.jsonl'}")
     return code
+
+
+def late_loop_warning(summary_path) -> str | None:
+    """A warning when more than LATE_STEPS_WARN_FRACTION of the control steps came late (summary.json's
+    control_rate_hz): the loop was starved of CPU, and the flight's figures are not what the field gives."""
+    from dscvf_gcs.service import LATE_STEPS_WARN_FRACTION
+    try:
+        rate = json.loads(Path(summary_path).read_text())["control_rate_hz"]
+        late, steps = int(rate["late_steps"]), int(rate["steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if steps <= 0 or late <= LATE_STEPS_WARN_FRACTION * steps:
+        return None
+    return (f"dscvf-gcs: warning: {late} of {steps} control steps came more than {rate['late_step_s']:g} s "
+            f"(vehicle time) after the previous one, the longest {rate['longest_step_s']:.2g} s: the control loop "
+            "was short of CPU, and the run's errors and clearances can be worse than the field's. Fix: a lower "
+            "--speedup, or fewer other processes on this machine")
 
 
 def _resolved(plan, setup) -> dict:

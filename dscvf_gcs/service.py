@@ -48,7 +48,10 @@ TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics an
                                  # towers with `guard: towers` the true r_c too: static_safety_radius_m)
 SPEED_RESEND_MPS = 0.1           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
 SPEED_MIN_PERIOD_S = 0.5         # ... at most twice per vehicle second
-SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
+SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX. Loiter mission, SITL, 300 s: 0.5 m/s gave
+                                 # coordination max 0.18-0.32 rad and one run 3.6 m inside the tower's r_c (the
+                                 # Aerosonde near 17.5 m/s), 2.0 m/s 0.22 rad (no room left to slow downwind); 1.0:
+                                 # 0.10-0.11 rad, 0 violations (docs/RESULTS.md, "What a tower pass costs")
 SPEED_LEAD_S = 3.0               # the airspeed loop (throttle/TECS) lags by seconds: schedule for the course then
 GROUND_SPEED_KP = 2.5            # ground-speed hold on top of the wind-triangle schedule: gusts (turbulence, an
 GROUND_SPEED_KI_PS = 0.5         # imperfect wind estimate, EAS vs TAS) change V_g for tens of seconds, which the
@@ -68,6 +71,11 @@ ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the f
                                  # roll reversal is in TRACKING_LAG_S, inside r_c)
 JOIN_COURSE_MAX_DEG = 60.0       # engage gate: taken over only while flying within this of its path's direction
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
+LATE_STEP_PERIODS = 3.0           # summary.json counts the steps that came this many periods after the last one:
+                                  # a loop short of CPU flies worse (loiter mission, SITL at 10x on 2 cores, 300 s:
+                                  # 22-41 such steps of ~2900 gave coordination max 0.10-0.17 rad and no violation,
+                                  # 59-119 gave 0.13-0.55 rad and two runs 6.5 m inside the tower's r_c)
+LATE_STEPS_WARN_FRACTION = 0.02   # the CLI warns above this fraction of the steps
 RESUME_WINDOW_M = 150.0          # on resume after blind steering, w is looked for this far along the path either
                                  # side of the w it was steered on (a crossing path's other branch is not it)
 TICK_WINDOW_PERIODS = 0.5        # a step may move this many periods toward fresh telemetry (run(), _tick_due)
@@ -405,6 +413,8 @@ class GroundStation:
         self._lap_keep: np.ndarray | None = None
         self._lap_sub = None
         self.t_ctrl_s = 0.0                     # vehicle time under control
+        self.late_steps = 0                     # steps more than LATE_STEP_PERIODS after the previous one
+        self.longest_step_s = 0.0               # the longest measured step (vehicle s, before MAX_DT_PERIODS)
         self.iterations = 0
         self._used_position_wall_s: dict[int, float] = {}   # receipt stamps of the samples the last step commanded
         self.stop_reason: str | None = None
@@ -664,7 +674,11 @@ class GroundStation:
                 dts.append(t_now[i] - lv.t_now_s)
         for i in np.flatnonzero(known & ~stale):
             self.live[i].t_now_s = t_now[i]
-        dt_s = float(np.clip(statistics.median(dts), 0.0, MAX_DT_PERIODS / setup.rate_hz)) if dts else 0.0
+        dt_raw_s = float(statistics.median(dts)) if dts else 0.0
+        if dt_raw_s > LATE_STEP_PERIODS / setup.rate_hz:
+            self.late_steps += 1
+        self.longest_step_s = max(self.longest_step_s, dt_raw_s)
+        dt_s = float(np.clip(dt_raw_s, 0.0, MAX_DT_PERIODS / setup.rate_hz))
 
         self._init_w(np.flatnonzero(engaged), pos_dr)
         controlled = engaged & np.array([lv.w_ready for lv in self.live])
@@ -1434,7 +1448,9 @@ def build_summary(setup: ControlSetup, station: GroundStation, opts: FlightOptio
         "wall_time_s": wall_time_s,
         "speedup": opts.speedup if not opts.connect else station._fleet_clock_rate(),
         "speedup_measured": station._fleet_clock_rate(),
-        "control_rate_hz": {"target": setup.rate_hz, "achieved": achieved},
+        "control_rate_hz": {"target": setup.rate_hz, "achieved": achieved, "steps": station.metrics.steps,
+                            "late_steps": station.late_steps, "late_step_s": LATE_STEP_PERIODS / setup.rate_hz,
+                            "longest_step_s": station.longest_step_s},
         "aircraft": station.aircraft_summaries(),
         "fleet": fleet,
         "stop_reason": station.stop_reason,

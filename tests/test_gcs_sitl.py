@@ -105,7 +105,11 @@ def finish(proc, timeout_wall_s=120.0):
 def load_summary(out_dir):
     summary = json.loads((Path(out_dir) / "summary.json").read_text())
     assert TOP_KEYS <= set(summary)
-    assert {"target", "achieved"} <= set(summary["control_rate_hz"])
+    rate = summary["control_rate_hz"]
+    assert {"target", "achieved", "steps", "late_steps", "late_step_s", "longest_step_s"} <= set(rate)
+    if rate["steps"]:                # the loop's timing: the longest step is at least a period, late ones are counted
+        assert 0 <= rate["late_steps"] <= rate["steps"] and rate["longest_step_s"] >= 0.5 / rate["target"]
+        assert rate["late_step_s"] == pytest.approx(3.0 / rate["target"])
     assert FLEET_KEYS <= set(summary["fleet"])
     assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
     for a in summary["aircraft"]:

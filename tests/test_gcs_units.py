@@ -1,5 +1,6 @@
 """Unit tests of the service's pure helpers: heading conversion, turning limit, bank, dead-reckoning, w laps,
 graph restriction, vehicle clock rate."""
+import json
 import math
 
 import numpy as np
@@ -143,3 +144,22 @@ def test_heartbeat_period_keeps_two_beats_per_vehicle_second():
     for speedup in (2.0, 10.0, 50.0):
         assert heartbeat_period_s(speedup) * speedup == pytest.approx(0.5)
         assert heartbeat_period_s(speedup) <= 1.0 / speedup
+
+
+def test_the_cli_warns_when_the_control_loop_came_late(tmp_path):
+    from dscvf_gcs.cli import late_loop_warning
+    path = tmp_path / "summary.json"
+
+    def with_late(late, steps=3000):
+        path.write_text(json.dumps({"control_rate_hz": {"target": 10.0, "achieved": 9.4, "steps": steps,
+                                                        "late_steps": late, "late_step_s": 0.3,
+                                                        "longest_step_s": 0.5}}))
+        return late_loop_warning(path)
+
+    assert with_late(60) is None                          # 2 %: the loop kept up
+    text = with_late(61)
+    assert "61 of 3000 control steps" in text and "0.3 s" in text and "--speedup" in text
+    assert with_late(1, steps=0) is None
+    path.write_text(json.dumps({"control_rate_hz": {"target": 10.0, "achieved": 0.0}}))   # a short summary
+    assert late_loop_warning(path) is None
+    assert late_loop_warning(tmp_path / "missing.json") is None

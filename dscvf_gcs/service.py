@@ -48,10 +48,7 @@ TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics an
                                  # towers with `guard: towers` the true r_c too: static_safety_radius_m)
 SPEED_RESEND_MPS = 0.1           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
 SPEED_MIN_PERIOD_S = 0.5         # ... at most twice per vehicle second
-SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX. Loiter mission, SITL, 300 s: 0.5 m/s gave
-                                 # coordination max 0.18-0.32 rad and one run 3.6 m inside the tower's r_c (the
-                                 # Aerosonde near 17.5 m/s), 2.0 m/s 0.22 rad (no room left to slow downwind); 1.0:
-                                 # 0.10-0.11 rad, 0 violations (docs/RESULTS.md, "What a tower pass costs")
+SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
 SPEED_LEAD_S = 3.0               # the airspeed loop (throttle/TECS) lags by seconds: schedule for the course then
 GROUND_SPEED_KP = 2.5            # ground-speed hold on top of the wind-triangle schedule: gusts (turbulence, an
 GROUND_SPEED_KI_PS = 0.5         # imperfect wind estimate, EAS vs TAS) change V_g for tens of seconds, which the

@@ -23,7 +23,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,14 +48,17 @@ TRACKING_LAG_S = 1.5             # the aircraft realises u with roll dynamics an
                                  # towers with `guard: towers` the true r_c too: static_safety_radius_m)
 SPEED_RESEND_MPS = 0.1           # ground-speed scheduling: re-send the airspeed on a change larger than this ...
 SPEED_MIN_PERIOD_S = 0.5         # ... at most twice per vehicle second
-SPEED_MARGIN_MPS = 1.0           # stay this far inside AIRSPEED_MIN..MAX
+SPEED_MARGIN_MPS = 0.5           # stay this far inside AIRSPEED_MIN..MAX. Slower than AIRSPEED_MIN's own margin over
+                                 # the stall is the autopilot's (ArduPlane's TECS with STALL_PREVENTION and the rig's
+                                 # raise the floor by the load factor in turns); each m/s off it is authority to slow
+                                 # downwind (docs/RESULTS.md, "What a tower pass costs": with 1.0, 0.102-0.104 rad)
 SPEED_LEAD_S = 3.0               # the airspeed loop (throttle/TECS) lags by seconds: schedule for the course then
 GROUND_SPEED_KP = 2.5            # ground-speed hold on top of the wind-triangle schedule: gusts (turbulence, an
 GROUND_SPEED_KI_PS = 0.5         # imperfect wind estimate, EAS vs TAS) change V_g for tens of seconds, which the
 GROUND_SPEED_FILTER_S = 1.0      # constant-speed field (section 5) can only absorb with path errors; PI on the
 GROUND_SPEED_INT_MAX_MPS = 4.0   # low-passed measured V_g. Measured (no tower, light turbulence): path-error p95
                                  # 28-49 m with the triangle alone, 5-15 m with Kp 2.5 / Ki 0.5 (9-19 m: 0.8 / 0.15)
-SPACING_TIME_S = 5.0             # speed coordination: an aircraft Δs metres behind its neighbours (c_i/deg_i·|f'|)
+SPACING_TIME_S = 3.0             # speed coordination: an aircraft Δs metres behind its neighbours (c_i/deg_i·|f'|)
 SPACING_SPEED_MAX_MPS = 5.0      # flies Δs/SPACING_TIME_S faster, at most this much: V_g stays near the design
                                  # V_air + |W| of R1. Measured on the loiter mission with `guard: towers` and the
                                  # towers' lag margin (SITL, 300 s): coordination max 0.38 rad with ±3 m/s, 0.34
@@ -63,11 +66,16 @@ SPACING_SPEED_MAX_MPS = 5.0      # flies Δs/SPACING_TIME_S faster, at most this
                                  # it from 14 m to 8 m); without the margin (static_safety_radius_m), ±5: 0.22-0.30.
                                  # SITL, loiter mission without the tower, 300 s: 10 s gave path-error p95 9.4 m and
                                  # coordination max 0.14 rad; 5 s 7.4-7.6 m and 0.118 rad; 3 s 8.3 m and 0.138 rad
+                                 # (those with JSBSim's turbulence and a loaded loop). With the standard's light
+                                 # turbulence and a loop on time (5x), the tower on the circle, SPEED_MARGIN_MPS 0.5:
+                                 # 3 s 0.073-0.074 rad and free p95 4.0-4.2 m (3 runs), 5 s 0.088-0.090 and 4.7-4.8
 FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint (_engage_holds; the
                                  # roll reversal is in TRACKING_LAG_S, inside r_c)
 JOIN_COURSE_MAX_DEG = 60.0       # engage gate: taken over only while flying within this of its path's direction
 MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many control periods (R11: hold w on gaps)
+W_SUBSTEP_PERIODS = 2.0           # ... and a step longer than this in sub-steps: explicit w overshoots beyond ~4.5
+                                  # periods at the loiter mission's gains (dscvf.py _integrate_w)
 LATE_STEP_PERIODS = 3.0           # summary.json counts the steps that came this many periods after the last one:
                                   # a loop short of CPU flies worse (loiter mission, SITL at 10x on 2 cores, 300 s:
                                   # 22-41 such steps of ~2900 gave coordination max 0.10-0.17 rad and no violation,
@@ -433,6 +441,9 @@ class GroundStation:
         self.safety_radius_m = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)   # r_c
         self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
+        # a step longer than W_SUBSTEP_PERIODS integrates w in sub-steps of that (dscvf.py step 10)
+        self.field_options = replace(setup.options, w_substep_s=min(setup.options.w_substep_s,
+                                                                    W_SUBSTEP_PERIODS / setup.rate_hz))
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -713,7 +724,7 @@ class GroundStation:
         w_before = np.array(self.memory.w, dtype=float)
         self.memory.w = w_field
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
-                                               coordination, setup.options, dt_s)
+                                               coordination, self.field_options, dt_s)
         w_after = np.array(memory.w, dtype=float)
         for i in np.flatnonzero(blind & np.isfinite(w_after)):
             self.live[i].w_blind = float(w_after[i])

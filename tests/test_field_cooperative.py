@@ -198,3 +198,35 @@ def test_feedforward_removes_the_steady_course_lag_of_the_paper_law():
         errors[law] = cmd.path_error_m[0]
     assert errors["paper"] == pytest.approx(expected_m, rel=0.15)
     assert errors["feedforward"] < 0.1 * expected_m
+
+
+# ---- step 10: w over a long step ----
+def _w_after_one_step(dt_s, w_substep_s, lag_w=0.08):
+    """A UAV on the loiter circle (250 m, ℓ 50 m, k = 2, 22 m/s) measured lag_w ahead of its virtual point: w after
+    one step of dt_s (the measured position ends the interval: it is held)."""
+    path = Circle(250.0, clockwise=True)
+    opts = FieldOptions(length_scale_m=50.0, k1=2.0, k2=2.0, k_theta=1.0, law="feedforward",
+                        w_substep_s=w_substep_s)
+    w_robot = 1.0
+    pos = path.f(np.array([w_robot]))
+    d1 = path.df(np.array([w_robot]))[0]
+    robots = robots_at(pos, [np.arctan2(d1[1], d1[0])], 22.0, 0.33)
+    coord = Coordination(ring_graph(1), np.zeros(1))
+    _, mem = dscvf_step([path], robots, FieldMemory(np.array([w_robot - lag_w])), Obstacles.none(), Sensed.none(),
+                        coord, opts, dt_s)
+    return float(mem.w[0])
+
+
+def test_a_long_step_integrates_w_in_sub_steps_without_overshooting():
+    # With the robot held, w settles where X_P's w-rate balances (f(w) a little ahead of the robot); it converges
+    # there at (v/ℓ)·k·‖f̃′‖ ≈ 0.44·2·5 = 4.4 /s, so one explicit 0.5 s step throws it past that point by more than
+    # it started away (the single-step coordination spikes the SITL showed after 0.25-0.36 s steps).
+    settled = _w_after_one_step(5.0, 0.001)
+    start = abs(1.0 - 0.08 - settled)
+    once = _w_after_one_step(0.5, float("inf"))
+    assert once > settled and once - settled > start
+    sub = _w_after_one_step(0.5, 0.1)
+    assert settled - 0.5 * start < sub < settled          # five 0.1 s sub-steps: from below, more than halfway
+    assert _w_after_one_step(0.1, 0.1) == _w_after_one_step(0.1, float("inf"))   # one step: as before
+    with pytest.raises(ValueError, match="w_substep_s"):
+        FieldOptions(w_substep_s=0.0)

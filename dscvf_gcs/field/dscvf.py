@@ -12,7 +12,7 @@ Read top to bottom, `dscvf_step` does:
  8. θ_d = atan2(𝔛_2, 𝔛_1), ẇ = (v/ℓ)·𝔛_3/‖𝔛_12‖ clamped (`abreast`: see _wdot_abreast)  (R11, R12)
  9. u = Sat(k_θ·wrap(θ_d − θ)) or the feed-forward law                               (section 5, heading.py);
     `guard: towers` then keeps a full turn clear of every tower within reach                  (guard.py)
-10. w ← w + ẇ·dt in the returned memory; the caller applies u to its robots.
+10. w ← w + ẇ·dt in the returned memory (`w_substep_s`: in sub-steps); the caller applies u to its robots.
 
 No loop over robots or pairs: everything is flat numpy arrays (pairs merged with the episode table by integer key).
 Options beyond DSCVF.md (defaults off = the paper's, bit for bit): `trigger: relative` judges sensed discs in the
@@ -361,11 +361,8 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     norm12 = np.hypot(x[:, 0], x[:, 1])
     degenerate = norm12 < options.degenerate_eps
     course_cmd = np.where(degenerate, robots.course_rad, np.arctan2(x[:, 1], x[:, 0]))
-    wdot = np.where(degenerate, 0.0, v_n * x[:, 2] / np.maximum(norm12, options.degenerate_eps))
     avoiding = np.bincount(r[act], minlength=n) > 0
-    if options.w_episode == "abreast" and np.any(avoiding):
-        wdot = np.where(avoiding, _wdot_abreast(err, df_n, c, heading, v_n, options), wdot)
-    wdot = np.clip(wdot, -options.wdot_max, options.wdot_max)
+    wdot = _wdot(x, err, df_n, c, heading, v_n, avoiding, options)
     # 9. heading law (section 5)
     if options.law == "paper":
         u, saturated = paper_law(course_cmd, robots.course_rad, options.k_theta, robots.turn_limit_rps)
@@ -395,7 +392,37 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         gamma=np.where(np.isfinite(gamma_max), gamma_max, np.nan),
         path_error_m=np.hypot(err[:, 0], err[:, 1]) * scale, coordination_error=np.asarray(c, dtype=float),
         degenerate=degenerate, episodes_started=int(np.count_nonzero(started)))
-    return commands, FieldMemory(w + wdot * dt_s, table)
+    return commands, FieldMemory(_integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma,
+                                              side, heading, v_n, avoiding, options), table)
+
+
+def _wdot(x, err, df_n, c, heading, v_n, avoiding, options):
+    """Step 8's ẇ = (v/ℓ)·𝔛_3/‖𝔛_12‖ (R11; 0 where degenerate), `abreast` for the avoiding robots, clamped."""
+    norm12 = np.hypot(x[:, 0], x[:, 1])
+    wdot = np.where(norm12 < options.degenerate_eps, 0.0,
+                    v_n * x[:, 2] / np.maximum(norm12, options.degenerate_eps))
+    if options.w_episode == "abreast" and np.any(avoiding):
+        wdot = np.where(avoiding, _wdot_abreast(err, df_n, c, heading, v_n, options), wdot)
+    return np.clip(wdot, -options.wdot_max, options.wdot_max)
+
+
+def _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading, v_n, avoiding,
+                 options):
+    """10. w + ẇ·dt, in sub-steps of at most `w_substep_s` with ẇ re-evaluated at the step's state (the robots where
+    they were measured, which ends the interval dt; the step's episodes). Explicit Euler on w is stable only while
+    dt·(v/ℓ)·k·‖f̃′‖ < 2 (the virtual point's own convergence onto the robot's projection, eqs. 4-8): at the UAV
+    gains (k = 2, ℓ = 50 m, 22 m/s on a 250 m circle) 0.45 s, and the GCS integrates gaps of up to 0.5 s."""
+    steps = int(np.ceil(dt_s / options.w_substep_s)) if np.isfinite(options.w_substep_s) else 1
+    if steps <= 1:
+        return w + wdot * dt_s
+    h_s = dt_s / steps
+    w_next = w + wdot * h_s
+    for _ in range(steps - 1):
+        c = consensus_term(w_next, coordination)
+        pre = _path_and_pairs(paths, robots, pos_n, w_next, c, pairs, options)
+        x, _, err = _field(paths, robots, pos_n, w_next, c, pairs, act, gamma, side, options, pre)
+        w_next = w_next + _wdot(x, err, pre[4], c, heading, v_n, avoiding, options) * h_s
+    return w_next
 
 
 def _wdot_abreast(e, df_n, c, heading, v_n, options):

@@ -1,15 +1,15 @@
 """Field options (DSCVF.md sections 1-5). Defaults are the paper's Fig. 4 values.
 
 Every gain, radius and level here is in normalised units (positions divided by ``length_scale_m``, R2), except
-``length_scale_m``, ``sensing_range_m`` and ``gamma_margin_m`` (metres), ``wdot_max`` (w units per second) and
-``trigger_horizon_turns`` (turns). Options beyond DSCVF.md, all off by default (the paper's behaviour, bit for
+``length_scale_m``, ``sensing_range_m`` and ``gamma_margin_m`` (metres), ``wdot_max`` (w units per second),
+``w_substep_s`` (seconds) and ``trigger_horizon_turns`` (turns). Options beyond DSCVF.md, all off by default (the paper's behaviour, bit for
 bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, encounter.py),
 ``gamma_margin_m`` (a radial margin outside Q for the adaptive γ and its trigger, reactive.py; metres, because
 what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ),
 ``gamma="reachable"`` (a tower's level latched at the circle the trigger certified, Q + margin, as a floor;
 reactive.py), ``w_episode="abreast"`` (during an episode w follows the robot's progress along its path instead of
-stalling; dscvf.py step 8) and ``guard="towers"`` (the turn command keeps a full turn clear of every tower within
-reach; guard.py).
+stalling; dscvf.py step 8), ``guard="towers"`` (the turn command keeps a full turn clear of every tower within
+reach; guard.py) and a finite ``w_substep_s`` (a long step integrates w in sub-steps; dscvf.py step 10).
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def _check_choice(name: str, value, choices) -> None:
 
 def _check_positive(name: str, value, allow_zero: bool = False) -> None:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) or (
-        name == "sensing_range_m" and value == math.inf)
+        name in ("sensing_range_m", "w_substep_s") and value == math.inf)
     if not ok or value < 0 or (value == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"FieldOptions.{name} must be a finite number {bound}, got {value!r}")
@@ -66,9 +66,11 @@ class FieldOptions:
     w_episode: str = "paper"             # ẇ during an episode: "paper" (R10: the reactive field's w-component is 0)
                                          # | "abreast" (w follows the robot's progress along its path, step 8)
     guard: str = "off"                   # "off" | "towers" (u keeps a full turn clear of the towers in reach, guard.py)
+    w_substep_s: float = float("inf")    # step 10: a longer dt integrates w in sub-steps of at most this (seconds)
 
     def __post_init__(self):
-        for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m"):
+        for name in ("length_scale_m", "k_theta", "wdot_max", "degenerate_eps", "bump_smooth_l", "sensing_range_m",
+                     "w_substep_s"):
             _check_positive(name, getattr(self, name))
         for name in ("k1", "k2", "k_c", "k_r", "k_s", "bump_a", "bump_b", "exit_margin",
                      "gamma_margin_m"):

@@ -43,7 +43,10 @@ field:
   # 111-113 m without the guard), free p95 7.7-8.6 m (11.0-11.8 m), coordination max 0.22-0.30 rad (0.34 rad),
   # tower clearance 9.4-9.9 m (39 m), 0 violations. Those runs had JSBSim's turbulence, ~twice the standard's light;
   # with the standard's (sim/wind.py), 3 runs: p95 59-61 m, free p95 5.6-6.0 m, coordination max 0.10-0.11 rad,
-  # tower clearance 8.3 m, 0 violations (docs/RESULTS.md, "The rig's turbulence").
+  # tower clearance 8.3 m, 0 violations (docs/RESULTS.md, "The rig's turbulence"). With the ninth session's spacing
+  # law and the control loop on time (5x, or 10x on a quiet machine): p95 61 m (no controller can fly below 34.6 m
+  # past this tower: `dscvf-gcs validate`), free p95 4.0-4.2 m, coordination max 0.073-0.079 rad (docs/RESULTS.md,
+  # "What a tower pass costs").
   guard: towers
 coordination: {graph: ring, offsets: even}
 obstacles:

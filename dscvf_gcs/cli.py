@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def late_loop_warning(summary_path) -> str | None:
     """A warning when more than LATE_STEPS_WARN_FRACTION of the control steps came late (summary.json's
-    control_rate_hz): the loop was starved of CPU, and the flight's figures are not what the field gives."""
+    control_rate_hz): the loop ran late, and the flight's figures are not what the field gives."""
     from dscvf_gcs.service import LATE_STEPS_WARN_FRACTION
     try:
         rate = json.loads(Path(summary_path).read_text())["control_rate_hz"]
@@ -137,8 +137,8 @@ def late_loop_warning(summary_path) -> str | None:
         return None
     return (f"dscvf-gcs: warning: {late} of {steps} control steps came more than {rate['late_step_s']:g} s "
             f"(vehicle time) after the previous one, the longest {rate['longest_step_s']:.2g} s: the control loop "
-            "was short of CPU, and the run's errors and clearances can be worse than the field's. Fix: a lower "
-            "--speedup, or fewer other processes on this machine")
+            "ran late (short of CPU at this speed-up), and the run's errors and clearances can be worse than the "
+            "field's. Fix: a lower --speedup, or fewer other processes on this machine")
 
 
 def _resolved(plan, setup) -> dict:

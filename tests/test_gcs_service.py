@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.mission import load_plan
-from dscvf_gcs.service import (HEADING_LOOP_TAU_S, GroundStation, compass_course_deg, heading_setpoint_rad,
+from dscvf_gcs.service import (HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, GroundStation, compass_course_deg, heading_setpoint_rad,
                                setup_from_plan)
 from dscvf_gcs.supervisor import State
 
@@ -230,7 +230,7 @@ def test_ground_speed_hold_raises_the_airspeed_of_a_slow_aircraft(station):
     others = [v for s in (1, 2, 4) for v in sent[s][-1:]]
     assert all(v < sent[3][-1] for v in others)
     top = st.setup.aircraft[2].max_airspeed_mps
-    assert max(sent[3]) <= top - 1.0                        # inside AIRSPEED_MAX with the margin
+    assert max(sent[3]) <= top - SPEED_MARGIN_MPS + 1e-9    # inside AIRSPEED_MAX with the margin
 
 
 def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):

@@ -26,6 +26,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from dscvf_gcs.service import LATE_STEPS_WARN_FRACTION  # noqa: E402
 from rig import single_port_rig, tcp_rig  # noqa: E402  (tests/rig.py)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
@@ -34,6 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "loiter.yaml"
 SYSIDS = [1, 2, 3, 4]
 SPEEDUP = 10
+ACCEPTANCE_SPEEDUP = 5      # the flight judged on the acceptance's figures: at 10x the 2-core CI machine's loop ran
+                            # late in some runs (summary.json's late_steps), and then the figures are the starved
+                            # loop's, not the field's (docs/RESULTS.md, "What a tower pass costs")
 
 AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_deg_observed",
                  "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
@@ -52,14 +56,14 @@ TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz"
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def gcs_command(out_dir, *extra, mission=MISSION):
-    return [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission), "--speedup", str(SPEEDUP),
+def gcs_command(out_dir, *extra, mission=MISSION, speedup=SPEEDUP):
+    return [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission), "--speedup", str(speedup),
             "--out", str(out_dir), "-q", *extra]
 
 
-def start_gcs(out_dir, *extra, mission=MISSION):
+def start_gcs(out_dir, *extra, mission=MISSION, speedup=SPEEDUP):
     env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0")
-    return subprocess.Popen(gcs_command(out_dir, *extra, mission=mission), cwd=ROOT, env=env,
+    return subprocess.Popen(gcs_command(out_dir, *extra, mission=mission, speedup=speedup), cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
@@ -553,8 +557,9 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     """The loiter mission's circle, fleet, wind and light turbulence without the tower: 120 vehicle seconds, the
     last 60 settled. Acceptance (issue 4): zero violations, a settled path-error p95 of at most 10 m and a
-    coordination error of at most 5° of spacing (300 s flights of it: p95 3.0-3.1 m, coordination max 0.038-0.042
-    rad, with the standard's light turbulence; docs/RESULTS.md, "The rig's turbulence")."""
+    coordination error of at most 5° of spacing (300 s flights of it at 5x: p95 1.4 m, coordination max 0.024-0.027
+    rad, with the standard's light turbulence; docs/RESULTS.md, "What a tower pass costs"). Flown at
+    ACCEPTANCE_SPEEDUP, and the loop must have kept up: the figures are then the field's."""
     import yaml
 
     mission = yaml.safe_load(MISSION.read_text())
@@ -563,7 +568,7 @@ def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     mission_path = tmp_path / "loiter_no_tower.yaml"
     mission_path.write_text(yaml.safe_dump(mission))
     out = tmp_path / "run"
-    proc = start_gcs(out, "--duration", "120", "--no-plots", mission=mission_path)
+    proc = start_gcs(out, "--duration", "120", "--no-plots", mission=mission_path, speedup=ACCEPTANCE_SPEEDUP)
     try:
         rc, _, err = finish(proc)
     finally:
@@ -572,6 +577,8 @@ def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     assert rc == 0, err[-3000:]
     summary = load_summary(out)
     assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= 120.0
+    rate = summary["control_rate_hz"]
+    assert rate["late_steps"] <= LATE_STEPS_WARN_FRACTION * rate["steps"], rate    # the loop kept up
     assert_safe(summary)
     for a in summary["aircraft"]:
         assert a["avoidance_active_frac"] == 0.0

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.mission import load_plan
-from dscvf_gcs.service import (HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, GroundStation, compass_course_deg, heading_setpoint_rad,
-                               setup_from_plan)
+from dscvf_gcs.service import (HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, GroundStation, compass_course_deg,
+                               heading_setpoint_rad, setup_from_plan)
 from dscvf_gcs.supervisor import State
 
 MISSION = Path(__file__).resolve().parents[1] / "missions" / "loiter.yaml"

@@ -26,7 +26,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from dscvf_gcs.service import LATE_STEPS_WARN_FRACTION  # noqa: E402
+from dscvf_gcs.service import LATE_STEP_PERIODS, LATE_STEPS_WARN_FRACTION  # noqa: E402
 from rig import single_port_rig, tcp_rig  # noqa: E402  (tests/rig.py)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
@@ -113,7 +113,7 @@ def load_summary(out_dir):
     assert {"target", "achieved", "steps", "late_steps", "late_step_s", "longest_step_s"} <= set(rate)
     if rate["steps"]:                # the loop's timing: the longest step is at least a period, late ones are counted
         assert 0 <= rate["late_steps"] <= rate["steps"] and rate["longest_step_s"] >= 0.5 / rate["target"]
-        assert rate["late_step_s"] == pytest.approx(3.0 / rate["target"])
+        assert rate["late_step_s"] == pytest.approx(LATE_STEP_PERIODS / rate["target"])
     assert FLEET_KEYS <= set(summary["fleet"])
     assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
     for a in summary["aircraft"]:

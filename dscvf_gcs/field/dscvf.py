@@ -393,7 +393,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         path_error_m=np.hypot(err[:, 0], err[:, 1]) * scale, coordination_error=np.asarray(c, dtype=float),
         degenerate=degenerate, episodes_started=int(np.count_nonzero(started)))
     return commands, FieldMemory(_integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma,
-                                              side, heading, v_n, avoiding, options), table)
+                                              side, heading, v_n, avoiding, options, phi, grad), table)
 
 
 def _wdot(x, err, df_n, c, heading, v_n, avoiding, options):
@@ -407,9 +407,10 @@ def _wdot(x, err, df_n, c, heading, v_n, avoiding, options):
 
 
 def _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading, v_n, avoiding,
-                 options):
+                 options, phi, grad):
     """10. w + ẇ·dt, in sub-steps of at most `w_substep_s` with ẇ re-evaluated at the step's state (the robots where
-    they were measured, which ends the interval dt; the step's episodes). Explicit Euler on w is stable only while
+    they were measured, which ends the interval dt, so the pairs' φ_j and ∇φ_j are the step's; the step's
+    episodes): only X_P is evaluated again, at each sub-step's w. Explicit Euler on w is stable only while
     dt·(v/ℓ)·k·‖f̃′‖ < 2 (the virtual point's own convergence onto the robot's projection, eqs. 4-8): at the UAV
     gains (k = 2, ℓ = 50 m, 22 m/s on a 250 m circle) 0.45 s, and the GCS integrates gaps of up to 0.5 s."""
     steps = int(np.ceil(dt_s / options.w_substep_s)) if np.isfinite(options.w_substep_s) else 1
@@ -419,9 +420,10 @@ def _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, 
     w_next = w + wdot * h_s
     for _ in range(steps - 1):
         c = consensus_term(w_next, coordination)
-        pre = _path_and_pairs(paths, robots, pos_n, w_next, c, pairs, options)
-        x, _, err = _field(paths, robots, pos_n, w_next, c, pairs, act, gamma, side, options, pre)
-        w_next = w_next + _wdot(x, err, pre[4], c, heading, v_n, avoiding, options) * h_s
+        f_n, df_n = path_points(paths, robots.path_index, w_next, options.length_scale_m)
+        xp, err = cooperative_field(pos_n, f_n, df_n, c, options)
+        x, _, _ = _field(paths, robots, pos_n, w_next, c, pairs, act, gamma, side, options, (xp, err, phi, grad, df_n))
+        w_next = w_next + _wdot(x, err, df_n, c, heading, v_n, avoiding, options) * h_s
     return w_next
 
 

@@ -569,7 +569,7 @@ class GroundStation:
             return False
         if wait_fresh is None or now >= next_tick + window:
             return True
-        opened_wall_s = time.time() - (now - opens)       # the link stamps positions with time.time()
+        opened_wall_s = time.time() - (now - opens)       # positions carry their arrival on the time.time() clock
         newer_than = {s: max(t, opened_wall_s) for s, t in self._used_position_wall_s.items()}
         return wait_fresh(newer_than, min(next_tick + window - now, 0.05))
 

@@ -10,6 +10,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 
@@ -744,3 +745,70 @@ def test_wait_for_positions_returns_on_a_newer_position_only(link, planes):
     assert not link.wait_for_positions({1: time.time() + 60.0}, 0.2)   # nothing newer than a future stamp
     assert not link.wait_for_positions({1: used, 7: 0.0}, 0.2)         # sysid 7 has never been heard
     assert link.wait_for_positions({}, 0.0)                            # nothing to wait for
+
+
+# --------------------------------------------------------------------------------------------- receive time
+linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="kernel receive stamps (SO_TIMESTAMPNS) are used on Linux only")
+
+
+@linux_only
+def test_udp_datagrams_carry_their_arrival_time_not_the_read_time():
+    """A reader that runs late (the control loop held the GIL) must not make old packets look fresh: each datagram
+    is stamped by the kernel on arrival, and one wake-up drains the queue (UDP_DRAIN_MAX at a time)."""
+    from dscvf_gcs.link.connection import UDP_DRAIN_MAX, Connection
+    conn = Connection("udpin:127.0.0.1:0")
+    conn.open()
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{conn.local_port()}", source_system=5,
+                                        dialect="ardupilotmega")
+    try:
+        assert conn.kernel_stamps
+        sent_s = []
+        for k in range(UDP_DRAIN_MAX + 36):
+            sent_s.append(time.time())
+            sender.mav.system_time_send(k, k)
+            time.sleep(0.002)
+        time.sleep(0.3)                                     # the reader is late
+        read_s = time.time()
+        batches = []
+        while sum(len(b) for b in batches) < len(sent_s) and time.time() - read_s < 5.0:
+            batches.append(conn.receive(0.2))
+        got = [item for batch in batches for item in batch]
+        assert len(batches[0]) == UDP_DRAIN_MAX             # one select, then the queue: not one packet a call
+        assert [msg.time_boot_ms for _, msg, _ in got] == list(range(len(sent_s)))
+        for (_, msg, wall_s), t_sent in zip(got, sent_s):
+            # loopback delivery takes microseconds; a read-time stamp would be >= 0.3 s late
+            assert t_sent - 0.001 <= wall_s <= t_sent + 0.05, (msg.time_boot_ms, wall_s - t_sent)
+    finally:
+        sender.close()
+        conn.close()
+
+
+@linux_only
+def test_positions_keep_their_arrival_time_while_the_registry_is_busy(tmp_path, planes):
+    """The receiver thread blocked for 0.4 s (here: the registry's lock held) drains the backlog afterwards with
+    the packets' arrival times: the tlog (and the registry, the same stamp) shows them spread over the hold at the
+    plane's 20 Hz, where read-time stamps would all fall after it."""
+    path = tmp_path / "fleet.tlog"
+    gcs = FleetLink(["udpin:127.0.0.1:0"], str(path), heartbeat_period_s=10.0)   # no GCS packet in the hold
+    gcs.start()
+    try:
+        add_plane(planes, gcs, sysid=9)
+        assert wait_for(lambda: 9 in gcs.registry.sysids() and gcs.vehicle(9).has_position)
+        time.sleep(0.3)
+        with gcs.registry._lock:
+            hold_s = time.time()
+            time.sleep(0.4)
+            release_s = time.time()
+        assert wait_for(lambda: gcs.vehicle(9).last_position_wall_s > release_s)
+        time.sleep(0.2)
+    finally:
+        gcs.close()
+    log = mavutil.mavlink_connection(str(path))
+    stamps = []
+    while (msg := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        stamps.append(msg._timestamp)
+    in_hold = [s for s in stamps if hold_s + 0.02 < s < release_s - 0.02]
+    assert len(in_hold) >= 5                               # 0.36 s at 20 Hz: 7; read-time stamps: 0
+    gaps = [b - a for a, b in zip(in_hold, in_hold[1:])]
+    assert max(gaps) < 0.2                                 # spread at the stream's period, not bunched

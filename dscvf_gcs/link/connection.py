@@ -5,11 +5,19 @@ the device comes back after an unplug; POSIX only).
 Unlike pymavlink's mavudp, every packet is returned with the address it came from and parsed by a parser of
 its own per peer (needed for duplicate-sysid detection, AUTOPILOT_MAVLINK.md Identity), and a packet can be
 sent to one peer only (the one a vehicle was heard from) instead of every peer.
+
+Receive time: each packet comes with the wall time (time.time()) it reached this host. On Linux a UDP datagram's is
+the kernel's receive stamp (SO_TIMESTAMPNS), so a receiver thread that runs late (the GIL held by the control loop)
+does not make old positions look fresh: in the SITL at 10x the receiver dispatched packets 27 ms (median) and up
+to 160 ms wall after they arrived, and the loop, reading that as no latency, stepped on positions up to 1.6 vehicle
+s old without dead-reckoning them. Elsewhere (tcp, serial, other systems) it is the time the bytes were read.
 """
 
 import os
 import select
 import socket
+import struct
+import sys
 import time
 from dataclasses import dataclass
 
@@ -24,8 +32,24 @@ SERIAL_RETRY_S = 1.0
 UDP_RCVBUF_BYTES = 4 << 20   # a fleet's telemetry in bursts (a sped-up SITL, a busy host): the default ~200 KB
                              # overflowed in the SITL (1353 datagrams dropped in 20 s wall with 16 aircraft at 10x);
                              # the kernel caps it at net.core.rmem_max
+UDP_DRAIN_MAX = 64            # datagrams read per wake-up (one select, then non-blocking reads: fewer GIL hand-offs)
+# Linux's SO_TIMESTAMPNS (asm-generic value; Python does not export it): a (sec, nsec) receive stamp per datagram
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35) if sys.platform.startswith("linux") else None
+_TIMESPEC = struct.Struct("@qq")
+STAMP_SANITY_S = 5.0          # a kernel stamp this far from time.time() is not trusted (read time instead)
 SERIAL_DEFAULT_BAUD = 57600    # SiK telemetry radios
 SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
+
+
+def _kernel_stamp(ancillary) -> float:
+    """The SO_TIMESTAMPNS stamp of one datagram as time.time() would give it; the read time when absent or absurd."""
+    now = time.time()
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            stamp = sec + nsec * 1e-9
+            return stamp if abs(now - stamp) < STAMP_SANITY_S else now
+    return now
 
 
 @dataclass(frozen=True)
@@ -87,6 +111,7 @@ class Connection:
         self._serial_next_try_s = 0.0
         self.connects = 0        # successful (re)connections of a tcp client
         self.closed = False
+        self.kernel_stamps = False   # UDP datagrams carry the kernel's receive time (module docstring)
 
     # -- lifecycle ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -96,10 +121,12 @@ class Connection:
             self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
             self._udp.bind((host, port))
+            self._enable_stamps()
         elif kind == "udpout":
             self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
             self._udp.bind(("0.0.0.0", 0))
+            self._enable_stamps()
             self.peers_last_rx[(socket.gethostbyname(host), port)] = 0.0
         elif kind == "serial":
             self._try_serial_open(first=True)
@@ -110,6 +137,15 @@ class Connection:
             self._listen.listen(8)
         else:
             self._try_tcp_connect()
+
+    def _enable_stamps(self) -> None:
+        if SO_TIMESTAMPNS is None:
+            return
+        try:
+            self._udp.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.kernel_stamps = True
+        except OSError:
+            self.kernel_stamps = False
 
     def _try_serial_open(self, first: bool = False) -> None:
         """Open the device raw at the URL's baud rate; a missing device is retried (a radio plugged in later)."""
@@ -204,8 +240,9 @@ class Connection:
         self._parsers.pop(addr, None)
 
     # -- receive -----------------------------------------------------------------------------------------
-    def receive(self, timeout_s: float) -> list[tuple[tuple, object]]:
-        """Wait up to timeout_s; return [(peer address, message)] incl. MAVLink_bad_data for garbage/bad CRC."""
+    def receive(self, timeout_s: float) -> list[tuple[tuple, object, float]]:
+        """Wait up to timeout_s; return [(peer address, message, receive wall time)] incl. MAVLink_bad_data for
+        garbage/bad CRC. A ready UDP socket is drained (up to UDP_DRAIN_MAX datagrams) in one call."""
         if self.closed:
             time.sleep(timeout_s)
             return []
@@ -223,8 +260,8 @@ class Connection:
             return []
         out = []
         for sock in ready:
-            for addr, data in self._read(sock):
-                out.extend((addr, msg) for msg in self._parse(addr, data))
+            for addr, data, wall_s in self._read(sock):
+                out.extend((addr, msg, wall_s) for msg in self._parse(addr, data))
         return out
 
     def _receive_serial(self, timeout_s: float) -> list:
@@ -244,13 +281,32 @@ class Connection:
         if ready and not data:              # end of file: the other side of a pty closed; a radio went away
             self._drop_serial()
             return []
-        return list((self._serial_addr, msg) for msg in self._parse(self._serial_addr, data)) if data else []
+        wall_s = time.time()
+        return [(self._serial_addr, msg, wall_s) for msg in self._parse(self._serial_addr, data)] if data else []
 
-    def _read(self, sock) -> list[tuple[tuple, bytes]]:
+    def _read_udp(self) -> list[tuple[tuple, bytes, float]]:
+        """The datagrams waiting on the UDP socket (the first is there: select said so), each with its stamp."""
+        out = []
+        flags = 0
+        for _ in range(UDP_DRAIN_MAX):
+            try:
+                if self.kernel_stamps:
+                    data, ancillary, _, addr = self._udp.recvmsg(65535, 64, flags)
+                    out.append((addr, data, _kernel_stamp(ancillary)))
+                else:
+                    data, addr = self._udp.recvfrom(65535, flags)
+                    out.append((addr, data, time.time()))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:                  # e.g. ICMP port unreachable on udpout: keep what was read
+                break
+            flags = socket.MSG_DONTWAIT      # the socket stays blocking for send(); only these reads do not wait
+        return out
+
+    def _read(self, sock) -> list[tuple[tuple, bytes, float]]:
         try:
             if sock is self._udp:
-                data, addr = sock.recvfrom(65535)
-                return [(addr, data)]
+                return self._read_udp()
             if sock is self._listen:
                 client, addr = sock.accept()
                 client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -264,7 +320,7 @@ class Connection:
         if not data:   # orderly close by the peer
             self._drop_peer_of(sock)
             return []
-        return [(addr, data)]
+        return [(addr, data, time.time())]
 
     def _drop_peer_of(self, sock) -> None:
         for addr, s in list(self._tcp.items()):

@@ -234,10 +234,20 @@ class FleetLink:
                 self._receiver_error(exc)
                 time.sleep(0.1)
                 continue
-            for address, msg in items:
+            # the batch is in the tlog (one flush) before any of it is handled: a crash loses none of it
+            kept = []
+            for address, msg, wall_s in items:
                 try:
-                    self._dispatch(conn.index, address, msg)
+                    if self._record(address, msg, wall_s):
+                        kept.append((address, msg, wall_s))
                 except Exception as exc:   # malformed input must never kill the receiver
+                    self._receiver_error(exc)
+            if kept and self._tlog is not None:
+                self._tlog.flush()
+            for address, msg, wall_s in kept:
+                try:
+                    self._handle(conn.index, address, msg, wall_s)
+                except Exception as exc:
                     self._receiver_error(exc)
 
     def _receiver_error(self, exc: Exception) -> None:
@@ -245,8 +255,8 @@ class FleetLink:
         if self.receiver_errors <= 10 or self.receiver_errors % 1000 == 0:
             self.emit(dict(event="receiver_error", error=repr(exc), count=self.receiver_errors))
 
-    def _dispatch(self, index: int, address: tuple, msg) -> None:
-        wall_s = time.time()
+    def _record(self, address: tuple, msg, wall_s: float) -> bool:
+        """Count and log one received packet (tlog, not flushed); False for garbage and rejected signatures."""
         if msg.get_type() == "BAD_DATA":
             sysid = _header_sysid(bytes(getattr(msg, "data", b"")))
             if "signature" in str(getattr(msg, "reason", "")):       # unsigned, forged or replayed (signing.py)
@@ -256,12 +266,16 @@ class FleetLink:
                     self.emit(dict(event="signature_rejected", sysid=sysid, source=list(address)[:2], count=n,
                                    hint="a sender without our signing key (or a replay): not one of our aircraft, "
                                         "or its key differs"))
-                return
+                return False
             self.registry.count_bad(sysid)
-            return
+            return False
         self.packets_rx += 1
         if self._tlog is not None:
-            self._tlog.write(msg.get_msgbuf(), wall_s)
+            self._tlog.write(msg.get_msgbuf(), wall_s, flush=False)
+        return True
+
+    def _handle(self, index: int, address: tuple, msg, wall_s: float) -> None:
+        """wall_s: when the packet reached this host (connection.py), the registry's clock for it."""
         if msg.get_type() == "COMMAND_ACK":
             self.tracker.handle_ack(msg.get_srcSystem(), msg)
         self.registry.handle(index, address, msg, wall_s)

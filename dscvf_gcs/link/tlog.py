@@ -21,15 +21,22 @@ class TlogWriter:
         self.packets_written = 0
         self._last_us = 0
 
-    def write(self, packet: bytes, wall_s: float | None = None) -> None:
+    def write(self, packet: bytes, wall_s: float | None = None, flush: bool = True) -> None:
+        """flush=False: the caller flushes (once per batch of received packets, before it handles them)."""
         stamp_us = int((time.time() if wall_s is None else wall_s) * 1e6)
         with self._lock:
             if self._file.closed:
                 return
             stamp_us = self._last_us = max(stamp_us, self._last_us)
             self._file.write(_STAMP.pack(stamp_us) + bytes(packet))
-            self._file.flush()
+            if flush:
+                self._file.flush()
             self.packets_written += 1
+
+    def flush(self) -> None:
+        with self._lock:
+            if not self._file.closed:
+                self._file.flush()
 
     def close(self) -> None:
         with self._lock:

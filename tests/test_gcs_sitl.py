@@ -35,9 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "loiter.yaml"
 SYSIDS = [1, 2, 3, 4]
 SPEEDUP = 10
-ACCEPTANCE_SPEEDUP = 5      # the flight judged on the acceptance's figures: at 10x the 2-core CI machine's loop ran
-                            # late in some runs (summary.json's late_steps), and then the figures are the starved
-                            # loop's, not the field's (docs/RESULTS.md, "What a tower pass costs")
+ACCEPTANCE_SPEEDUP = 10     # the acceptance's own speed-up (issue 4). Until the receiver stamped packets on arrival
+                            # (link/connection.py), the 2-core machine's loop ran late at 10x in some runs, and the
+                            # flights judged on these figures flew at 5x (docs/RESULTS.md, "Late positions")
 
 AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_deg_observed",
                  "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
@@ -483,6 +483,37 @@ class CutRelay:
         self._stop.set()
         self._thread.join(timeout=2)
         self.listen.close()
+
+
+def test_the_acceptance_flight(tmp_path):
+    """Issue 4's acceptance as a user runs it: `dscvf-gcs --mission missions/loiter.yaml --duration 300 --speedup 10
+    -q`, plots included: four aircraft on the 250 m circle, the tower standing on it, ring graph, light wind. Zero
+    separation, obstacle and curvature violations; the settled free path-error p95 at most 10 m (the whole flight's
+    cannot be: the tower forces p95 >= 34.6 m on any controller, `dscvf-gcs validate`); a coordination error of at
+    most 5° of spacing over the whole flight; every run-folder file; every aircraft handed back in LOITER; the loop
+    kept up. Eight such runs on the 2-core machine: coordination 0.073-0.080 rad, free p95 3.8-4.4 m, tower
+    clearance 9.3-10.0 m, 0-1 late steps (docs/RESULTS.md, "Late positions")."""
+    out = tmp_path / "run"
+    proc = start_gcs(out, "--duration", "300", speedup=ACCEPTANCE_SPEEDUP)
+    try:
+        rc, _, err = finish(proc, timeout_wall_s=300.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 0, err[-3000:]
+    summary = load_summary(out)
+    assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= 300.0
+    rate = summary["control_rate_hz"]
+    assert rate["late_steps"] <= LATE_STEPS_WARN_FRACTION * rate["steps"], rate    # the loop kept up
+    assert_safe(summary)
+    assert_run_folder(out)
+    fleet = summary["fleet"]
+    assert fleet["path_error_free_p95_m"] <= PATH_ERROR_P95_MAX_M, fleet
+    assert fleet["coordination_error_max"] <= COORDINATION_MAX_W, fleet
+    for a in summary["aircraft"]:
+        assert a["final_mode"] == "LOITER", a
+        assert a["avoidance_active_frac"] > 0.0, a              # each aircraft passed the tower
+        assert a["path_error_samples"]["free"] >= 0.5 * a["path_error_samples"]["settled"], a
 
 
 def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_and_left_to_it(tmp_path):

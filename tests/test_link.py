@@ -785,6 +785,33 @@ def test_udp_datagrams_carry_their_arrival_time_not_the_read_time():
 
 
 @linux_only
+def test_tcp_reads_carry_the_arrival_of_their_newest_segment():
+    from dscvf_gcs.link.connection import Connection
+    conn = Connection("tcpin:127.0.0.1:0")
+    conn.open()
+    sender = None
+    try:
+        sender = mavutil.mavlink_connection(f"tcp:127.0.0.1:{conn.local_port()}", source_system=5,
+                                            dialect="ardupilotmega")
+        deadline = time.time() + 5.0
+        while not conn.peers() and time.time() < deadline:
+            conn.receive(0.1)                               # accepts the client
+        assert conn.peers()
+        sent_s = time.time()
+        sender.mav.system_time_send(1, 7)
+        time.sleep(0.3)                                     # the reader is late
+        got = []
+        while not got and time.time() < deadline:
+            got = conn.receive(0.2)
+        assert [msg.time_boot_ms for _, msg, _ in got] == [7]
+        assert sent_s - 0.001 <= got[0][2] <= sent_s + 0.05, got[0][2] - sent_s
+    finally:
+        if sender is not None:
+            sender.close()
+        conn.close()
+
+
+@linux_only
 def test_positions_keep_their_arrival_time_while_the_registry_is_busy(tmp_path, planes):
     """The receiver thread blocked for 0.4 s (here: the registry's lock held) drains the backlog afterwards with
     the packets' arrival times: the tlog (and the registry, the same stamp) shows them spread over the hold at the

@@ -10,7 +10,8 @@ Receive time: each packet comes with the wall time (time.time()) it reached this
 the kernel's receive stamp (SO_TIMESTAMPNS), so a receiver thread that runs late (the GIL held by the control loop)
 does not make old positions look fresh: in the SITL at 10x the receiver dispatched packets 27 ms (median) and up
 to 160 ms wall after they arrived, and the loop, reading that as no latency, stepped on positions up to 1.6 vehicle
-s old without dead-reckoning them. Elsewhere (tcp, serial, other systems) it is the time the bytes were read.
+s old without dead-reckoning them. On a tcp stream it is the kernel's stamp of the newest segment in a read (the
+older packets of a backlog look a little fresher than they are); elsewhere (serial, other systems) the read time.
 """
 
 import os
@@ -39,6 +40,17 @@ _TIMESPEC = struct.Struct("@qq")
 STAMP_SANITY_S = 5.0          # a kernel stamp this far from time.time() is not trusted (read time instead)
 SERIAL_DEFAULT_BAUD = 57600    # SiK telemetry radios
 SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
+
+
+def _stamp_socket(sock) -> bool:
+    """Ask the kernel to stamp what this socket receives (module docstring); False where it cannot."""
+    if SO_TIMESTAMPNS is None:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        return True
+    except OSError:
+        return False
 
 
 def _kernel_stamp(ancillary) -> float:
@@ -139,13 +151,7 @@ class Connection:
             self._try_tcp_connect()
 
     def _enable_stamps(self) -> None:
-        if SO_TIMESTAMPNS is None:
-            return
-        try:
-            self._udp.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-            self.kernel_stamps = True
-        except OSError:
-            self.kernel_stamps = False
+        self.kernel_stamps = _stamp_socket(self._udp)
 
     def _try_serial_open(self, first: bool = False) -> None:
         """Open the device raw at the URL's baud rate; a missing device is retried (a radio plugged in later)."""
@@ -228,6 +234,7 @@ class Connection:
             return
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(None)
+        _stamp_socket(sock)
         addr = (self.url.host, self.url.port)
         self._tcp[addr] = sock
         self._parsers.pop(addr, None)
@@ -310,17 +317,22 @@ class Connection:
             if sock is self._listen:
                 client, addr = sock.accept()
                 client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                _stamp_socket(client)
                 self._tcp[addr] = client
                 return []
             addr = next(a for a, s in self._tcp.items() if s is sock)
-            data = sock.recv(65535)
+            if SO_TIMESTAMPNS is not None:
+                data, ancillary, _, _ = sock.recvmsg(65535, 64)
+                wall_s = _kernel_stamp(ancillary)
+            else:
+                data, wall_s = sock.recv(65535), time.time()
         except (OSError, StopIteration):
             self._drop_peer_of(sock)
             return []
         if not data:   # orderly close by the peer
             self._drop_peer_of(sock)
             return []
-        return [(addr, data, time.time())]
+        return [(addr, data, wall_s)]
 
     def _drop_peer_of(self, sock) -> None:
         for addr, s in list(self._tcp.items()):

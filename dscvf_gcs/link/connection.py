@@ -37,6 +37,7 @@ UDP_DRAIN_MAX = 64            # datagrams read per wake-up (one select, then non
 # Linux's SO_TIMESTAMPNS (asm-generic value; Python does not export it): a (sec, nsec) receive stamp per datagram
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35) if sys.platform.startswith("linux") else None
 _TIMESPEC = struct.Struct("@qq")
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 STAMP_SANITY_S = 5.0          # a kernel stamp this far from time.time() is not trusted (read time instead)
 SERIAL_DEFAULT_BAUD = 57600    # SiK telemetry radios
 SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
@@ -292,9 +293,11 @@ class Connection:
         return [(self._serial_addr, msg, wall_s) for msg in self._parse(self._serial_addr, data)] if data else []
 
     def _read_udp(self) -> list[tuple[tuple, bytes, float]]:
-        """The datagrams waiting on the UDP socket (the first is there: select said so), each with its stamp."""
+        """The datagrams waiting on the UDP socket (select said one is there), each with its stamp. The reads do not
+        wait (the socket stays blocking for send()): a datagram the kernel drops after select (bad checksum) must not
+        park the receiver."""
         out = []
-        flags = 0
+        flags = _DONTWAIT
         for _ in range(UDP_DRAIN_MAX):
             try:
                 if self.kernel_stamps:
@@ -307,7 +310,8 @@ class Connection:
                 break
             except OSError:                  # e.g. ICMP port unreachable on udpout: keep what was read
                 break
-            flags = socket.MSG_DONTWAIT      # the socket stays blocking for send(); only these reads do not wait
+            if not flags:                    # no MSG_DONTWAIT here (Windows): one datagram per select
+                break
         return out
 
     def _read(self, sock) -> list[tuple[tuple, bytes, float]]:

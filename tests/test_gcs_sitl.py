@@ -125,6 +125,23 @@ def load_summary(out_dir):
     return summary
 
 
+def fly_on_time(out_dir, duration_s, *extra, mission=MISSION):
+    """A whole flight at ACCEPTANCE_SPEEDUP to its --duration; its summary, once the loop is known to have kept up
+    (at most LATE_STEPS_WARN_FRACTION of its steps late): the figures are then the field's, not a starved loop's."""
+    proc = start_gcs(out_dir, "--duration", f"{duration_s:g}", *extra, mission=mission, speedup=ACCEPTANCE_SPEEDUP)
+    try:
+        rc, _, err = finish(proc, timeout_wall_s=60.0 + duration_s / ACCEPTANCE_SPEEDUP * 4.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 0, err[-3000:]
+    summary = load_summary(out_dir)
+    assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= duration_s
+    rate = summary["control_rate_hz"]
+    assert rate["late_steps"] <= LATE_STEPS_WARN_FRACTION * rate["steps"], rate
+    return summary
+
+
 def assert_safe(summary, check_separation=True):
     fleet = summary["fleet"]
     if check_separation:
@@ -494,17 +511,7 @@ def test_the_acceptance_flight(tmp_path):
     kept up. Eight such runs on the 2-core machine: coordination 0.073-0.080 rad, free p95 3.8-4.4 m, tower
     clearance 9.3-10.0 m, 0-1 late steps (docs/RESULTS.md, "Late positions")."""
     out = tmp_path / "run"
-    proc = start_gcs(out, "--duration", "300", speedup=ACCEPTANCE_SPEEDUP)
-    try:
-        rc, _, err = finish(proc, timeout_wall_s=300.0)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 0, err[-3000:]
-    summary = load_summary(out)
-    assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= 300.0
-    rate = summary["control_rate_hz"]
-    assert rate["late_steps"] <= LATE_STEPS_WARN_FRACTION * rate["steps"], rate    # the loop kept up
+    summary = fly_on_time(out, 300.0)
     assert_safe(summary)
     assert_run_folder(out)
     fleet = summary["fleet"]
@@ -599,17 +606,7 @@ def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     mission_path = tmp_path / "loiter_no_tower.yaml"
     mission_path.write_text(yaml.safe_dump(mission))
     out = tmp_path / "run"
-    proc = start_gcs(out, "--duration", "120", "--no-plots", mission=mission_path, speedup=ACCEPTANCE_SPEEDUP)
-    try:
-        rc, _, err = finish(proc)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 0, err[-3000:]
-    summary = load_summary(out)
-    assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= 120.0
-    rate = summary["control_rate_hz"]
-    assert rate["late_steps"] <= LATE_STEPS_WARN_FRACTION * rate["steps"], rate    # the loop kept up
+    summary = fly_on_time(out, 120.0, "--no-plots", mission=mission_path)
     assert_safe(summary)
     for a in summary["aircraft"]:
         assert a["avoidance_active_frac"] == 0.0

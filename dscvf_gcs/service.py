@@ -1096,12 +1096,14 @@ class GroundStation:
         if self._released.is_set():     # queued before the release began: never engage after it
             self.supervisor.engage_result(sysid, False, "not sent: the release has begun", time.monotonic())
             return
-        guided_mode = None
+        guided_mode = heartbeat_wall_s = None
         try:
             cmd = self.link.commander(sysid)
             guided_mode = getattr(cmd, "guided_mode", GUIDED)   # the dialect's name: OFFBOARD on PX4
             result = cmd.set_mode(GUIDED, timeout_s=5.0)
             ok, detail = bool(result), _describe(result)
+            if ok:                  # the heartbeat that confirmed it (or a later one): older snapshots are stale
+                heartbeat_wall_s = getattr(self._snapshot(sysid), "last_heartbeat_wall_s", None)
         except Exception as exc:
             ok, detail = False, f"{type(exc).__name__}: {exc}"
         if ok and self._released.is_set():
@@ -1118,7 +1120,8 @@ class GroundStation:
                            airspeed_mps=a.airspeed_mps, airspeed=_describe(r_spd))
             except Exception as exc:
                 self.event("setpoints_failed", sysid=sysid, error=f"{type(exc).__name__}: {exc}")
-        self.supervisor.engage_result(sysid, ok, detail, time.monotonic(), guided_mode=guided_mode)
+        self.supervisor.engage_result(sysid, ok, detail, time.monotonic(), guided_mode=guided_mode,
+                                      heartbeat_wall_s=heartbeat_wall_s)
         if ok and self.wall_first_engage_s is None:
             self.wall_first_engage_s = time.monotonic()
 

@@ -81,6 +81,7 @@ class Aircraft:
     release_result: str | None = None
     guided_mode: str = GUIDED            # the mode the heartbeat shows while the GCS commands it (dialect's)
     stale_since_wall_s: float = 0.0      # when its telemetry was declared lost (a resume needs a heartbeat after it)
+    guided_heartbeat_wall_s: float = -math.inf   # the heartbeat that confirmed the engagement (link clock)
 
 
 def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits) -> str:
@@ -146,6 +147,11 @@ class Supervisor:
             if a.state is State.WAITING:
                 return self._maybe_engage(a, track, wall_now_s, hold)
             if a.state in (State.ENGAGED, State.STALE) and track is not None:
+                if getattr(track, "last_heartbeat_wall_s", math.inf) < a.guided_heartbeat_wall_s:
+                    # a snapshot taken before the engagement was confirmed (the GUIDED transaction runs on a
+                    # worker thread): its mode is the one we changed, not a pilot's (SITL: 1 run in 60 read
+                    # the LOITER before our GUIDED as a take-over, 1 ms after the engagement)
+                    return False
                 if track.mode != a.guided_mode:
                     self._taken_over(a, track)
                     return False
@@ -204,9 +210,10 @@ class Supervisor:
         self._on_event("takeover", sysid=a.sysid, mode=track.mode, custom_mode=getattr(track, "custom_mode", None))
 
     def engage_result(self, sysid: int, ok: bool, detail: str, wall_now_s: float | None = None,
-                      guided_mode: str | None = None) -> None:
+                      guided_mode: str | None = None, heartbeat_wall_s: float | None = None) -> None:
         """Outcome of the GUIDED transaction (confirmed by ACK and heartbeat); guided_mode: the mode name the
-        heartbeat shows while guided (the dialect's: GUIDED on ArduPlane, OFFBOARD on PX4)."""
+        heartbeat shows while guided (the dialect's: GUIDED on ArduPlane, OFFBOARD on PX4); heartbeat_wall_s: the
+        link's stamp of the heartbeat that showed it - an older snapshot says nothing about the mode since."""
         wall_now_s = time.monotonic() if wall_now_s is None else wall_now_s
         with self._lock:
             a = self.aircraft[sysid]
@@ -216,6 +223,8 @@ class Supervisor:
                 a.state = State.ENGAGED
                 a.guided_mode = guided_mode or a.guided_mode
                 a.engaged_wall_s = wall_now_s
+                if heartbeat_wall_s is not None:
+                    a.guided_heartbeat_wall_s = heartbeat_wall_s
                 a.reason = ""
                 self._on_event("engage", sysid=sysid, result=detail, attempt=a.engage_attempts)
                 return

@@ -91,6 +91,27 @@ def test_pilot_takeover_is_final():
     assert 1 not in sup.begin_release()
 
 
+def test_a_snapshot_older_than_the_confirmation_is_not_a_takeover():
+    """The GUIDED transaction runs on a worker thread: a control step's snapshot taken just before it confirmed
+    still shows the mode we changed (SITL: the LOITER before our GUIDED, read as a take-over 1 ms after the
+    engagement). Only a heartbeat at or after the one that confirmed GUIDED can show a pilot's take-over."""
+    sup, events = make()
+    assert sup.update(1, Track(), 10.0, 1.0)
+    sup.engage_result(1, True, "ok", 10.2, heartbeat_wall_s=100.0)
+    before = Track(mode="LOITER", last_position_wall_s=99.9)
+    before.last_heartbeat_wall_s = 99.9                 # the snapshot predates the confirming heartbeat
+    assert not sup.update(1, before, 10.3, 1.0)
+    assert sup.state(1) is State.ENGAGED and sup.commanded(1)
+    confirming = Track(mode="GUIDED", last_position_wall_s=100.0)
+    confirming.last_heartbeat_wall_s = 100.0
+    sup.update(1, confirming, 10.4, 1.0)
+    assert sup.state(1) is State.ENGAGED
+    pilot = Track(mode="FBWA", last_position_wall_s=100.1)
+    pilot.last_heartbeat_wall_s = 100.1                 # newer: the pilot's
+    sup.update(1, pilot, 10.5, 1.0)
+    assert sup.state(1) is State.TAKEN_OVER and events[-1][0] == "takeover"
+
+
 def test_stale_uses_vehicle_time_and_wall_floor():
     t = Track(last_position_wall_s=100.0)
     # sped-up clock: 0.3 s wall = 3 s vehicle, but below the wall floor (scheduling jitter)

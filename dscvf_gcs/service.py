@@ -77,9 +77,10 @@ MAX_DT_PERIODS = 5.0              # a longer gap is integrated as this many cont
 W_SUBSTEP_PERIODS = 2.0           # ... and a step longer than this in sub-steps: explicit w overshoots beyond ~4.5
                                   # periods at the loiter mission's gains (dscvf.py _integrate_w)
 LATE_STEP_PERIODS = 3.0           # summary.json counts the steps that came this many periods after the last one:
-                                  # a loop short of CPU flies worse (loiter mission, SITL at 10x on 2 cores, 300 s:
-                                  # 22-41 such steps of ~2900 gave coordination max 0.10-0.17 rad and no violation,
-                                  # 59-119 gave 0.13-0.55 rad and two runs 6.5 m inside the tower's r_c)
+                                  # a late loop flies worse (loiter mission, SITL at 10x on 2 cores, 300 s: 22-41 such
+                                  # steps of ~2900 gave coordination max 0.10-0.17 rad, 59-119 gave 0.13-0.55 rad and
+                                  # two runs 6.5 m inside the tower's r_c - then mostly late positions, stamped when
+                                  # the receiver got to them; since arrival stamps, 0-1: docs/RESULTS.md)
 LATE_STEPS_WARN_FRACTION = 0.02   # the CLI warns above this fraction of the steps
 RESUME_WINDOW_M = 150.0          # on resume after blind steering, w is looked for this far along the path either
                                  # side of the w it was steered on (a crossing path's other branch is not it)
@@ -421,7 +422,7 @@ class GroundStation:
         self.late_steps = 0                     # steps more than LATE_STEP_PERIODS after the previous one
         self.longest_step_s = 0.0               # the longest measured step (vehicle s, before MAX_DT_PERIODS)
         self.iterations = 0
-        self._used_position_wall_s: dict[int, float] = {}   # receipt stamps of the samples the last step commanded
+        self._used_position_wall_s: dict[int, float] = {}   # arrival stamps of the samples the last step commanded
         self.stop_reason: str | None = None
         self.fatal: str | None = None
         self.stop_event = threading.Event()
@@ -628,7 +629,7 @@ class GroundStation:
     def step(self, wall_now: float) -> None:
         """One control iteration (public for tests)."""
         setup, n = self.setup, self.n
-        wall_epoch = time.time()      # the link stamps tracks with time.time()
+        wall_epoch = time.time()      # tracks carry arrival stamps on the time.time() clock (link/connection.py)
         tracks = [self._snapshot(s) for s in self.sysids]
         pos = np.full((n, 2), np.nan)
         course = np.zeros(n)

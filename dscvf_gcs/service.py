@@ -11,7 +11,8 @@ Each iteration, at the mission's control rate in VEHICLE time (time_boot_ms):
    at least 1 Hz, on the vehicle's clock) or bank (φ = atan(ψ̇·V_air/g) every step, ≥ 5 Hz), where ψ̇ = u·V_g/V_air
    is the heading rate that turns the ground course at the field's u in wind (R1);
 6. hold the ground speed the field assumes constant (section 5): airspeed from the wind triangle plus a PI on the
-   measured ground speed (gusts), plus a bounded spacing term from the consensus c_i (the aircraft's own lag);
+   measured ground speed (gusts), plus a bounded spacing term from the consensus c_i (the aircraft's own lag),
+   scaled outside episodes by the ground flown per metre of progress along the path (off it or at an angle);
 7. feed metrics, history and the live status; keep the link's GCS heartbeat at 2 per vehicle second.
 """
 from __future__ import annotations
@@ -69,6 +70,15 @@ SPACING_SPEED_MAX_MPS = 5.0      # flies Δs/SPACING_TIME_S faster, at most this
                                  # (those with JSBSim's turbulence and a loaded loop). With the standard's light
                                  # turbulence and a loop on time (5x), the tower on the circle, SPEED_MARGIN_MPS 0.5:
                                  # 3 s 0.073-0.074 rad and free p95 4.0-4.2 m (3 runs), 5 s 0.088-0.090 and 4.7-4.8
+PROGRESS_RATIO_MAX = 1.2         # progress feed-forward (_ground_per_progress): off its path, outside the curve or
+PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # at an angle, f(w) advances slower than V_g; fly the ratio
+                                 # faster, at most 1.2x (a 50 m offset outside a 250 m circle), never in an episode
+                                 # nor before the aircraft first joined its path. The aircraft behind a tower pass
+                                 # sits on its airspeed floor, so only the passer can win the spacing back: loiter
+                                 # mission, SITL at 10x, 300 s: coordination max 0.073-0.081 rad without it (10
+                                 # runs), 0.051-0.068 with it (5); in the episode too (1.4x) 0.045-0.052 but the
+                                 # passes grew from ~70 m to ~90 m off (a faster turn is a wider one) and the free
+                                 # p95 from 4 m to 7-8 m (docs/RESULTS.md, "The passer wins the spacing back")
 FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint (_engage_holds; the
                                  # roll reversal is in TRACKING_LAG_S, inside r_c)
@@ -367,6 +377,7 @@ class AircraftLive:
     clock: ClockRate
     t_now_s: float | None = None           # vehicle time of the last step
     w_ready: bool = False
+    joined: bool = False                   # has been within r_c of f(w): the progress feed-forward's gate
     last_bank_t_s: float = -math.inf
     last_speed_mps: float | None = None
     last_speed_t_s: float = -math.inf
@@ -742,7 +753,13 @@ class GroundStation:
                            np.radians(roll_limit))
         metres_per_w = np.array([float(np.hypot(*setup.paths[a.path_index].df(np.array(w_after[i]))))
                                  for i, a in enumerate(setup.aircraft)])
-        speed_target = self._ground_speed_targets(commands.coordination_error, metres_per_w)
+        path_error_m = np.asarray(commands.path_error_m, dtype=float)
+        for i in np.flatnonzero(controlled & (path_error_m <= self.safety_radius_m)):
+            self.live[i].joined = True
+        joined = np.array([lv.joined for lv in self.live])
+        progress = self._ground_per_progress(w_after, pos_dr, course_dr,
+                                             joined & ~np.asarray(commands.avoiding, dtype=bool))
+        speed_target = self._ground_speed_targets(commands.coordination_error, metres_per_w) * progress
         finite = np.isfinite(heading_rate) & np.isfinite(bank_cmd) & np.isfinite(course_dr)
         for i in np.flatnonzero(controlled):
             sysid = self.sysids[i]
@@ -1042,6 +1059,20 @@ class GroundStation:
         lag_m = np.asarray(consensus, dtype=float) / degree * metres_per_w
         planned = np.array([a.airspeed_mps for a in self.setup.aircraft], dtype=float)
         return planned + np.clip(lag_m / SPACING_TIME_S, -SPACING_SPEED_MAX_MPS, SPACING_SPEED_MAX_MPS)
+
+    def _ground_per_progress(self, w, pos_m, course_rad, active) -> np.ndarray:
+        """Progress feed-forward of the speed law: the ground speed that moves f(w) along the path at the target
+        speed (Path.ground_per_progress), within 1/PROGRESS_RATIO_MAX..PROGRESS_RATIO_MAX, where `active`; 1
+        elsewhere: in an avoidance episode (the spacing term alone answers the detour; a faster turn is a wider
+        one), before the aircraft first joined its path (a join from its loiter loses no progress: w starts at
+        its nearest point) and without a w."""
+        ratio = np.ones(self.n)
+        path_index = np.array([a.path_index for a in self.setup.aircraft], dtype=int)
+        for k, path in enumerate(self.setup.paths):
+            rows = np.flatnonzero((path_index == k) & np.isfinite(w) & active)
+            if len(rows):
+                ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
+        return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)
 
     def _schedule_speed(self, i: int, track, course_rad: float, ground_speed_mps: float,
                         target_mps: float) -> None:

@@ -46,7 +46,8 @@ field:
   # tower clearance 8.3 m, 0 violations (docs/RESULTS.md, "The rig's turbulence"). With the ninth session's spacing
   # law and the control loop on time (5x, or 10x on a quiet machine): p95 61 m (no controller can fly below 34.6 m
   # past this tower: `dscvf-gcs validate`), free p95 4.0-4.2 m, coordination max 0.073-0.079 rad (docs/RESULTS.md,
-  # "What a tower pass costs").
+  # "What a tower pass costs"); with the speed law's progress feed-forward (eleventh session) at 10x, 9 runs:
+  # coordination max 0.050-0.061 rad, free p95 4.1-4.5 m, p95 66-68 m ("The passer wins the spacing back").
   guard: towers
 coordination: {graph: ring, offsets: even}
 obstacles:

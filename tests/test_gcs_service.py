@@ -233,6 +233,59 @@ def test_ground_speed_hold_raises_the_airspeed_of_a_slow_aircraft(station):
     assert max(sent[3]) <= top - SPEED_MARGIN_MPS + 1e-9    # inside AIRSPEED_MAX with the margin
 
 
+def _move_radially(link, offsets_m):
+    for sysid, offset_m in offsets_m.items():             # keeping the tangent course
+        tr = link.tracks[sysid]
+        r = math.hypot(tr.east_m, tr.north_m)
+        tr.east_m *= (r + offset_m) / r
+        tr.north_m *= (r + offset_m) / r
+
+
+def _fly_offsets(st, link, offsets_m, from_engage):
+    """Airspeeds sent in 1 vehicle second while aircraft fly radially offset from the circle: from the engage on,
+    or after 3 steps on it."""
+    if from_engage:
+        _move_radially(link, offsets_m)
+    engage_all(st, link)
+    sent = {s: [] for s in st.sysids}
+    for s, c in link.commanders.items():
+        c.set_airspeed = (lambda v, timeout_s=3.0, s=s: sent[s].append(v) or True)
+    if not from_engage:
+        for _ in range(3):
+            link.advance(0.1)
+            st.step(time.monotonic())
+        _move_radially(link, offsets_m)
+    for _ in range(10):
+        link.advance(0.1)
+        st.step(time.monotonic())
+    time.sleep(0.2)                               # the airspeed transactions run on worker threads
+    return sent
+
+
+def test_off_its_circle_an_aircraft_is_asked_for_the_ground_speed_of_its_track(station):
+    """Progress feed-forward of the speed law: 40 m outside the 250 m circle the track is 16 % longer than the
+    path, 25 m inside 10 % shorter, so the outer aircraft (both crosswind: the wind triangle adds 0.2 m/s) is asked
+    for more airspeed and the inner one for less (with the ground-speed PI on top), both within AIRSPEED_MIN..MAX
+    and the margin."""
+    st, link, events = station
+    sent = _fly_offsets(st, link, {2: 40.0, 4: -25.0}, from_engage=False)
+    a = st.setup.aircraft[0]
+    assert sent[2] and sent[2][-1] > a.airspeed_mps * 1.1        # V_g 22 m/s against a target of 25.5 m/s
+    assert sent[4] and sent[4][-1] < a.airspeed_mps * 0.95       # ... and of 19.8 m/s
+    assert max(sent[2]) <= a.max_airspeed_mps - SPEED_MARGIN_MPS + 1e-9
+    assert min(sent[4]) >= a.min_airspeed_mps + SPEED_MARGIN_MPS - 1e-9
+
+
+def test_an_aircraft_that_has_not_joined_its_path_gets_no_progress_feed_forward(station):
+    """A join from the loiter loses no progress (w starts at the nearest point): off the circle from the engage
+    on, never within r_c of f(w), aircraft 2 is asked for its crosswind cruise, not for the longer track's."""
+    st, link, events = station
+    sent = _fly_offsets(st, link, {2: 40.0}, from_engage=True)
+    a = st.setup.aircraft[0]
+    assert not st.live[1].joined and st.live[0].joined
+    assert all(v < a.airspeed_mps * 1.05 for v in sent[2]), sent[2]
+
+
 def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):
     """`trigger: relative` (field option) judges other aircraft by their motion: the service gives each sensed
     aircraft its ground velocity along the dead-reckoned course, and none to a stale one."""

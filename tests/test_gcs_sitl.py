@@ -508,8 +508,9 @@ def test_the_acceptance_flight(tmp_path):
     separation, obstacle and curvature violations; the settled free path-error p95 at most 10 m (the whole flight's
     cannot be: the tower forces p95 >= 34.6 m on any controller, `dscvf-gcs validate`); a coordination error of at
     most 5° of spacing over the whole flight; every run-folder file; every aircraft handed back in LOITER; the loop
-    kept up. Eleven such runs on the 2-core machine: coordination 0.073-0.081 rad in ten and 0.094 in one (a CI
-    run), free p95 3.8-4.7 m, tower clearance 9.3-10.0 m, 0-1 late steps (docs/RESULTS.md, "Late positions")."""
+    kept up. Without the speed law's progress feed-forward the coordination max was 0.073-0.081 rad in ten runs and
+    0.092-0.094 in two CI suites of four; with it, 0.050-0.068 in fourteen runs, free p95 4.1-4.7 m, tower
+    clearance 10.5-11.4 m (docs/RESULTS.md, "The passer wins the spacing back")."""
     out = tmp_path / "run"
     summary = fly_on_time(out, 300.0)
     assert_safe(summary)
@@ -520,12 +521,8 @@ def test_the_acceptance_flight(tmp_path):
         assert a["final_mode"] == "LOITER", a
         assert a["avoidance_active_frac"] > 0.0, a              # each aircraft passed the tower
         assert a["path_error_samples"]["free"] >= 0.5 * a["path_error_samples"]["settled"], a
-    if fleet["coordination_error_max"] > COORDINATION_MAX_W:
-        # KNOWN GAP (issue 4, open): the coordination target is met in most runs, not all (one of eleven: 0.094
-        # rad on the ring edge 1-4, outside any avoidance episode, 0 late steps). Reported as XFAIL with the numbers.
-        worst = max(summary["aircraft"], key=lambda a: a["coordination_error"]["max"])
-        pytest.xfail(f"known gap: coordination max {fleet['coordination_error_max']:.3f} rad > 5° = "
-                     f"{COORDINATION_MAX_W:.3f} rad (worst: sysid {worst['sysid']})")
+    worst = max(summary["aircraft"], key=lambda a: a["coordination_error"]["max"])
+    assert fleet["coordination_error_max"] <= COORDINATION_MAX_W, worst
 
 
 def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_and_left_to_it(tmp_path):

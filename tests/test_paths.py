@@ -1,6 +1,8 @@
 """Path catalogue: analytic f′, f″ against central finite differences, known curvatures, registry errors."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -210,3 +212,57 @@ def test_lissajous_property_derivatives_and_period(amp, freq, phase):
     # Smooth family: truncation ≤ h²/6·max|f⁗| = h²/6·max(A·k⁴).
     tol = H ** 2 / 6 * max(a * k ** 4 for a, k in zip(amp, freq)) + 1e3 * np.finfo(float).eps * 25 * max(amp) / H
     assert np.max(np.abs(p.d2f(W) - fd2)) <= tol
+
+
+def _foot_w(path, point, w_guess):
+    """The orthogonal projection's parameter near w_guess: Newton on (ξ − f(w))·f′(w) = 0."""
+    w = float(w_guess)
+    for _ in range(50):
+        e = point - path.f(np.array(w))
+        d1, d2 = path.df(np.array(w)), path.d2f(np.array(w))
+        step = float(e @ d1) / (float(d1 @ d1) - float(e @ d2))
+        w += step
+        if abs(step) < 1e-13:
+            break
+    return w
+
+
+@pytest.mark.parametrize("name", FAMILIES)
+def test_ground_per_progress_is_the_projections_own_rate(name):
+    # Frenet kinematics of the foot point: ground flown per metre that the projection advances along the path,
+    # against a finite difference of the projection itself, off the path on both sides and at an angle
+    path = FAMILIES[name]
+    for w0 in np.linspace(0.3, 5.9, 7):
+        d1 = path.df(np.array(w0))
+        speed = float(np.hypot(*d1))
+        t = d1 / speed
+        n = np.array([-t[1], t[0]])
+        radius = 1.0 / max(float(path.curvature_1pm(np.array(w0))), 1e-9)
+        for offset in (-0.3, 0.0, 0.3):
+            for chi_deg in (0.0, 25.0, -40.0):
+                point = path.f(np.array(w0)) + offset * min(radius, speed) * n
+                course = math.atan2(t[1], t[0]) + math.radians(chi_deg)
+                ratio = float(path.ground_per_progress(np.array([w0]), point[None, :], np.array([course]), 0.1)[0])
+                dt = 1e-5 * min(radius, speed)
+                ahead = point + dt * np.array([math.cos(course), math.sin(course)])
+                w1 = _foot_w(path, ahead, w0)
+                progress = speed * (w1 - w0)                 # arc length to first order
+                assert ratio == pytest.approx(dt / progress, rel=1e-3), (w0, offset, chi_deg)
+
+
+def test_ground_per_progress_on_the_loiter_circle_and_its_floors():
+    path = Circle(250.0, clockwise=True)
+    w = np.full(6, 0.7)
+    f, d1 = path.f(w), path.df(w)
+    t = d1 / np.hypot(d1[:, :1], d1[:, 1:])
+    n = np.stack([-t[:, 1], t[:, 0]], axis=-1)           # left of the clockwise track: outward
+    along = np.arctan2(t[:, 1], t[:, 0])
+    offset_m = np.array([50.0, -25.0, 0.0, 0.0, 0.0, -300.0])
+    chi = np.radians([0.0, 0.0, 30.0, 60.0, 180.0, 0.0])
+    got = path.ground_per_progress(w, f + offset_m[:, None] * n, along + chi, math.cos(math.radians(45.0)))
+    expected = [1.0 + 50.0 / 250.0,                        # outside: the longer track
+                1.0 - 25.0 / 250.0,                        # inside: the shorter one
+                1.0 / math.cos(math.radians(30.0)),        # across the path
+                math.sqrt(2.0), math.sqrt(2.0),            # beyond 45°, and against it: the floor on cos χ
+                0.0]                                       # past the centre of curvature
+    assert got == pytest.approx(expected)

@@ -35,6 +35,23 @@ class Path:
         speed = np.hypot(d1[..., 0], d1[..., 1])
         return np.abs(cross) / np.maximum(speed, 1e-12) ** 3
 
+    def ground_per_progress(self, w: np.ndarray, pos_m: np.ndarray, course_rad: np.ndarray,
+                            cos_min: float) -> np.ndarray:
+        """Ground distance flown per metre of progress of the foot point f(w) along the path: the Frenet
+        kinematics of the projection, ṡ = V_g·cos χ / (1 − κ·e_n), inverted. χ is the course against the
+        tangent, e_n the offset to the tangent's left, κ the signed curvature (> 0 turning left). cos χ is
+        floored at cos_min (a course across or against the path makes no progress at any speed), 1 − κ·e_n at 0
+        (beyond the centre of curvature)."""
+        w = np.asarray(w, dtype=float)
+        d1, d2 = self.df(w), self.d2f(w)
+        speed = np.maximum(np.hypot(d1[..., 0], d1[..., 1]), 1e-12)
+        tx, ty = d1[..., 0] / speed, d1[..., 1] / speed
+        kappa = (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]) / speed ** 3
+        e = np.asarray(pos_m, dtype=float) - self.f(w)
+        e_n = -ty * e[..., 0] + tx * e[..., 1]
+        cos_chi = tx * np.cos(course_rad) + ty * np.sin(course_rad)
+        return np.maximum(1.0 - kappa * e_n, 0.0) / np.clip(cos_chi, cos_min, 1.0)
+
     def sample_w(self, count: int = 2000, w_range: tuple[float, float] | None = None) -> np.ndarray:
         """Parameter samples covering one period (closed) or ``w_range`` (open)."""
         if w_range is None:

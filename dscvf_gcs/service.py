@@ -451,6 +451,7 @@ class GroundStation:
         self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
                                         for a in setup.aircraft], dtype=float)
         self.safety_radius_m = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)   # r_c
+        self.path_index = np.array([a.path_index for a in setup.aircraft], dtype=int)
         self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
         # a step longer than W_SUBSTEP_PERIODS integrates w in sub-steps of that (dscvf.py step 10)
@@ -731,7 +732,7 @@ class GroundStation:
         robots = self.fld.RobotStates(
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
             safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
-            priority=np.arange(n), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int))
+            priority=np.arange(n), path_index=self.path_index)
         coordination = self.fld.Coordination(laplacian=self._laplacian_for(controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
         self.memory.w = w_field
@@ -751,8 +752,11 @@ class GroundStation:
         heading_rate = course_to_heading_rate_rps(commands.turn_rate_cmd_rps, speed, airspeed, u_bar)
         bank_cmd = np.clip(bank_for_turn_rate_rad(heading_rate, airspeed), -np.radians(roll_limit),
                            np.radians(roll_limit))
-        metres_per_w = np.array([float(np.hypot(*setup.paths[a.path_index].df(np.array(w_after[i]))))
-                                 for i, a in enumerate(setup.aircraft)])
+        metres_per_w = np.empty(n)
+        for k, path in enumerate(setup.paths):                  # |f'(w)|, one call per path
+            rows = self.path_index == k
+            d1 = path.df(w_after[rows])
+            metres_per_w[rows] = np.hypot(d1[:, 0], d1[:, 1])
         path_error_m = np.asarray(commands.path_error_m, dtype=float)
         for i in np.flatnonzero(controlled & (path_error_m <= self.safety_radius_m)):
             self.live[i].joined = True
@@ -1067,9 +1071,8 @@ class GroundStation:
         one), before the aircraft first joined its path (a join from its loiter loses no progress: w starts at
         its nearest point) and without a w."""
         ratio = np.ones(self.n)
-        path_index = np.array([a.path_index for a in self.setup.aircraft], dtype=int)
         for k, path in enumerate(self.setup.paths):
-            rows = np.flatnonzero((path_index == k) & np.isfinite(w) & active)
+            rows = np.flatnonzero((self.path_index == k) & np.isfinite(w) & active)
             if len(rows):
                 ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
         return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)

@@ -429,19 +429,13 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     # strict while aircraft 3 is silent (+ 10 s after): the case this test is about - the others keep clear of
     # each other and of its disc
     assert not [c for c in close if t_loss <= c[1] <= t_back + 10.0], f"violation around the loss: {close}"
-    if summary["fleet"]["separation_violations"]:
-        assert close, [round(a["min_separation_m"], 1) for a in summary["aircraft"]]
-        # KNOWN GAPS (issue 4, open), not the telemetry loss:
-        # - the join: the engage gate (join with the traffic) took the crossings of commanded aircraft from 2 in 36
-        #   starts to 0 in 24, but an aircraft still waiting in LOITER moves, and a commanded one can meet it
-        #   head-on (CI flow with the paper's trigger: 18 m apart at t = 4 s, against 20 m; with the mission's
-        #   `trigger: relative` no violation in 31 runs, but 7.2 m once in 31 link-cut flights, below);
-        # - two commanded aircraft converging by the tower while one of them is in a tower episode (one run in
-        #   ~25: 10.7 m apart at t = 70 s).
-        # Reported as XFAIL with the numbers.
-        pair, t_k, d_k = min(close, key=lambda c: c[2])
-        pytest.xfail(f"known gap: separation violation outside the loss: {pair} {d_k:.1f} m apart at t = {t_k:.1f} s "
-                     f"(silent from {t_loss:.1f} to {t_back:.1f} s)")
+    # ... and over the whole flight. Until the tenth session's arrival stamps this was a known gap, reported as
+    # XFAIL: the join against an aircraft still waiting in LOITER (7.2-18 m apart, ~1 flight in 31) and two
+    # commanded aircraft converging by the tower (10.7 m, ~1 in 25), with positions up to 0.5 s stale; since then
+    # none in the tenth session's loops of this test and the link-cut one, nor in 70 flights of the eleventh
+    assert summary["fleet"]["separation_violations"] == 0, (
+        f"separation violation outside the loss (silent from {t_loss:.1f} to {t_back:.1f} s): {close}, "
+        f"{[round(a['min_separation_m'], 1) for a in summary['aircraft']]}")
 
 
 class CutRelay:
@@ -567,8 +561,14 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
     assert modes[3] == "RTL" and all(modes[s] == "LOITER" for s in (1, 2, 4)), modes
     assert summary["fleet"]["obstacle_violations"] == 0
     assert summary["fleet"]["curvature_violations"] == 0
+    # nobody inside 2 r_c of anybody, before, during and after the cut (aircraft 3's row is a disc centre while
+    # it is silent, skipped). In RTL aircraft 3 loiters round its home, which the rig puts on the circle, and the
+    # others pass it by its motion (the mission's `trigger: relative`; seen as a static disc it was passed closer
+    # than 20 m in 2 of 7 runs, down to 15.4 m). The join before the cut was a known gap, reported as XFAIL until
+    # the tenth session's arrival stamps (7.2 m once in 31 flights, head-on with an aircraft spiralling out of its
+    # loiter while the relays delivered its telemetry in ~0.4 vehicle-s bursts); none since in the tenth session's
+    # loops of this test and the telemetry-loss one, nor in 70 flights of the eleventh
     if summary["fleet"]["separation_violations"]:
-        # strict while the link is cut: nobody close to anybody (aircraft 3's row is then a disc centre, skipped)
         hist = np.load(out / "history.npz")
         t, pos = hist["t_s"], hist["pos_m"]
         t_lost, t_taken = lost[0]["vehicle_time_s"], taken[0]["vehicle_time_s"]
@@ -578,20 +578,8 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
                 d = np.hypot(*(pos[:, i] - pos[:, j]).T)
                 if 2 in (i, j):
                     d[(t >= t_lost - 3.0) & (t <= t_taken)] = np.inf
-                for k in np.flatnonzero(d < 2 * SAFETY_RADIUS_M):
-                    close.append((i + 1, j + 1, float(t[k]), float(d[k])))
-        assert close and not [c for c in close if t_lost - 3.0 <= c[2] <= t_taken], close
-        # strict after the take-over for aircraft 3: in RTL it loiters round its home, which the rig puts on the
-        # circle, and the others pass it by its motion (the mission's `trigger: relative`; seen as a static disc it
-        # was passed closer than 20 m in 2 of 7 runs, down to 15.4 m)
-        assert not [c for c in close if 3 in c[:2] and c[2] >= t_taken], close
-        # KNOWN GAP (issue 4, open), reported as XFAIL with the numbers: the join before the cut, against an
-        # aircraft still waiting in LOITER (as in the telemetry-loss flight; 19.7 m at t = 6 s in one CI run with the
-        # paper's trigger; with the relative one 1 flight in 31: 7.2 m at t = 5.5 s, head-on with an aircraft
-        # spiralling out of its loiter centre while the relays delivered its telemetry in ~0.4 vehicle-s bursts)
-        worst = min(close, key=lambda c: c[3])
-        pytest.xfail(f"known gap: {worst[3]:.1f} m between {worst[:2]} at t = {worst[2]:.1f} s (link cut at "
-                     f"{t_lost:.1f} s, RTL take-over at {t_taken:.1f} s)")
+                close += [(i + 1, j + 1, float(t[k]), float(d[k])) for k in np.flatnonzero(d < 2 * SAFETY_RADIUS_M)]
+        pytest.fail(f"separation violation (link cut at {t_lost:.1f} s, RTL take-over at {t_taken:.1f} s): {close}")
 
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):

@@ -29,11 +29,8 @@ class Path:
     # Derived quantities shared by every family.
     def curvature_1pm(self, w: np.ndarray) -> np.ndarray:
         """Unsigned curvature |f′ × f″| / |f′|³ in 1/m."""
-        d1 = self.df(np.asarray(w, dtype=float))
-        d2 = self.d2f(np.asarray(w, dtype=float))
-        cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
-        speed = np.hypot(d1[..., 0], d1[..., 1])
-        return np.abs(cross) / np.maximum(speed, 1e-12) ** 3
+        w = np.asarray(w, dtype=float)
+        return np.abs(_signed_curvature_1pm(self.df(w), self.d2f(w)))
 
     def ground_per_progress(self, w: np.ndarray, pos_m: np.ndarray, course_rad: np.ndarray,
                             cos_min: float) -> np.ndarray:
@@ -46,7 +43,7 @@ class Path:
         d1, d2 = self.df(w), self.d2f(w)
         speed = np.maximum(np.hypot(d1[..., 0], d1[..., 1]), 1e-12)
         tx, ty = d1[..., 0] / speed, d1[..., 1] / speed
-        kappa = (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]) / speed ** 3
+        kappa = _signed_curvature_1pm(d1, d2)
         e = np.asarray(pos_m, dtype=float) - self.f(w)
         e_n = -ty * e[..., 0] + tx * e[..., 1]
         cos_chi = tx * np.cos(course_rad) + ty * np.sin(course_rad)
@@ -68,3 +65,9 @@ class Path:
         pts = self.f(self.sample_w(2000, w_range))
         span = pts.max(axis=0) - pts.min(axis=0)
         return float(0.5 * span.max())
+
+
+def _signed_curvature_1pm(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """(f′ × f″) / |f′|³ in 1/m, > 0 where the path turns left."""
+    cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
+    return cross / np.maximum(np.hypot(d1[..., 0], d1[..., 1]), 1e-12) ** 3

@@ -762,7 +762,7 @@ class GroundStation:
             self.live[i].joined = True
         joined = np.array([lv.joined for lv in self.live])
         progress = self._ground_per_progress(w_after, pos_dr, course_dr,
-                                             joined & ~np.asarray(commands.avoiding, dtype=bool))
+                                             controlled & joined & ~np.asarray(commands.avoiding, dtype=bool))
         speed_target = self._ground_speed_targets(commands.coordination_error, metres_per_w) * progress
         finite = np.isfinite(heading_rate) & np.isfinite(bank_cmd) & np.isfinite(course_dr)
         for i in np.flatnonzero(controlled):
@@ -1067,9 +1067,9 @@ class GroundStation:
     def _ground_per_progress(self, w, pos_m, course_rad, active) -> np.ndarray:
         """Progress feed-forward of the speed law: the ground speed that moves f(w) along the path at the target
         speed (Path.ground_per_progress), within 1/PROGRESS_RATIO_MAX..PROGRESS_RATIO_MAX, where `active`; 1
-        elsewhere: in an avoidance episode (the spacing term alone answers the detour; a faster turn is a wider
-        one), before the aircraft first joined its path (a join from its loiter loses no progress: w starts at
-        its nearest point) and without a w."""
+        elsewhere (only commanded aircraft are sent speeds): in an avoidance episode (the spacing term alone
+        answers the detour; a faster turn is a wider one), before the aircraft first joined its path (a join from
+        its loiter loses no progress: w starts at its nearest point) and without a w."""
         ratio = np.ones(self.n)
         for k, path in enumerate(self.setup.paths):
             rows = np.flatnonzero((self.path_index == k) & np.isfinite(w) & active)

@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from dscvf_gcs.mission import MissionError, load_plan
     from dscvf_gcs.recorder import RunRecorder, default_run_dir
-    from dscvf_gcs.service import FlightOptions, run_mission, setup_from_plan
+    from dscvf_gcs.station.flight import FlightOptions, run_mission
+    from dscvf_gcs.station.setup import setup_from_plan
 
     try:
         plan = load_plan(args.mission)
@@ -125,20 +126,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def late_loop_warning(summary_path) -> str | None:
-    """A warning when more than LATE_STEPS_WARN_FRACTION of the control steps came late (summary.json's
-    control_rate_hz): the loop ran late, and the flight's figures are not what the field gives."""
-    from dscvf_gcs.service import LATE_STEPS_WARN_FRACTION
+    """The starved-loop warning of a run (station/timing.py starved_warning), None when the loop kept up."""
+    from dscvf_gcs.station.timing import starved_warning
     try:
         rate = json.loads(Path(summary_path).read_text())["control_rate_hz"]
-        late, steps = int(rate["late_steps"]), int(rate["steps"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if steps <= 0 or late <= LATE_STEPS_WARN_FRACTION * steps:
-        return None
-    return (f"dscvf-gcs: warning: {late} of {steps} control steps came more than {rate['late_step_s']:g} s "
-            f"(vehicle time) after the previous one, the longest {rate['longest_step_s']:.2g} s: the control loop "
-            "ran late (short of CPU at this speed-up), and the run's errors and clearances can be worse than the "
-            "field's. Fix: a lower --speedup, or fewer other processes on this machine")
+    return starved_warning(rate) if isinstance(rate, dict) else None
 
 
 def _resolved(plan, setup) -> dict:

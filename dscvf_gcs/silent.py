@@ -19,7 +19,7 @@ setpoints sent (`steer`, `steered`); each course change adds the same roll-in an
 Whatever the hypotheses, the disc is never larger than the blind bound v_max·age around the last position (the
 smaller of the two is returned: in the first seconds the model's transition errors exceed it).
 An aircraft the GCS does not steer (taken over, never engaged) can do anything: it stays a disc r_c + v_max·age
-at its last position (service.py).
+at its last position (station/blind.py).
 
 Pure math (numpy); the service builds one SilentTrack when an aircraft goes silent and asks it for a disc each step.
 """

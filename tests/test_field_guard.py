@@ -109,7 +109,7 @@ def _lone_pass(plan, guard, static_radius_m):
 
 
 def _lag_radius_m(plan):
-    from dscvf_gcs.service import TRACKING_LAG_S
+    from dscvf_gcs.station.laws import TRACKING_LAG_S
     return float(plan.safety_radius_m[0] + plan.ground_speed_max_mps[0] * TRACKING_LAG_S)
 
 
@@ -124,7 +124,7 @@ def test_the_guard_does_not_cost_the_lone_tower_pass():
 
 
 def test_with_the_guard_a_tower_needs_no_lag_margin():
-    """The GCS judges towers against the true r_c when the guard is on (service.static_safety_radius_m): the
+    """The GCS judges towers against the true r_c when the guard is on (station/laws.py static_safety_radius_m): the
     barrier closes on Q no faster than e^(−ū·t), so the roll-in lag costs a share of the clearance left. Without the
     guard the same radius is not enough: the trigger fires with a full turn grazing Q, and the lag carries the
     aircraft into the tower. The margin's cost, the detour, shrinks by about the margin (v·TRACKING_LAG_S)."""

@@ -15,7 +15,7 @@ import pytest
 from dscvf_gcs.field import FieldOptions
 from dscvf_gcs.field.reactive import floor_gain, margin_level, reactive_field, start_gamma
 from dscvf_gcs.mission import load_plan, nearest_w
-from dscvf_gcs.service import TRACKING_LAG_S
+from dscvf_gcs.station.laws import TRACKING_LAG_S
 from sim.bench_loiterers import STEP_S, roll_in_flight, tower_clearance_m
 
 ROOT = Path(__file__).resolve().parents[1]

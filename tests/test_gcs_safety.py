@@ -16,7 +16,8 @@ import pytest
 from dscvf_gcs.link import FleetLink, mav
 from dscvf_gcs.link.px4 import PX4Commander
 from dscvf_gcs.mission import load_plan
-from dscvf_gcs.service import GroundStation, setup_from_plan
+from dscvf_gcs.station.loop import GroundStation
+from dscvf_gcs.station.setup import setup_from_plan
 from dscvf_gcs.supervisor import State, SupervisionLimits
 from test_gcs_service import MISSION, FakeLink, engage_all, station  # noqa: F401  (station is a fixture)
 from test_link import ORIGIN, FakePlane
@@ -351,7 +352,7 @@ def test_a_flight_that_cannot_start_still_writes_its_summary(tmp_path):
     import json
 
     from dscvf_gcs.recorder import RunRecorder
-    from dscvf_gcs.service import FlightOptions, run_mission
+    from dscvf_gcs.station.flight import FlightOptions, run_mission
 
     setup = setup_from_plan(load_plan(MISSION))
     recorder = RunRecorder(tmp_path / "run")

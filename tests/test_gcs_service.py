@@ -1,4 +1,4 @@
-"""Unit tests of the control loop (dscvf_gcs.service.GroundStation) with a stand-in link: what it sends, when it
+"""Unit tests of the control loop (dscvf_gcs.station.loop.GroundStation) with a stand-in link: what it sends, when it
 stops commanding, and that the watchdog releases a stalled loop. The real link and rig are in test_gcs_sitl.py."""
 import math
 import threading
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.mission import load_plan
-from dscvf_gcs.service import (HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, GroundStation, compass_course_deg,
-                               heading_setpoint_rad, setup_from_plan)
+from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, compass_course_deg, heading_setpoint_rad
+from dscvf_gcs.station.loop import GroundStation
+from dscvf_gcs.station.setup import setup_from_plan
 from dscvf_gcs.supervisor import State
 
 MISSION = Path(__file__).resolve().parents[1] / "missions" / "loiter.yaml"
@@ -450,23 +451,23 @@ def test_an_aircraft_flying_against_its_path_is_engaged_only_once_its_loiter_tur
 
 
 def test_status_nearest_column_is_the_closest_clearance_to_an_aircraft_or_obstacle():
-    """The live table's 'nearest' (service._nearest_labels): distance minus both safety radii to the closest other
+    """The live table's 'nearest' (station/report.py nearest_labels): distance minus both safety radii to the closest other
     aircraft, or minus the obstacle's radius and its own r_c to the closest obstacle; '-' for an unheard one."""
     from types import SimpleNamespace
-    from dscvf_gcs.service import _nearest_labels
+    from dscvf_gcs.station.report import nearest_labels
     setup = SimpleNamespace(obstacle_center_m=[[100.0, 0.0]], obstacle_radius_m=[40.0], obstacle_names=["tower"])
     pos = np.array([[0.0, 0.0], [30.0, 0.0], [95.0, 60.0], [500.0, 500.0]])
     known = np.array([True, True, True, False])
-    labels = _nearest_labels(pos, known, np.full(4, 10.0), setup, [1, 2, 3, 4])
+    labels = nearest_labels(pos, known, np.full(4, 10.0), setup, [1, 2, 3, 4])
     assert labels == ["#2 10 m", "#1 10 m", "tower 10 m", "-"]     # 3: 60.2 - 40 - 10 to the tower, 68 m to 2
 
 
 def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(station):
-    """service.static_safety_radius_m: with `guard: towers` (the shipped missions) the field sees each tower's r_Q
+    """station/laws.py static_safety_radius_m: with `guard: towers` (the shipped missions) the field sees each tower's r_Q
     with the aircraft's own r_c; without the guard, with r_c + V_ground,max·TRACKING_LAG_S like every disc. The
     discs of other aircraft keep the lag margin either way."""
     import dataclasses
-    from dscvf_gcs.service import TRACKING_LAG_S, static_safety_radius_m
+    from dscvf_gcs.station.laws import TRACKING_LAG_S, static_safety_radius_m
     st, _, _ = station
     assert st.setup.options.guard == "towers"
     np.testing.assert_array_equal(st.static_radius_m, st.safety_radius_m)

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from dscvf_gcs.service import LATE_STEP_PERIODS, LATE_STEPS_WARN_FRACTION  # noqa: E402
+from dscvf_gcs.station.timing import LATE_STEP_PERIODS, STARVED_FRACTION  # noqa: E402
 from rig import single_port_rig, tcp_rig  # noqa: E402  (tests/rig.py)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
@@ -110,36 +111,49 @@ def load_summary(out_dir):
     summary = json.loads((Path(out_dir) / "summary.json").read_text())
     assert TOP_KEYS <= set(summary)
     rate = summary["control_rate_hz"]
-    assert {"target", "achieved", "steps", "late_steps", "late_step_s", "longest_step_s"} <= set(rate)
+    assert {"target", "achieved", "steps", "expected_steps", "missed_steps", "late_steps", "late_step_s",
+            "longest_step_s", "starved"} <= set(rate)
     if rate["steps"]:                # the loop's timing: the longest step is at least a period, late ones are counted
         assert 0 <= rate["late_steps"] <= rate["steps"] and rate["longest_step_s"] >= 0.5 / rate["target"]
         assert rate["late_step_s"] == pytest.approx(LATE_STEP_PERIODS / rate["target"])
+        # every period of the vehicle time flown had a step, or was missed
+        assert rate["missed_steps"] == max(0, rate["expected_steps"] - rate["steps"])
+        assert rate["starved"] == (rate["missed_steps"] > STARVED_FRACTION * rate["expected_steps"]
+                                   or rate["late_steps"] > STARVED_FRACTION * rate["steps"])
     assert FLEET_KEYS <= set(summary["fleet"])
     assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
     for a in summary["aircraft"]:
         assert AIRCRAFT_KEYS <= set(a), AIRCRAFT_KEYS - set(a)
         assert {"rms", "p95", "max"} <= set(a["path_error_m"]) and {"rms", "p95", "max"} <= set(a["path_error_free_m"])
         assert {"rms", "max"} <= set(a["coordination_error"]) and {"rms", "max"} <= set(a["coordination_error_free"])
-        # T_recover is one full turn at the turn limit: 2π·ρ/V_ground,max (metrics.py, service.recover_time_s)
+        # T_recover is one full turn at the turn limit: 2π·ρ/V_ground,max (metrics.py, station/setup.py recover_time_s)
         assert a["free_recover_time_s"] == pytest.approx(360.0 / a["turn_rate_limit_dps"], rel=1e-6)
     return summary
 
 
-def fly_on_time(out_dir, duration_s, *extra, mission=MISSION):
-    """A whole flight at ACCEPTANCE_SPEEDUP to its --duration; its summary, once the loop is known to have kept up
-    (at most LATE_STEPS_WARN_FRACTION of its steps late): the figures are then the field's, not a starved loop's."""
-    proc = start_gcs(out_dir, "--duration", f"{duration_s:g}", *extra, mission=mission, speedup=ACCEPTANCE_SPEEDUP)
-    try:
-        rc, _, err = finish(proc, timeout_wall_s=60.0 + duration_s / ACCEPTANCE_SPEEDUP * 4.0)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 0, err[-3000:]
-    summary = load_summary(out_dir)
-    assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= duration_s
-    rate = summary["control_rate_hz"]
-    assert rate["late_steps"] <= LATE_STEPS_WARN_FRACTION * rate["steps"], rate
-    return summary
+def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE_SPEEDUP):
+    """A whole flight to its --duration, judged only once its loop kept up (control_rate_hz.starved false: at most
+    STARVED_FRACTION of its periods missed or late): the figures are then the field's, not a starved loop's. A
+    starved flight (a busy machine) is reported and flown again at half the speed-up, once; the summary of the
+    flight that kept up and its run folder."""
+    for attempt, x in enumerate((speedup, speedup / 2.0)):
+        out = Path(out_dir) if attempt == 0 else Path(f"{out_dir}-{x:g}x")
+        proc = start_gcs(out, "--duration", f"{duration_s:g}", *extra, mission=mission, speedup=x)
+        try:
+            rc, _, err = finish(proc, timeout_wall_s=60.0 + duration_s / x * 4.0)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        assert rc == 0, err[-3000:]
+        summary = load_summary(out)
+        assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= duration_s
+        rate = summary["control_rate_hz"]
+        if not rate["starved"]:
+            assert "starved" not in err            # the CLI warns exactly when summary.json says starved
+            return summary, out
+        assert "the control loop was starved" in err, err[-2000:]
+        warnings.warn(f"the control loop was starved at {x:g}x ({rate}); flying again at {x / 2:g}x")
+    pytest.fail(f"the control loop was starved at {speedup:g}x and {speedup / 2:g}x: {rate}")
 
 
 def assert_safe(summary, check_separation=True):
@@ -505,8 +519,7 @@ def test_the_acceptance_flight(tmp_path):
     kept up. Without the speed law's progress feed-forward the coordination max was 0.073-0.081 rad in ten runs and
     0.092-0.094 in two CI suites of four; with it, 0.050-0.068 in fourteen runs, free p95 4.1-4.7 m, tower
     clearance 10.5-11.4 m (docs/RESULTS.md, "The passer wins the spacing back")."""
-    out = tmp_path / "run"
-    summary = fly_on_time(out, 300.0)
+    summary, out = fly_on_time(tmp_path / "run", 300.0)
     assert_safe(summary)
     assert_run_folder(out)
     fleet = summary["fleet"]
@@ -595,8 +608,7 @@ def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     mission["name"] = "loiter-no-tower"
     mission_path = tmp_path / "loiter_no_tower.yaml"
     mission_path.write_text(yaml.safe_dump(mission))
-    out = tmp_path / "run"
-    summary = fly_on_time(out, 120.0, "--no-plots", mission=mission_path)
+    summary, _ = fly_on_time(tmp_path / "run", 120.0, "--no-plots", mission=mission_path)
     assert_safe(summary)
     for a in summary["aircraft"]:
         assert a["avoidance_active_frac"] == 0.0

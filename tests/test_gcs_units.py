@@ -1,4 +1,4 @@
-"""Unit tests of the service's pure helpers: heading conversion, turning limit, bank, dead-reckoning, w laps,
+"""Unit tests of the station's pure helpers: heading conversion, turning limit, bank, dead-reckoning, w laps,
 graph restriction, vehicle clock rate."""
 import json
 import math
@@ -11,10 +11,11 @@ from hypothesis import strategies as st
 
 from dscvf_gcs.field import ring_graph
 from dscvf_gcs.field.paths import Circle
-from dscvf_gcs.service import (G_MPS2, ClockRate, bank_for_turn_rate_rad, compass_course_deg,
-                               course_to_heading_rate_rps, dead_reckon, heartbeat_period_s, lap_aligned,
-                               laplacian_edges, nearest_w, sub_laplacian, turn_limit_rps, turn_rate_from_roll_rps,
-                               wrap_pi)
+from dscvf_gcs.field.cooperative import laplacian_edges, sub_laplacian
+from dscvf_gcs.field.paths import lap_aligned, nearest_w
+from dscvf_gcs.station.laws import (G_MPS2, bank_for_turn_rate_rad, compass_course_deg, course_to_heading_rate_rps,
+                                    dead_reckon, turn_limit_rps, turn_rate_from_roll_rps, wrap_pi)
+from dscvf_gcs.station.timing import ClockRate, heartbeat_period_s
 
 
 def test_compass_course_cardinal_directions():
@@ -146,20 +147,42 @@ def test_heartbeat_period_keeps_two_beats_per_vehicle_second():
         assert heartbeat_period_s(speedup) <= 1.0 / speedup
 
 
-def test_the_cli_warns_when_the_control_loop_came_late(tmp_path):
+def test_loop_timing_counts_late_and_missed_steps():
+    """control_rate_hz (timing.LoopTiming): a step 3 periods after the last is late, and every period that passed
+    without a step is missed: 1200 periods flown in 1061 steps is 139 missed (a starved loop)."""
+    from dscvf_gcs.station.timing import LoopTiming
+    on_time = LoopTiming(10.0)
+    for k in range(1201):
+        on_time.add(0.0 if k == 0 else 0.1)
+    s = on_time.summary()
+    assert (s["steps"], s["expected_steps"], s["missed_steps"], s["late_steps"]) == (1201, 1201, 0, 0)
+    assert s["achieved"] == pytest.approx(10.0) and not s["starved"]
+    starved = LoopTiming(10.0)
+    starved.add(0.0)
+    for k in range(1060):                   # 139 of the 1200 periods skipped, each a step of 0.2 s, one of 0.4 s
+        starved.add(0.4 if k == 0 else 0.2 if k < 138 else 0.1)
+    s = starved.summary()
+    assert s["expected_steps"] == 1201 and s["missed_steps"] == 140 and s["late_steps"] == 1
+    assert s["starved"] and s["longest_step_s"] == pytest.approx(0.4)
+
+
+def test_the_cli_warns_when_the_control_loop_was_starved(tmp_path):
     from dscvf_gcs.cli import late_loop_warning
     path = tmp_path / "summary.json"
 
-    def with_late(late, steps=3000):
+    def with_rate(late, steps=3000, expected=3000):
         path.write_text(json.dumps({"control_rate_hz": {"target": 10.0, "achieved": 9.4, "steps": steps,
-                                                        "late_steps": late, "late_step_s": 0.3,
-                                                        "longest_step_s": 0.5}}))
+                                                        "expected_steps": expected, "late_steps": late,
+                                                        "late_step_s": 0.3, "longest_step_s": 0.5}}))
         return late_loop_warning(path)
 
-    assert with_late(60) is None                          # 2 %: the loop kept up
-    text = with_late(61)
-    assert "61 of 3000 control steps" in text and "0.3 s" in text and "--speedup" in text
-    assert with_late(1, steps=0) is None
+    assert with_rate(60) is None                          # 2 % late: the loop kept up
+    text = with_rate(61)
+    assert "starved" in text and "61 steps" in text and "0.3 s" in text and "--speedup" in text
+    assert with_rate(0, steps=2940, expected=3000) is None          # 2 % of the periods missed
+    text = with_rate(0, steps=2650, expected=3000)                  # 8.83 of 10 Hz: missed steps, none late
+    assert "350 of 3000 control periods had no step" in text and "8.83 of 10 Hz" in text
+    assert with_rate(1, steps=0, expected=0) is None
     path.write_text(json.dumps({"control_rate_hz": {"target": 10.0, "achieved": 0.0}}))   # a short summary
     assert late_loop_warning(path) is None
     assert late_loop_warning(tmp_path / "missing.json") is None

@@ -19,7 +19,7 @@ from sim.vehicle import SimVehicle, load_profile  # noqa: E402
 
 G = 9.80665
 ROLL_LIMIT_DEG = 40.0
-TAU_S = 2.5                      # service.HEADING_LOOP_TAU_S
+TAU_S = 2.5                      # station/laws.py HEADING_LOOP_TAU_S
 WIND = {"speed_mps": 5.0, "from_deg": 270.0, "turbulence": "light", "seed": 7}
 WIND_ENU = np.array([5.0, 0.0])  # from the west: the air moves east
 

@@ -26,6 +26,25 @@ def edges_graph(n: int, edges) -> sp.csr_matrix:
     return (sp.diags(degree) - a).tocsr()
 
 
+def sub_laplacian(laplacian, keep: np.ndarray) -> sp.csr_matrix:
+    """Laplacian of the graph restricted to the `keep` nodes (others isolated: a removed aircraft neither pulls
+    nor is pulled, section 1)."""
+    lap = sp.csr_matrix(laplacian, dtype=float)
+    adj = sp.diags(lap.diagonal()) - lap
+    mask = sp.diags(np.asarray(keep, dtype=float))
+    adj = mask @ adj @ mask
+    adj.eliminate_zeros()
+    degree = np.asarray(adj.sum(axis=1)).ravel()
+    return (sp.diags(degree) - adj).tocsr()
+
+
+def laplacian_edges(laplacian) -> np.ndarray:
+    """(E, 2) node pairs i < j of the graph."""
+    coo = sp.coo_matrix(laplacian)
+    sel = (coo.row < coo.col) & (coo.data != 0)
+    return np.stack([coo.row[sel], coo.col[sel]], axis=1)
+
+
 def ring_graph(n: int) -> sp.csr_matrix:
     if n <= 2:
         return line_graph(n)

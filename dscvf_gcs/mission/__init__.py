@@ -12,7 +12,8 @@ from .frame import LocalFrame, course_rad_to_heading_deg, heading_deg_to_course_
 from .load import load_mission, mission_from_dict
 from .profiles import AircraftProfile, load_profile_file, turn_radius_m, turn_rate_limit_rps
 from .report import resolved_dict
-from .resolve import Plan, nearest_w, resolve_mission
+from .resolve import Plan, resolve_mission
+from dscvf_gcs.field.paths import nearest_w
 from .schema import Mission
 
 

@@ -5,16 +5,16 @@ A coordinated turn at bank φ gives ω = g·tan φ / V. Over ground in wind W th
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
+from dscvf_gcs.field import physics
+
 from .errors import MissionError, Problem, from_validation_error
 from .schema import Positive
 
-G_MPS2 = 9.80665
 PROJECT_AIRCRAFT_DIR = Path(__file__).resolve().parents[2] / "aircraft"
 
 
@@ -44,14 +44,14 @@ class AircraftProfile(BaseModel):
         return self
 
 
-def turn_rate_limit_rps(roll_limit_deg, ground_speed_max_mps):
-    """ū = g·tan φ_max / V_ground,max (R1)."""
-    return G_MPS2 * math.tan(math.radians(roll_limit_deg)) / ground_speed_max_mps
+def turn_rate_limit_rps(roll_limit_deg, ground_speed_max_mps) -> float:
+    """ū = g·tan φ_max / V_ground,max (R1), for one aircraft (field/physics.py)."""
+    return float(physics.turn_rate_limit_rps(roll_limit_deg, ground_speed_max_mps))
 
 
-def turn_radius_m(roll_limit_deg, ground_speed_max_mps):
-    """ρ = V_ground,max² / (g·tan φ_max) (R1)."""
-    return ground_speed_max_mps ** 2 / (G_MPS2 * math.tan(math.radians(roll_limit_deg)))
+def turn_radius_m(roll_limit_deg, ground_speed_max_mps) -> float:
+    """ρ = V_ground,max² / (g·tan φ_max) (R1), for one aircraft (field/physics.py)."""
+    return float(physics.turn_radius_m(roll_limit_deg, ground_speed_max_mps))
 
 
 def profile_dirs(mission_source: str | None = None, extra: list[Path] | None = None) -> list[Path]:

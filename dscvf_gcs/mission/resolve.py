@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from dscvf_gcs.field import Coordination, FieldOptions, Obstacles, RobotStates, edges_graph, even_offsets
-from dscvf_gcs.field.paths import Path, make_path
+from dscvf_gcs.field.paths import Path, make_path, nearest_w
 
 from . import checks
 from .errors import MissionError, Problem
@@ -87,34 +87,9 @@ class Plan:
         return plan_text(self)
 
 
-BRANCH_TOL_FRACTION = 0.02   # path branches within 2 % of the extent of the nearest count as equally near
-
-
-def nearest_w(path: Path, point_m: np.ndarray, w_near: float, course_rad: float | None = None) -> float:
-    """The parameter of the path point nearest to point_m, on the lap closest to w_near (w is never wrapped).
-    Where branches of a self-crossing path are about equally near, the one whose tangent best matches course_rad."""
-    w = path.sample_w(4096)
-    dist = np.hypot(*(path.f(w) - point_m).T)
-    wrap = "wrap" if path.period_w is not None else "edge"
-    padded = np.pad(dist, 1, mode=wrap)
-    local_min = np.nonzero((dist <= padded[:-2]) & (dist <= padded[2:]))[0]
-    near = local_min[dist[local_min] <= dist.min() + BRANCH_TOL_FRACTION * path.extent_m()]
-    best = near[np.argmin(dist[near])]
-    if course_rad is not None and len(near) > 1:
-        tangent = path.df(w[near])
-        along = tangent @ np.array([np.cos(course_rad), np.sin(course_rad)]) / np.hypot(*tangent.T)
-        best = near[np.argmax(along)]
-    w_best = float(w[best])
-    for _ in range(8):   # Newton on g(w) = f′·(f − p) = 0 to polish the sample
-        rel = path.f(w_best) - point_m
-        d1, d2 = path.df(w_best), path.d2f(w_best)
-        slope = float(d1 @ d1 + d2 @ rel)
-        if slope <= 0:
-            break
-        w_best -= float(d1 @ rel) / slope
-    if path.period_w is not None:
-        w_best += path.period_w * round((w_near - w_best) / path.period_w)
-    return w_best
+def start_w(path: Path, point_m: np.ndarray, w_near: float, course_rad: float | None = None) -> float:
+    """w of a start: the nearest path point on the lap closest to w_near, the branch matching course_rad."""
+    return nearest_w(path, point_m, count=4096, lap_of=w_near, course_rad=course_rad)
 
 
 def named_edges(graph, n: int) -> list[tuple[int, int]]:
@@ -147,7 +122,7 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
     start_alt = np.array([limits.altitude_m[i] if v.start.alt_m is None else v.start.alt_m
                           for i, v in enumerate(vehicles)], dtype=float)
     w0 = np.array([v.w0 if v.w0 is not None else
-                   nearest_w(paths[path_index[i]], start_pos[i], w_star[i], start_course[i])
+                   start_w(paths[path_index[i]], start_pos[i], w_star[i], start_course[i])
                    for i, v in enumerate(vehicles)], dtype=float)
     obstacle_center = np.array([o.center_m for o in mission.obstacles], dtype=float).reshape(-1, 2)
     obstacle_radius = np.array([o.radius_m for o in mission.obstacles], dtype=float)

@@ -12,6 +12,7 @@ from .circle import Circle
 from .ellipse import Ellipse
 from .line import Line
 from .lissajous import Lissajous
+from .nearest import lap_aligned, nearest_w
 from .spline import Spline
 
 PATH_TYPES: dict[str, type[Path]] = {
@@ -42,4 +43,4 @@ def make_path(spec: dict) -> Path:
         raise ValueError(f"path ({kind}): {exc}. Fix: give the parameters {accepted}") from exc
 
 
-__all__ = ["Path", "Circle", "Ellipse", "Lissajous", "Line", "Spline", "PATH_TYPES", "make_path"]
+__all__ = ["Path", "Circle", "Ellipse", "Lissajous", "Line", "Spline", "PATH_TYPES", "make_path", "nearest_w", "lap_aligned"]

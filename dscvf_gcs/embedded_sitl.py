@@ -15,7 +15,7 @@ import threading
 import time
 from pathlib import Path
 
-# The rig's ready line (sim/fleet.py docstring), fields in this order, separated by "; ":
+# The rig's ready line (sim/rig/fleet.py docstring), fields in this order, separated by "; ":
 #   dscvf-sitl: <N> aircraft ready; sysids: 1,2,3; GCS: udpin:0.0.0.0:14550; tcp: 127.0.0.1:5760,...; speedup: 10
 READY_PREFIX = "dscvf-sitl: "
 READY_MARK = " aircraft ready; "
@@ -52,7 +52,7 @@ def free_udp_port() -> int:
 def sitl_command() -> list[str]:
     """The `dscvf-sitl` console script, or the module form when the script is not on PATH."""
     exe = shutil.which("dscvf-sitl")
-    return [exe] if exe else [sys.executable, "-m", "sim.fleet"]
+    return [exe] if exe else [sys.executable, "-m", "sim.rig.fleet"]
 
 
 class EmbeddedSitl:

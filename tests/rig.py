@@ -14,10 +14,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @contextlib.contextmanager
 def _rig(args: list[str], ready_timeout_s: float):
-    """`python -m sim.fleet ARGS` in its own process group; yields (process, ready line); SIGINT (then SIGKILL) to
+    """`python -m sim.rig.fleet ARGS` in its own process group; yields (process, ready line); SIGINT (then SIGKILL) to
     its group on the way out."""
     env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+    rig = subprocess.Popen([sys.executable, "-m", "sim.rig.fleet", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         line, deadline = "", time.monotonic() + ready_timeout_s
@@ -45,6 +45,6 @@ def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout
 @contextlib.contextmanager
 def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0):
     """The mission's fleet, one TCP endpoint per aircraft on free ports; yields the host:port list, sysid order."""
-    from sim.fleet import parse_ready_line
+    from sim.rig.fleet import parse_ready_line
     with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0"], ready_timeout_s) as (_, line):
         yield parse_ready_line(line)["tcp"]

@@ -5,7 +5,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from sim.vehicle import SimVehicle, load_profile
+from sim.rig.vehicle import SimVehicle, load_profile
 
 pytestmark = pytest.mark.sitl
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.field import Sensed
-from sim import bench, scenarios
-from sim.baselines.gvf_only import gvf_only_step
+from sim.bench import scenarios, suite
+from sim.bench.baselines.gvf_only import gvf_only_step
 
 
 def test_scenario_table_round_trips_through_json(tmp_path):
@@ -104,7 +104,7 @@ def test_instrumented_clips_and_counts_a_controller_that_asks_too_much():
         cmd, mem = gvf_only_step(*args)
         return dataclasses.replace(cmd, turn_rate_cmd_rps=10.0 * args[1].turn_limit_rps), mem
 
-    wrapped = bench.Instrumented(greedy)
+    wrapped = suite.Instrumented(greedy)
     cmd, _ = wrapped(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination, sc.options, sc.dt_s)
     assert np.allclose(cmd.turn_rate_cmd_rps, robots.turn_limit_rps)
     assert wrapped.stats["overlimit"] == len(sc.w0)
@@ -118,7 +118,7 @@ def test_instrumented_latency_shows_the_controller_an_old_state():
         seen.append(r.pos_m.copy())
         return gvf_only_step(paths, r, *rest)
 
-    wrapped = bench.Instrumented(spy, {"latency_s": 2 * sc.dt_s})
+    wrapped = suite.Instrumented(spy, {"latency_s": 2 * sc.dt_s})
     truth = []
     for k in range(5):
         robots.pos_m = robots.pos_m + 1.0
@@ -135,7 +135,7 @@ def test_instrumented_loss_skips_the_controller_and_holds_w():
         calls.append(1)
         return gvf_only_step(*args)
 
-    wrapped = bench.Instrumented(spy, {"loss_prob": 1.0})
+    wrapped = suite.Instrumented(spy, {"loss_prob": 1.0})
     _, mem1 = wrapped(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination, sc.options, sc.dt_s)
     _, mem2 = wrapped(sc.paths, robots, mem1, sc.obstacles, sensed, sc.coordination, sc.options, sc.dt_s)
     assert len(calls) == 1 and mem2 is mem1 and wrapped.stats["lost_steps"] == 1
@@ -149,7 +149,7 @@ def test_instrumented_lag_is_first_order():
         return dataclasses.replace(cmd, turn_rate_cmd_rps=args[1].turn_limit_rps.copy()), mem
 
     tau = 0.5
-    wrapped = bench.Instrumented(full_left, {"lag_tau_s": tau})
+    wrapped = suite.Instrumented(full_left, {"lag_tau_s": tau})
     wrapped.u_applied = np.zeros(len(sc.w0))
     cmd, _ = wrapped(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination, sc.options, sc.dt_s)
     assert np.allclose(cmd.turn_rate_cmd_rps, robots.turn_limit_rps * (1 - np.exp(-sc.dt_s / tau)))
@@ -158,7 +158,7 @@ def test_instrumented_lag_is_first_order():
 # ---------------------------------------------------------------- the command
 def test_quick_on_a_tiny_subset_writes_the_json(tmp_path):
     out = tmp_path / "bench"
-    rc = bench.main(["--quick", "--scenarios", "S1-paper-mixed_rhoF-offset_rho0", "S7-uav-perturball",
+    rc = suite.main(["--quick", "--scenarios", "S1-paper-mixed_rhoF-offset_rho0", "S7-uav-perturball",
                      "--methods", "dscvf", "gvf-only", "cbf", "--max-duration", "4", "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "bench.json").read_text())
@@ -178,7 +178,7 @@ def test_quick_on_a_tiny_subset_writes_the_json(tmp_path):
 
 
 def test_cost_mode_writes_rows_and_an_exponent(tmp_path):
-    rc = bench.main(["--cost", "--sizes", "5", "20", "--steps", "3", "--warmup", "2",
+    rc = suite.main(["--cost", "--sizes", "5", "20", "--steps", "3", "--warmup", "2",
                      "--methods", "gvf-only", "orca", "--out", str(tmp_path)])
     assert rc == 0
     doc = json.loads((tmp_path / "cost.json").read_text())
@@ -190,16 +190,16 @@ def test_cost_mode_writes_rows_and_an_exponent(tmp_path):
 
 
 def test_unknown_method_is_a_clear_error(capsys):
-    assert bench.main(["--methods", "magic", "--out", "unused"]) == 2
+    assert suite.main(["--methods", "magic", "--out", "unused"]) == 2
     err = capsys.readouterr().err
     assert "--methods" in err and "magic" in err
 
 
 def test_merge_joins_parallel_runs_into_one_report(tmp_path):
     for k, name in enumerate(["S1-paper-mixed_rhoF-offset_rho0", "S4-paper-n4"]):
-        assert bench.main(["--quick", "--scenarios", name, "--methods", "gvf-only", "--max-duration", "2",
+        assert suite.main(["--quick", "--scenarios", name, "--methods", "gvf-only", "--max-duration", "2",
                            "--no-plots", "--out", str(tmp_path / f"part{k}")]) == 0
-    assert bench.main(["merge", str(tmp_path / "all"), str(tmp_path / "part0"), str(tmp_path / "part1")]) == 0
+    assert suite.main(["merge", str(tmp_path / "all"), str(tmp_path / "part0"), str(tmp_path / "part1")]) == 0
     doc = json.loads((tmp_path / "all" / "bench.json").read_text())
     assert [s["name"] for s in doc["scenarios"]] == ["S1-paper-mixed_rhoF-offset_rho0", "S4-paper-n4"]
     assert len(doc["runs"]) == 2
@@ -211,18 +211,18 @@ def test_closed_path_progress_counts_laps_and_a_circling_aircraft_makes_none():
     from dscvf_gcs.field.paths import Circle
     path = Circle(5.0)
     w = np.linspace(0.0, 3.0 * np.pi, 400)                     # 1.5 laps along increasing w
-    assert bench.closed_path_progress_m(path, path.f(w)) == pytest.approx(1.5 * 2 * np.pi * 5.0, rel=2e-3)
+    assert suite.closed_path_progress_m(path, path.f(w)) == pytest.approx(1.5 * 2 * np.pi * 5.0, rel=2e-3)
     a = np.linspace(0.0, 6 * np.pi, 400)                       # three small loops next to the path
     loops = np.array([5.0, 0.0]) + 0.5 * np.stack([np.cos(a), np.sin(a)], axis=1)
-    assert abs(bench.closed_path_progress_m(path, loops)) < 1.0
+    assert abs(suite.closed_path_progress_m(path, loops)) < 1.0
 
 
 def test_merge_lets_a_later_run_replace_a_method(tmp_path):
     name = "S4-paper-n4"
     for k, methods in enumerate([["gvf-only", "cbf"], ["cbf"]]):
-        assert bench.main(["--quick", "--scenarios", name, "--methods", *methods, "--max-duration", str(1 + k),
+        assert suite.main(["--quick", "--scenarios", name, "--methods", *methods, "--max-duration", str(1 + k),
                            "--no-plots", "--out", str(tmp_path / f"p{k}")]) == 0
-    assert bench.main(["merge", str(tmp_path / "m"), str(tmp_path / "p0"), str(tmp_path / "p1")]) == 0
+    assert suite.main(["merge", str(tmp_path / "m"), str(tmp_path / "p0"), str(tmp_path / "p1")]) == 0
     doc = json.loads((tmp_path / "m" / "bench.json").read_text())
     assert doc["methods"] == ["gvf-only", "cbf"]
     assert sorted(r["method"] for r in doc["runs"]) == ["cbf", "gvf-only"]
@@ -237,16 +237,16 @@ def test_closed_path_progress_follows_a_self_crossing_path_without_jumping_branc
     perimeter = np.linalg.norm(np.diff(np.vstack([grid, grid[:1]]), axis=0), axis=1).sum()
     w = np.linspace(0.3, 0.3 + 2.5 * 2 * np.pi, 3000)           # 2.5 laps through every self-crossing
     both = np.stack([path.f(w), path.f(w + 1.0)], axis=1)      # (T, N, 2): two aircraft at once
-    assert bench.closed_path_progress_m(path, both) == pytest.approx([2.5 * perimeter] * 2, rel=2e-3)
+    assert suite.closed_path_progress_m(path, both) == pytest.approx([2.5 * perimeter] * 2, rel=2e-3)
 
 
 def test_merge_usage_errors_write_nothing(tmp_path, capsys):
     """`merge --help` prints the usage (it once wrote a run folder named --help); a folder without bench.json is
     refused with its name, exit 2, and no output folder is made."""
-    assert bench.main(["merge", "--help"]) == 0
+    assert suite.main(["merge", "--help"]) == 0
     assert "usage: python -m sim.bench merge OUT" in capsys.readouterr().out
-    assert bench.main(["merge", str(tmp_path / "out"), str(tmp_path / "nothing")]) == 2
+    assert suite.main(["merge", str(tmp_path / "out"), str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
     assert "no bench.json" in err and "nothing" in err
     assert not (tmp_path / "out").exists()
-    assert bench.main(["merge", str(tmp_path / "out")]) == 2
+    assert suite.main(["merge", str(tmp_path / "out")]) == 2

@@ -1,4 +1,4 @@
-"""Benchmark baselines (sim/baselines): the shared controller interface, the turn-rate clip, and each one's own
+"""Benchmark baselines (sim/bench/baselines): the shared controller interface, the turn-rate clip, and each one's own
 safety mechanism on a small case it must handle."""
 import dataclasses
 
@@ -9,10 +9,10 @@ from dscvf_gcs.field import (Commands, Coordination, FieldMemory, FieldOptions, 
                              dscvf_step, even_offsets, limit_circle_clearance, ring_graph)
 from dscvf_gcs.field.paths import Circle, Line
 from sim import kinematic
-from sim.baselines.cbf_filter import barrier, cbf_filter_step
-from sim.baselines.composite_gvf import composite_gvf_step, smooth_weight
-from sim.baselines.gvf_only import gvf_only_step
-from sim.baselines.orca import orca_step
+from sim.bench.baselines.cbf_filter import barrier, cbf_filter_step
+from sim.bench.baselines.composite_gvf import composite_gvf_step, smooth_weight
+from sim.bench.baselines.gvf_only import gvf_only_step
+from sim.bench.baselines.orca import orca_step
 
 BASELINES = {"gvf_only": gvf_only_step, "composite": composite_gvf_step, "cbf": cbf_filter_step, "orca": orca_step}
 COMMAND_FIELDS = ("course_cmd_rad", "turn_rate_cmd_rps", "wdot", "saturated", "avoiding", "gamma", "path_error_m",

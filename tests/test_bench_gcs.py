@@ -1,11 +1,11 @@
-"""sim.bench_gcs reads latencies from a standard tlog (8-byte big-endian µs timestamp + raw packet)."""
+"""sim.bench.gcs reads latencies from a standard tlog (8-byte big-endian µs timestamp + raw packet)."""
 import os
 import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from sim.bench_gcs import fleet_mission, setpoint_latencies_s  # noqa: E402
+from sim.bench.gcs import fleet_mission, setpoint_latencies_s  # noqa: E402
 
 
 def _packet(msg, sysid):
@@ -33,7 +33,7 @@ def test_generated_mission_validates(tmp_path):
 
 
 def test_position_intervals_are_per_aircraft(tmp_path):
-    from sim.bench_gcs import position_intervals_s
+    from sim.bench.gcs import position_intervals_s
     pos = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 65535)
     frames = [(1.000, _packet(pos, 1)), (1.030, _packet(pos, 2)), (1.100, _packet(pos, 1)),
               (1.250, _packet(pos, 2)), (1.300, _packet(pos, 1))]

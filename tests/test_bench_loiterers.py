@@ -1,10 +1,10 @@
-"""sim.bench_loiterers records the JSBSim rig's own tracks over MAVLink (real rig, real sockets) in the mission's ENU
+"""sim.bench.loiterers records the JSBSim rig's own tracks over MAVLink (real rig, real sockets) in the mission's ENU
 frame, with the ground velocity each GLOBAL_POSITION_INT carries."""
 from pathlib import Path
 
 import numpy as np
 
-from sim.bench_loiterers import record_tracks
+from sim.bench.loiterers import record_tracks
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,6 +1,6 @@
 """Encounters between moving aircraft: the `trigger: relative` option (field/encounter.py) and the latched-γ margin
 (`gamma_margin_m`, field/reactive.py). Each flight test also asserts the old failure, so it shows the option is what
-makes the difference. Scenarios are the benchmark's own rows (sim/scenarios.py), flown in the kinematic simulator.
+makes the difference. Scenarios are the benchmark's own rows (sim/bench/scenarios.py), flown in the kinematic simulator.
 """
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles,
                              edges_graph, limit_circle_clearance, with_robot_velocities)
 from dscvf_gcs.field.encounter import SAMPLES, clearance_bound, relative_clearance
 from dscvf_gcs.field.paths import Line
-from sim import kinematic, scenarios
+from sim import kinematic
+from sim.bench import scenarios
 from sim.kinematic import arc_step
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -274,18 +275,18 @@ CENTRE = (0.0, -250.0)
 def _loiter_track(phase_rad: float, duration_s: float = 60.0) -> np.ndarray:
     """An aircraft loitering clockwise at 22 m/s on an 80 m circle (the rig's WP_LOITER_RAD for the Aerosonde)
     about (0, −250), a point of the loiter mission's circle, from `phase_rad` round it: rows t, e, n, v_e, v_n."""
-    from sim.bench_loiterers import loiter_track
+    from sim.bench.loiterers import loiter_track
     return loiter_track(CENTRE, 80.0, 22.0, phase_rad, clockwise=True, duration_s=duration_s)
 
 
 def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_trigger():
     """The loiter mission flies `trigger: relative` for this case (SITL: a commanded aircraft came within 15 m of
     one in RTL loitering round its home on the circle, and 18 m of one still waiting in LOITER, against 2 r_c = 20 m).
-    One commanded aircraft (kinematic, with the GCS's lag-margin radius and a roll-in, sim.bench_loiterers) starts
+    One commanded aircraft (kinematic, with the GCS's lag-margin radius and a roll-in, sim.bench.loiterers) starts
     400 m of path before the loiter: seen as a static disc where it is, the paper's trigger lets it through the
     loiter; judged by its motion, every phase of the loiter is passed outside 2 r_c."""
     from dscvf_gcs.mission import load_plan
-    from sim.bench_loiterers import encounter
+    from sim.bench.loiterers import encounter
     plan = load_plan(ROOT / "missions" / "loiter.yaml")
     assert plan.options.trigger == "relative"
     static = FieldOptions(**{**plan.options.__dict__, "trigger": "static"})
@@ -302,7 +303,7 @@ def test_a_loiterer_turning_into_the_path_is_passed_clear_once_its_turn_is_known
     straight on, the loiterer turns into the commanded aircraft's path and is passed inside 2 r_c; with its turn
     rate (what the GCS gives an aircraft it does not command, from its roll) it is passed clear, and so is the tower."""
     from dscvf_gcs.mission import load_plan
-    from sim.bench_loiterers import encounter, loiter_track, path_point_before
+    from sim.bench.loiterers import encounter, loiter_track, path_point_before
     plan = load_plan(ROOT / "missions" / "loiter.yaml")
     centre = path_point_before(plan, plan.obstacles().center_m[0], 220.0)
     track = loiter_track(centre, 80.0, float(plan.speed_mps[0]), np.radians(120.0), clockwise=False)

@@ -2,7 +2,7 @@
 turn clear of every tower within reach. Unit tests of the certificate and the filter with exact arcs, then the two
 failures it was built for, each flown with the guard off as well so the test shows the guard is what makes the
 difference: an aircraft loitering just before the loiter mission's tower (kinematic replay with the GCS's roll-in
-lag, sim.bench_loiterers) and S6's clustered towers (sim.bench's scenario, the paper's field).
+lag, sim.bench.loiterers) and S6's clustered towers (sim.bench's scenario, the paper's field).
 """
 from __future__ import annotations
 
@@ -87,7 +87,7 @@ def test_a_loiterer_before_the_tower_no_longer_turns_the_aircraft_into_it():
     tower, from 300° round it; one commanded aircraft starts 400 m of path before it. With the guard off the two
     episodes add up (R10), the loiterer's field turns it right into the tower; with the mission's options (the guard
     on) it keeps out of the tower and outside 2 r_c of the loiterer."""
-    from sim.bench_loiterers import encounter, loiter_track, path_point_before
+    from sim.bench.loiterers import encounter, loiter_track, path_point_before
     plan = load_plan(ROOT / "missions" / "loiter.yaml")
     assert plan.options.guard == "towers"
     centre = path_point_before(plan, plan.obstacles().center_m[0], 190.0)
@@ -102,7 +102,7 @@ def test_a_loiterer_before_the_tower_no_longer_turns_the_aircraft_into_it():
 
 def _lone_pass(plan, guard, static_radius_m):
     """The loiter mission's lone tower pass (roll-in model): (max distance off the circle m, tower clearance m)."""
-    from sim.bench_loiterers import roll_in_flight, tower_clearance_m
+    from sim.bench.loiterers import roll_in_flight, tower_clearance_m
     flight = roll_in_flight(plan, dataclasses.replace(plan.options, guard=guard), 400.0, plan.obstacles().center_m[0],
                             60.0, static_radius_m=static_radius_m)
     return float(np.max(np.abs(np.hypot(*flight["pos_m"].T) - 250.0))), tower_clearance_m(plan, flight)
@@ -143,8 +143,8 @@ def test_clustered_towers_are_entered_by_the_papers_field_and_not_with_the_guard
     """S6-paper-n10: ten robots on a small circle with 20 towers, which stand close together and overlap (the
     paper's Assumption 2 broken). Each disc has its own episode and side, and the fields add up: the paper's field
     enters towers. The guard keeps every robot out of them."""
-    from sim import scenarios
-    from sim.bench import run_one
+    from sim.bench import scenarios
+    from sim.bench.suite import run_one
     built = scenarios.build(scenarios.ScenarioSpec("S6", "paper", {"n": 10}), seed=0)
     paper = run_one("dscvf", built)
     assert paper["obstacle_violations"] > 0 and paper["min_clearance_m"] < 0.0

@@ -1,7 +1,7 @@
 """Passing a tower that stands on the path with a real autopilot's lag: `gamma: reachable` and `w_episode: abreast`
 (field options beyond DSCVF.md, off by default; missions/loiter.yaml flies them). The flight is the loiter mission's
 first aircraft with both options set, 400 m of path before the tower, in the kinematic model with the roll-in lag
-the GCS measured (sim.bench_loiterers.roll_in_flight). Each flight test also flies the paper's option, so it shows
+the GCS measured (sim.bench.loiterers.roll_in_flight). Each flight test also flies the paper's option, so it shows
 the option is what makes the difference.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dscvf_gcs.field import FieldOptions
 from dscvf_gcs.field.reactive import floor_gain, margin_level, reactive_field, start_gamma
 from dscvf_gcs.mission import load_plan, nearest_w
 from dscvf_gcs.service import TRACKING_LAG_S
-from sim.bench_loiterers import STEP_S, roll_in_flight, tower_clearance_m
+from sim.bench.loiterers import STEP_S, roll_in_flight, tower_clearance_m
 
 ROOT = Path(__file__).resolve().parents[1]
 LOITER = ROOT / "missions" / "loiter.yaml"

@@ -1,9 +1,9 @@
-"""`python -m sim.bench_field`: the fleet it times and the JSON it writes (numbers are reported, never asserted)."""
+"""`python -m sim.bench.field`: the fleet it times and the JSON it writes (numbers are reported, never asserted)."""
 import json
 
 import numpy as np
 
-from sim import bench_field
+from sim.bench import field as bench_field
 
 
 def test_bench_fleet_has_obstacles_on_the_path_and_no_start_inside_them():

@@ -1,9 +1,10 @@
-"""Exact-arc integration and continuous minimum distances of the kinematic simulator (sim.kinematic, sim.metrics)."""
+"""Exact-arc integration and continuous minimum distances of the kinematic simulator (sim.kinematic and its
+metrics)."""
 import numpy as np
 import pytest
 
 from sim.kinematic import arc_step
-from sim.metrics import (ContinuousMonitor, arc_deviation_bound_m, arc_pair_distance_lower_bound_m,
+from sim.kinematic.metrics import (ContinuousMonitor, arc_deviation_bound_m, arc_pair_distance_lower_bound_m,
                          arc_point_distance_m, wrap_pi)
 
 

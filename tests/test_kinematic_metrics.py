@@ -1,10 +1,10 @@
-"""Run statistics of the kinematic simulator (sim.metrics): true path distance, pair errors, graph edges."""
+"""Run statistics of the kinematic simulator (sim.kinematic.metrics): true path distance, pair errors, graph edges."""
 import numpy as np
 import pytest
 
 from dscvf_gcs.field import complete_graph, ring_graph
 from dscvf_gcs.field.paths import Circle, Line, Lissajous
-from sim.metrics import laplacian_edges, pair_errors, stats_rms_p95_max, true_path_distance_m
+from sim.kinematic.metrics import laplacian_edges, pair_errors, stats_rms_p95_max, true_path_distance_m
 
 
 def test_true_path_distance_on_a_circle_is_exact():

@@ -91,7 +91,7 @@ def test_detour_adaptive_versus_gamma_two(adaptive, gamma2):
 
 
 def test_plotted_reactive_boundaries_are_the_latched_levels(adaptive):
-    from sim import plots
+    from sim.kinematic import plots
     sc, result, _ = adaptive
     found = plots.latched_boundaries(result)
     assert {i for i, _, _ in found} == set(range(len(sc.w0)))     # every robot's episode is drawn

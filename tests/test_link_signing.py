@@ -118,7 +118,7 @@ def _free_port():
 def test_the_rig_with_a_key_ignores_unsigned_commands_and_obeys_signed_ones(tmp_path):
     base = _free_port()
     env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--count", "1", "--speedup", "5", "--base-port",
+    rig = subprocess.Popen([sys.executable, "-m", "sim.rig.fleet", "--count", "1", "--speedup", "5", "--base-port",
                             str(base), "--signing-key", str(key_file(tmp_path))], cwd=ROOT, env=env,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:

@@ -22,7 +22,7 @@ READY_MARK = " aircraft ready; "
 
 def rig_command() -> list[str]:
     exe = shutil.which("dscvf-sitl")
-    return [exe] if exe else [sys.executable, "-c", "import sys; from sim.fleet import main; sys.exit(main())"]
+    return [exe] if exe else [sys.executable, "-c", "import sys; from sim.rig.fleet import main; sys.exit(main())"]
 
 
 def start_rig(args: list[str]) -> tuple[subprocess.Popen, str]:

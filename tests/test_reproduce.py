@@ -1,9 +1,9 @@
-"""`python -m sim.reproduce`: both figures, every variant, the metrics table (shortened runs)."""
+"""`python -m sim.bench.reproduce`: both figures, every variant, the metrics table (shortened runs)."""
 import json
 
 import pytest
 
-from sim import reproduce
+from sim.bench import reproduce
 
 
 @pytest.fixture(scope="module")

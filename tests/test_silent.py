@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 os.environ.setdefault("JSBSIM_DEBUG", "0")
 
 from dscvf_gcs.silent import Failsafe, SilentTrack, covering_disc  # noqa: E402
-from sim.vehicle import SimVehicle, load_profile  # noqa: E402
+from sim.rig.vehicle import SimVehicle, load_profile  # noqa: E402
 
 G = 9.80665
 ROLL_LIMIT_DEG = 40.0

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.vehicle import SimVehicle, load_profile
+from sim.rig.vehicle import SimVehicle, load_profile
 
 pytestmark = pytest.mark.sitl
 
@@ -203,7 +203,7 @@ def test_turbulence_is_seeded_and_shakes_the_airframe():
 def test_local_frame_agrees_with_pymap3d_within_centimetres():
     import pymap3d
 
-    from sim.autopilot import LocalFrame
+    from sim.rig.autopilot import LocalFrame
     frame = LocalFrame(47.0, 8.0, 400.0)
     for east_m, north_m in [(1000.0, 0.0), (0.0, -1500.0), (2000.0, 2000.0)]:
         lat, lon, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, 47.0, 8.0, 400.0)

@@ -19,7 +19,7 @@ import yaml
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from sim.fleet import parse_ready_line  # noqa: E402
+from sim.rig.fleet import parse_ready_line  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
 
@@ -29,7 +29,7 @@ PROFILES = {name: yaml.safe_load((ROOT / "aircraft" / f"{name}.yaml").read_text(
 
 
 def launch(*args: str, stderr=subprocess.DEVNULL) -> tuple[subprocess.Popen, dict]:
-    proc = subprocess.Popen([sys.executable, "-m", "sim.fleet", *args], cwd=ROOT, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "sim.rig.fleet", *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=stderr, text=True, start_new_session=True)
     line = proc.stdout.readline()
     ready = parse_ready_line(line)
@@ -115,7 +115,7 @@ def test_fixed_base_port_scheme():
         assert list(heartbeat_sysids(conn)) == [2]
         conn.close()
         # a second rig on the same ports is refused with a message naming the port and the fix
-        second = subprocess.run([sys.executable, "-m", "sim.fleet", "--count", "1", "--base-port", str(base)],
+        second = subprocess.run([sys.executable, "-m", "sim.rig.fleet", "--count", "1", "--base-port", str(base)],
                                 cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert second.returncode == 2
         assert f"{base}" in second.stderr and "--base-port" in second.stderr
@@ -213,7 +213,7 @@ def test_workers_exit_when_the_launcher_is_killed():
     (["--count", "1", "--wind", "-3", "270"], ["--wind", ">= 0"]),
 ])
 def test_bad_input_names_the_field_and_the_fix(args, words):
-    out = subprocess.run([sys.executable, "-m", "sim.fleet", *args], cwd=ROOT, capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-m", "sim.rig.fleet", *args], cwd=ROOT, capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 2
     assert out.stdout == ""
@@ -227,7 +227,7 @@ def test_bad_mission_field_is_reported(tmp_path):
     data = yaml.safe_load(path.read_text())
     data["vehicles"][0]["sysid"] = 255
     path.write_text(yaml.safe_dump(data))
-    out = subprocess.run([sys.executable, "-m", "sim.fleet", "--mission", str(path)], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "sim.rig.fleet", "--mission", str(path)], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "sysid" in out.stderr and "1..254" in out.stderr
 

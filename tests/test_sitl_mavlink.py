@@ -1,7 +1,7 @@
 """The SITL rig seen by an independent MAVLink client (AUTOPILOT_MAVLINK.md is the specification).
 
 A plain pymavlink client (GCS sysid 255, component 190) listens on a loopback UDP port; the real rig
-(`python -m sim.fleet`, JSBSim aircraft) is started as a subprocess with --single-port pointing at it. All waits
+(`python -m sim.rig.fleet`, JSBSim aircraft) is started as a subprocess with --single-port pointing at it. All waits
 are measured on the vehicles' own clock (time_boot_ms); wall-clock limits are only a guard against hangs.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ class Gcs:
         self.proc = None
 
     def start_rig(self, *args: str) -> str:
-        cmd = [sys.executable, "-m", "sim.fleet", "--single-port", str(self.port), "--speedup", str(SPEEDUP), *args]
+        cmd = [sys.executable, "-m", "sim.rig.fleet", "--single-port", str(self.port), "--speedup", str(SPEEDUP), *args]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True, start_new_session=True)
         line = self.proc.stdout.readline()
         assert "aircraft ready" in line, f"no ready line from the rig, got {line!r}"
@@ -378,8 +378,8 @@ def test_gcs_failsafe_leaves_guided(gcs):
 @pytest.mark.skipif(shutil.which("mavproxy.py") is None, reason="MAVProxy is not installed")
 def test_mavproxy_sees_an_arduplane(tmp_path):
     """MAVProxy (a real GCS) connects over TCP, names the ArduPlane mode, fetches parameters, switches mode."""
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--count", "1", "--base-port", "0", "--speedup", "2"],
-                           cwd=ROOT, stdout=subprocess.PIPE, text=True, start_new_session=True)
+    rig = subprocess.Popen([sys.executable, "-m", "sim.rig.fleet", "--count", "1", "--base-port", "0", "--speedup",
+                            "2"], cwd=ROOT, stdout=subprocess.PIPE, text=True, start_new_session=True)
     proxy = None
     try:
         line = rig.stdout.readline()
@@ -414,8 +414,8 @@ def test_mavproxy_sees_an_arduplane(tmp_path):
 
 def _endpoint(slew_commands_long: bool):
     """The endpoint on a real SimVehicle, without sockets: returns (endpoint, decoded output list)."""
-    from sim.mavlink_endpoint import MavlinkEndpoint
-    from sim.vehicle import SimVehicle
+    from sim.rig.mavlink_endpoint import MavlinkEndpoint
+    from sim.rig.vehicle import SimVehicle
     vehicle = SimVehicle(PROFILE, 5, -35.36, 149.16, 584.0, 0.0, 0.0, 100.0, 90.0)
     parser = mavutil.mavlink.MAVLink(None)
     out = []
@@ -444,7 +444,7 @@ def test_slew_commands_as_command_long_are_switchable(slew_long, expected):
 
 
 def test_attitude_target_mask_reading():
-    from sim.mavlink_endpoint import attitude_mask_has_roll, roll_from_quaternion
+    from sim.rig.mavlink_endpoint import attitude_mask_has_roll, roll_from_quaternion
     assert attitude_mask_has_roll(0xC6)           # roll only (pitch/yaw rates, throttle, attitude ignored)
     assert attitude_mask_has_roll(0x07)           # full quaternion: all angles
     assert not attitude_mask_has_roll(0xC7)       # everything ignored

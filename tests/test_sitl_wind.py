@@ -1,11 +1,11 @@
-"""The rig's turbulence (sim/wind.py): MIL-F-8785C's low-altitude Dryden model, one generator per aircraft."""
+"""The rig's turbulence (sim/rig/wind.py): MIL-F-8785C's low-altitude Dryden model, one generator per aircraft."""
 import math
 
 import numpy as np
 import pytest
 
-from sim.vehicle import SimVehicle, load_profile
-from sim.wind import KT_MPS, Gusts, Wind, dryden_scales
+from sim.rig.vehicle import SimVehicle, load_profile
+from sim.rig.wind import KT_MPS, Gusts, Wind, dryden_scales
 
 M_PER_FT = 0.3048
 

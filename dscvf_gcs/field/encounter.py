@@ -20,7 +20,7 @@ test checks.
 A disc that turns (Sensed.turn_rate_rps ≠ 0: the GCS gives an aircraft it does not command the coordinated turn of
 its measured roll) is predicted on its arc instead, o_j + S·v_j + C·E v_j with S = sin(ω_j t)/ω_j and
 C = (1 − cos ω_j t)/ω_j (disc_track). Straight on, a loiterer turning into the robot's path is seen too late:
-measured in the roll-in replay of the loiter mission (sim.bench_loiterers), a counter-clockwise 80 m loiter 220 m
+measured in the roll-in replay of the loiter mission (sim.bench.loiterers), a counter-clockwise 80 m loiter 220 m
 before the tower was passed at 13.6 m, and one of the rig's own loiters at 14.6 m, against 2 r_c = 20 m.
 
 The trigger under `trigger: relative` (dscvf.py): a sensed pair fires when both δ±_rel ≤ (v_i + |v_j|)·dt (the gap

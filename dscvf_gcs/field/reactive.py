@@ -24,7 +24,7 @@ All quantities are per (robot, disc) pair, vectorised over flat pair arrays, nor
   ρ/2, k = min(k_r, 1/(r·ρ)). The paper's Fig. 4 robots (r ≈ 1, ρ ≤ 1) keep k_r = 1; an Aerosonde at the loiter
   mission's tower (r = r_Q = 87.5 m, ρ = 76 m, ℓ = 50 m) gets 0.38. Uncapped, with a 20 m margin (r = 107.5 m), it
   went out at 52° from 16 m below the floor, overshot ρ(1 − cos 52°) = 29 m past it, left the episode on the level
-  exit and came back into a second (roll-in model, sim.bench_loiterers).
+  exit and came back into a second (roll-in model, sim.bench.loiterers).
 - While the robot has another episode too, the tower is flown at the paper's latched level (stored for every
   episode, R5) with the two-sided term: a floor pushes only below Q, and the other disc's field can drive the robot
   through it (a loiterer just before the loiter mission's tower: −16.5 m with the floor, 6.7 m with the latch;

@@ -1,6 +1,6 @@
 """ArduPlane-compatible MAVLink endpoint for one simulated aircraft (AUTOPILOT_MAVLINK.md is the specification).
 
-The endpoint is protocol only: it owns no socket and no clock. The fleet worker (sim/fleet.py) feeds it the
+The endpoint is protocol only: it owns no socket and no clock. The fleet worker (sim/rig/fleet.py) feeds it the
 messages addressed to its aircraft (`handle_message`) and calls `update()` after every vehicle step; the endpoint
 writes encoded packets through the `send_bytes` callable it was given. All timing uses the vehicle clock
 (`SimVehicle.time_boot_ms`), so a sped-up rig streams at the vehicle's rates, exactly like ArduPilot SITL.
@@ -134,7 +134,7 @@ def attitude_mask_has_roll(type_mask: int) -> bool:
 
 
 class MavlinkEndpoint:
-    """One aircraft's MAVLink face. `vehicle` follows the SimVehicle contract (sim/vehicle.py)."""
+    """One aircraft's MAVLink face. `vehicle` follows the SimVehicle contract (sim/rig/vehicle.py)."""
 
     def __init__(self, vehicle, sysid: int, send_bytes: Callable[[bytes], None], slew_commands_long: bool = False):
         self.vehicle = vehicle

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim import metrics  # noqa: E402
+from sim.kinematic import metrics  # noqa: E402
 
 COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 LEGEND_MAX_ROBOTS = 12      # bigger fleets: no per-robot legend, coordination plotted on graph edges only

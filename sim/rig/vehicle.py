@@ -1,6 +1,6 @@
 """SimVehicle: one aircraft of the SITL rig = JSBSim 6-DoF model + our autopilot + wind + geodesy.
 
-Contract (shared with sim/mavlink_endpoint.py): spawned airborne at cruise, armed, in LOITER about its start point;
+Contract (shared with sim/rig/mavlink_endpoint.py): spawned airborne at cruise, armed, in LOITER about its start point;
 `step(dt_s)` advances by whole 1/120 s substeps (fractions carry over); state in SI units and WGS-84 degrees;
 `time_boot_ms` is the vehicle clock (sim time since spawn).
 """
@@ -12,9 +12,9 @@ from pathlib import Path
 import pymap3d
 import yaml
 
-from sim.autopilot import AILERON_MAX_RAD, ELEVATOR_MAX_RAD, OUTER_DIVIDER, RUDDER_MAX_RAD, Autopilot, LocalFrame
-from sim.jsbsim_model import AIRCRAFT_DIR, FT_PER_M, M_PER_FT, STEP_RATE_HZ, JSBSimModel
-from sim.wind import Wind
+from sim.rig.autopilot import AILERON_MAX_RAD, ELEVATOR_MAX_RAD, OUTER_DIVIDER, RUDDER_MAX_RAD, Autopilot, LocalFrame
+from sim.rig.jsbsim_model import AIRCRAFT_DIR, FT_PER_M, M_PER_FT, STEP_RATE_HZ, JSBSimModel
+from sim.rig.wind import Wind
 
 REQUIRED_PROFILE_FIELDS = ("name", "jsbsim_model", "cruise_airspeed_mps", "min_airspeed_mps", "max_airspeed_mps",
                            "roll_limit_deg")
@@ -69,7 +69,7 @@ class SimVehicle:
         self.autopilot = Autopilot(profile, self.sysid, self.frame)
         self._gusts = None                        # calm while the spawn finds its trim
         self._spawn(start_alt_agl_m, start_heading_deg)
-        self._gusts = self.wind.gusts()           # this aircraft's own turbulence (sim/wind.py), None in calm air
+        self._gusts = self.wind.gusts()           # this aircraft's own turbulence (sim/rig/wind.py), None in calm air
 
     # ------------------------------------------------------------------ set-up
     def _bind_nodes(self) -> None:
@@ -362,7 +362,7 @@ def bench(aircraft: str = "aerosonde", sim_seconds: float = 60.0, fleet: int = 1
 
 
 def main(argv=None) -> int:
-    """`python -m sim.vehicle [aircraft]`: print the step-rate benchmark (one core)."""
+    """`python -m sim.rig.vehicle [aircraft]`: print the step-rate benchmark (one core)."""
     import json
     import sys
 

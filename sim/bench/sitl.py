@@ -1,8 +1,8 @@
 """SITL speed: real-time factor of the JSBSim fleet with telemetry streaming to a pymavlink client.
 
-    python -m sim.bench_sitl [--sizes 1 4 16] [--window 10] [--workers K] [--out runs/bench_sitl.json]
+    python -m sim.bench.sitl [--sizes 1 4 16] [--window 10] [--workers K] [--out runs/bench_sitl.json]
 
-For each fleet size N the rig (`python -m sim.fleet --count N --speedup max --single-port P`, default workers)
+For each fleet size N the rig (`python -m sim.rig.fleet --count N --speedup max --single-port P`, default workers)
 runs as fast as it can while this process drains every packet with pymavlink on the GCS port. The real-time
 factor is vehicle time advanced / wall time over the measurement window, from the vehicles' own time_boot_ms
 (the slowest aircraft counts). Prints a table and writes JSON. Targets on a 2-core machine: >= 50x for one
@@ -22,9 +22,9 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from sim.fleet import default_workers, parse_ready_line  # noqa: E402
+from sim.rig.fleet import default_workers, parse_ready_line  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TARGETS = {1: 50.0, 16: 10.0}
 
 
@@ -32,7 +32,7 @@ def measure(count: int, window_s: float, workers: int | None = None, warmup_s: f
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
     port = gcs.port.getsockname()[1]
     workers = workers or default_workers(count)
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--count", str(count), "--speedup", "max",
+    rig = subprocess.Popen([sys.executable, "-m", "sim.rig.fleet", "--count", str(count), "--speedup", "max",
                             "--single-port", str(port), "--workers", str(workers)], cwd=ROOT,
                            stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -81,7 +81,7 @@ def stop_rig(rig: subprocess.Popen) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.bench_sitl", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m sim.bench.sitl", description=__doc__.splitlines()[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[1, 4, 16], help="fleet sizes N")
     p.add_argument("--window", type=float, default=10.0, help="measurement window per size, wall seconds")
     p.add_argument("--workers", type=int, help="worker processes (default: the launcher's default)")

@@ -26,11 +26,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")      # single-thread benchmarks (p
 import numpy as np  # noqa: E402
 
 from dscvf_gcs.field import Sensed, dscvf_step, with_robot_velocities, wrap_angle  # noqa: E402
-from sim import kinematic, metrics, scenarios  # noqa: E402
-from sim.baselines.cbf_filter import cbf_filter_step  # noqa: E402
-from sim.baselines.composite_gvf import composite_gvf_step  # noqa: E402
-from sim.baselines.gvf_only import gvf_only_step  # noqa: E402
-from sim.baselines.orca import orca_step  # noqa: E402
+from sim import kinematic  # noqa: E402
+from sim.bench import scenarios  # noqa: E402
+from sim.bench.baselines.cbf_filter import cbf_filter_step  # noqa: E402
+from sim.bench.baselines.composite_gvf import composite_gvf_step  # noqa: E402
+from sim.bench.baselines.gvf_only import gvf_only_step  # noqa: E402
+from sim.bench.baselines.orca import orca_step  # noqa: E402
+from sim.kinematic import metrics  # noqa: E402
 
 
 # ---------------------------------------------------------------- methods
@@ -331,7 +333,7 @@ def plot_scenario(results: dict, out_png):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from sim import plots
+    from sim.kinematic import plots
     names = list(results)
     cols = min(5, len(names))
     rows = int(np.ceil(len(names) / cols))
@@ -404,8 +406,8 @@ def run_suite(specs, methods, seeds=None, quick=False, max_duration_s=None, out_
 
 # ---------------------------------------------------------------- cost
 def time_controller(method: str, n: int, steps: int, warmup: int, dt_s: float = 0.1) -> dict:
-    """µs per aircraft-step of one controller on sim.bench_field's fleet (UAV scale, 20 towers, avoidance on)."""
-    from sim import bench_field
+    """µs per aircraft-step of one controller on sim.bench.field's fleet (UAV scale, 20 towers, avoidance on)."""
+    from sim.bench import field as bench_field
     per_step, _, _ = bench_field.time_steps(METHODS[method], n, steps, warmup, "paper", dt_s)
     us = 1e6 * per_step / n
     return {"method": method, "n": n, "steps": steps, "median_us_per_aircraft_step": float(np.median(us)),

@@ -1,6 +1,6 @@
 """GCS loop latency: telemetry receipt -> setpoint sent, measured from the run's own fleet.tlog (BENCHMARKS.md, cost).
 
-    python -m sim.bench_gcs [--sizes 4 16] [--duration 60] [--speedup 1] [--out runs/bench_gcs.json]
+    python -m sim.bench.gcs [--sizes 4 16] [--duration 60] [--speedup 1] [--out runs/bench_gcs.json]
 
 For each fleet size N this flies `dscvf-gcs` exactly as a user would (embedded SITL, a generated mission with N
 Aerosondes evenly spaced on a circle, no obstacle) and reads the tlog it wrote, which holds every received packet and
@@ -33,7 +33,7 @@ import yaml
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 GCS_SYSID = 255
 CMD_GUIDED_CHANGE_HEADING = 43002
 LOITER_TEMPLATE = ROOT / "missions" / "loiter.yaml"

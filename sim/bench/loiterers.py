@@ -1,12 +1,12 @@
 """Passing an aircraft that does not avoid: the paper's trigger against `trigger: relative` on the rig's own tracks.
 
-    python -m sim.bench_loiterers [--mission missions/loiter.yaml] [--record 150] [--out runs/bench_loiterers.json]
-    python -m sim.bench_loiterers --synthetic [--out runs/bench_loiterers_synthetic.json]
+    python -m sim.bench.loiterers [--mission missions/loiter.yaml] [--record 150] [--out runs/bench_loiterers.json]
+    python -m sim.bench.loiterers --synthetic [--out runs/bench_loiterers_synthetic.json]
 
 An aircraft the ground station does not command (still waiting in LOITER, taken over, in RTL round its home) moves,
 and the field sees it as a disc. This records the JSBSim rig's aircraft loitering where the mission starts them
-(`sim.fleet`, GLOBAL_POSITION_INT over MAVLink, `--record` vehicle seconds: the spiral out from the loiter centre and
-the settled loiter), then replays each track as the other aircraft against one commanded aircraft in the kinematic
+(`sim.rig.fleet`, GLOBAL_POSITION_INT over MAVLink, `--record` vehicle seconds: the spiral out from the loiter centre
+and the settled loiter), then replays each track as the other aircraft against one commanded aircraft in the kinematic
 model: it starts `--backs` metres of path before the loiter centre, `--offsets` seconds into the track, flies the
 mission's field with the GCS's radii and a roll-in (ROLL_IN_DELAY_S, then first order ROLL_IN_TAU_S), and the
 closest centre distance is compared with 2 r_c. Starts where the GCS would not take the aircraft over (its engage
@@ -40,10 +40,10 @@ from pymavlink import mavutil  # noqa: E402
 from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
 from dscvf_gcs.mission import load_plan, nearest_w  # noqa: E402
 from dscvf_gcs.service import TRACKING_LAG_S, engage_clearance_m, static_safety_radius_m  # noqa: E402
-from sim.bench_sitl import stop_rig  # noqa: E402
-from sim.fleet import parse_ready_line  # noqa: E402
+from sim.bench.sitl import stop_rig  # noqa: E402
+from sim.rig.fleet import parse_ready_line  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ROLL_IN_DELAY_S = 0.3        # the autopilot realises a turn rate ~0.8 s late (missions/loiter.yaml): delay ...
 ROLL_IN_TAU_S = 0.5          # ... then first order
 STEP_S = 0.05
@@ -56,7 +56,7 @@ def record_tracks(mission: Path, record_s: float, speedup: float = 10.0) -> dict
     frame, count = plan.frame, len(plan.sysids)
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
     port = gcs.port.getsockname()[1]
-    rig = subprocess.Popen([sys.executable, "-m", "sim.fleet", "--mission", str(mission), "--speedup", str(speedup),
+    rig = subprocess.Popen([sys.executable, "-m", "sim.rig.fleet", "--mission", str(mission), "--speedup", str(speedup),
                             "--single-port", str(port), "--base-port", "0"], cwd=ROOT,
                            env=dict(os.environ, JSBSIM_DEBUG="0"), stdout=subprocess.PIPE, text=True,
                            start_new_session=True)
@@ -215,7 +215,7 @@ def _cases(args, plan):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.bench_loiterers", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m sim.bench.loiterers", description=__doc__.splitlines()[0])
     p.add_argument("--mission", default=str(ROOT / "missions" / "loiter.yaml"))
     p.add_argument("--record", type=float, default=140.0, help="vehicle seconds of rig tracks to record")
     p.add_argument("--offsets", type=float, nargs="+", default=list(range(0, 100, 5)),

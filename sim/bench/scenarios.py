@@ -24,7 +24,7 @@ from dscvf_gcs.field import (Coordination, FieldOptions, Obstacles, RobotStates,
 from dscvf_gcs.field.paths import Circle, Line
 from sim import kinematic
 
-MISSIONS_DIR = FsPath(__file__).resolve().parent.parent / "missions"
+MISSIONS_DIR = FsPath(__file__).resolve().parents[2] / "missions"
 G_MPS2 = 9.80665
 
 # ---------------------------------------------------------------- scales (BENCHMARKS.md "UAV-scale variants")
@@ -331,7 +331,7 @@ def _s6(spec, sc, seed):
         raise ValueError(f"{spec.name}: no room for 20 towers {keep_out_m:.0f} m from every start. "
                          "Fix: fewer aircraft or a wider spacing")
     obstacles = Obstacles(np.array(centers), np.full(20, sc["tower_radius_m"]))
-    # ℓ from the path size (R2: extent/5, as sim.bench_field): with ℓ = L/5 on a 100× bigger circle the normalised
+    # ℓ from the path size (R2: extent/5, as sim.bench.field): with ℓ = L/5 on a 100× bigger circle the normalised
     # f′ is huge and a few metres of error make ẇ run away for every method
     options = dataclasses.replace(_options(sc), length_scale_m=path.extent_m() / 5.0)
     scen = kinematic.Scenario(spec.name, [path], robots, obstacles, Coordination(ring_graph(n), w_star),

@@ -56,7 +56,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from dscvf_gcs.link import signing  # noqa: E402
-from sim.mavlink_endpoint import MavlinkEndpoint  # noqa: E402
+from sim.rig.mavlink_endpoint import MavlinkEndpoint  # noqa: E402
 
 PROG = "dscvf-sitl"
 READY_MARK = " aircraft ready; "
@@ -71,7 +71,7 @@ RELAY_RCVBUF_BYTES = 4 << 20         # the GCS relay's receive buffer (Launcher.
 IO_POLL_WALL_S = 0.002               # at 'max' speed, poll sockets at most this often (wall clock)
 TCP_MAX_BUFFER_BYTES = 1 << 20       # per client; a client that stops reading loses whole packets beyond this
 DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)   # lat, lon, alt AMSL (ArduPilot's SITL default site)
-AIRCRAFT_ROOT = Path(__file__).resolve().parent.parent / "aircraft"
+AIRCRAFT_ROOT = Path(__file__).resolve().parents[2] / "aircraft"
 
 
 class SitlError(Exception):
@@ -257,7 +257,7 @@ class FleetWorker:
         self.selector.register(conn.fileno(), selectors.EVENT_READ, ("relay", None))
 
     def _add_aircraft(self, fleet: FleetSpec, spec: AircraftSpec) -> None:
-        from sim.vehicle import SimVehicle
+        from sim.rig.vehicle import SimVehicle
         profile = fleet.profiles[spec.type]
         wind = {"speed_mps": fleet.wind_speed_mps, "from_deg": fleet.wind_from_deg, "turbulence": fleet.turbulence,
                 "seed": spec.sysid}

@@ -2,7 +2,7 @@
 
 Each step: the field is evaluated once for the whole fleet, the commanded turn rate u is held for dt and every robot
 flies the exact arc (DSCVF.md section 6: exact-arc integration, u held per step). Minimum distances are checked
-continuously between steps (sim.metrics.ContinuousMonitor). All robots are passed to the field as cooperative
+continuously between steps (sim.kinematic.metrics.ContinuousMonitor). All robots are passed to the field as cooperative
 sensed discs (section 4).
 
     python -m sim.kinematic --mission missions/paper_circle.yaml --out runs/x [--gamma 2] [--no-plots]
@@ -22,7 +22,7 @@ import numpy as np
 from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
                              dscvf_step)
 from dscvf_gcs.field.paths import Line
-from sim import metrics
+from sim.kinematic import metrics
 
 
 # ---------------------------------------------------------------- integration
@@ -377,7 +377,7 @@ def write_outputs(result: RunResult, out_dir, plots: bool = True) -> dict:
                         path_error_m=result.path_error_m, turn_rate_cmd_rps=result.turn_rate_cmd_rps,
                         avoiding=result.avoiding, sysid=np.asarray(result.scenario.sysids))
     if plots:
-        from sim import plots as plotting
+        from sim.kinematic import plots as plotting
         plotting.plot_run(result, out / "plots")
     return summary
 

@@ -4,7 +4,7 @@ N robots fly one closed circle at a constant spacing along the path (so density 
 ~20 obstacles on and near the path and inter-robot avoidance on (paper rule by default). The fleet is flown by the
 kinematic integrator for a warm-up so avoidance episodes are live, then every further step of `dscvf_step` is timed.
 
-    python -m sim.bench_field [--sizes 10 100 1000] [--steps 500] [--avoidance paper] [--out runs/bench_field.json]
+    python -m sim.bench.field [--sizes 10 100 1000] [--steps 500] [--avoidance paper] [--out runs/bench_field.json]
 """
 from __future__ import annotations
 
@@ -100,7 +100,7 @@ def bench_size(n: int, steps: int, warmup_steps: int, avoidance: str, dt_s: floa
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.bench_field", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m sim.bench.field", description=__doc__.splitlines()[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
     p.add_argument("--steps", type=int, default=500, help="timed steps per size (the median is over these)")
     p.add_argument("--warmup", type=int, default=100, help="untimed steps first (episodes become active)")

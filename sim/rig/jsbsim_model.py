@@ -16,7 +16,7 @@ import jsbsim  # noqa: E402
 FT_PER_M = 1.0 / 0.3048
 M_PER_FT = 0.3048
 STEP_RATE_HZ = 120.0
-AIRCRAFT_DIR = Path(__file__).resolve().parent.parent / "aircraft"
+AIRCRAFT_DIR = Path(__file__).resolve().parents[2] / "aircraft"
 
 _quiet_logger_installed = False
 
@@ -85,7 +85,7 @@ class JSBSimModel:
 
         The ground velocity is set directly (air velocity + wind): JSBSim's ic/vw-* wind inputs interact with
         ic/vt-fps in order-dependent ways. run_ic clears the atmosphere's wind, so the caller writes the wind
-        (sim.wind.Wind.apply) after this call."""
+        (sim.rig.wind.Wind.apply) after this call."""
         fdm = self.fdm
         psi = math.radians(heading_deg)
         wn, we, wd = wind_ned_mps

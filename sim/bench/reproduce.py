@@ -1,6 +1,6 @@
 """Reproduction of the paper's Fig. 4 and Fig. 5 (DSCVF.md section 6) with the kinematic simulator.
 
-    python -m sim.reproduce --out DIR [--duration S] [--only fig4|fig5]
+    python -m sim.bench.reproduce --out DIR [--duration S] [--only fig4|fig5]
 
 Fig. 4 (missions/paper_circle.yaml): (a) adaptive γ, (b) γ ≡ 1, (c) γ ≡ 2 trajectories with the boundaries Q and R;
 (d) γ_i(t); (e) √(φ1² + φ2²); (f) w_i − w_j − Δ_ij on all pairs — one PNG. Fig. 5 (missions/paper_lissajous.yaml,
@@ -19,9 +19,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from sim import kinematic, plots  # noqa: E402
+from sim import kinematic  # noqa: E402
+from sim.kinematic import plots  # noqa: E402
 
-MISSIONS_DIR = FsPath(__file__).resolve().parent.parent / "missions"
+MISSIONS_DIR = FsPath(__file__).resolve().parents[2] / "missions"
 
 # name -> CLI-style overrides of the mission's field options
 VARIANTS = {
@@ -119,7 +120,7 @@ def table_markdown(rows_by_figure) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.reproduce", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m sim.bench.reproduce", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="output folder for fig4.png, fig5.png, metrics.json/.md")
     p.add_argument("--duration", type=float, help="override the missions' durations (s)")
     p.add_argument("--dt", type=float, help="override the step (s); default min(0.2/k_theta, 0.02)")

@@ -1,7 +1,8 @@
 """The embedded SITL fleet: `dscvf-sitl` as a child process in its own process group on loopback.
 
 The GCS never imports the rig (ARCHITECTURE.md "Boundaries"): it starts the console script exactly as a user
-would, waits for its ready line, reads the connection URL from it, and always stops the whole process group.
+would, waits for its ready line (dscvf_gcs.protocol), reads the connection URL from it, and always stops the whole
+process group.
 """
 from __future__ import annotations
 
@@ -15,26 +16,7 @@ import threading
 import time
 from pathlib import Path
 
-# The rig's ready line (sim/rig/fleet.py docstring), fields in this order, separated by "; ":
-#   dscvf-sitl: <N> aircraft ready; sysids: 1,2,3; GCS: udpin:0.0.0.0:14550; tcp: 127.0.0.1:5760,...; speedup: 10
-READY_PREFIX = "dscvf-sitl: "
-READY_MARK = " aircraft ready; "
-
-
-def parse_ready_line(line: str) -> dict | None:
-    """{"count", "sysids", "gcs", "tcp", "speedup"} from the ready line; None for any other line."""
-    line = line.strip()
-    if not line.startswith(READY_PREFIX) or READY_MARK not in line:
-        return None
-    head, rest = line.split(READY_MARK, 1)
-    fields = dict(item.split(": ", 1) for item in rest.split("; ") if ": " in item)
-    gcs = fields.get("GCS", "none")
-    tcp = fields.get("tcp", "none")
-    return {"count": int(head[len(READY_PREFIX):]),
-            "sysids": [int(s) for s in fields.get("sysids", "").split(",") if s],
-            "gcs": None if gcs == "none" else gcs,
-            "tcp": [] if tcp == "none" else tcp.split(","),
-            "speedup": fields.get("speedup")}
+from dscvf_gcs.protocol import parse_ready_line   # the rig's ready line: format and parser shared with the rig
 
 
 def loopback_url(url: str) -> str:

@@ -45,6 +45,6 @@ def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout
 @contextlib.contextmanager
 def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0):
     """The mission's fleet, one TCP endpoint per aircraft on free ports; yields the host:port list, sysid order."""
-    from sim.rig.fleet import parse_ready_line
+    from dscvf_gcs.protocol import parse_ready_line
     with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0"], ready_timeout_s) as (_, line):
         yield parse_ready_line(line)["tcp"]

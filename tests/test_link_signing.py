@@ -1,4 +1,4 @@
-"""MAVLink 2 signing (dscvf_gcs/link/signing.py, `--signing-key`): real loopback sockets, pymavlink on the vehicle
+"""MAVLink 2 signing (dscvf_gcs/protocol.py, `--signing-key`): real loopback sockets, pymavlink on the vehicle
 side (the scripted FakePlane of test_link.py with pymavlink's own signing), and the SITL rig with a key set.
 
 The claims: with a key, everything the GCS sends is signed and a vehicle holding the same key accepts it (one with
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from dscvf_gcs.link import FleetLink, mav
-from dscvf_gcs.link.signing import SigningKeyError, load_key
+from dscvf_gcs.link import FleetLink, mav, signing
+from dscvf_gcs.protocol import SigningKeyError, load_signing_key
 from pymavlink import mavutil
 from test_link import FakePlane, wait_for as wait_until
 
@@ -40,13 +40,14 @@ def signed(plane, key=KEY):
 
 
 def test_the_key_file_is_a_passphrase_or_the_hex_key_and_bad_files_name_the_fix(tmp_path):
-    assert load_key(key_file(tmp_path)) == KEY                          # MAVProxy's `signing setup PASSPHRASE`
-    assert load_key(key_file(tmp_path, KEY.hex())) == KEY               # the key itself, 64 hex characters
-    assert load_key(key_file(tmp_path, "z" * 64)) == hashlib.sha256(b"z" * 64).digest()   # not hex: a passphrase
+    assert load_signing_key(key_file(tmp_path)) == KEY                   # MAVProxy's `signing setup PASSPHRASE`
+    assert load_signing_key(key_file(tmp_path, KEY.hex())) == KEY        # the key itself, 64 hex characters
+    assert load_signing_key(key_file(tmp_path, "z" * 64)) == hashlib.sha256(b"z" * 64).digest()  # not hex: a passphrase
     with pytest.raises(SigningKeyError, match="does not exist"):
-        load_key(tmp_path / "missing.key")
+        load_signing_key(tmp_path / "missing.key")
     with pytest.raises(SigningKeyError, match="empty"):
-        load_key(key_file(tmp_path, "  "))
+        load_signing_key(key_file(tmp_path, "  "))
+    assert signing.load_key is load_signing_key and signing.SigningKeyError is SigningKeyError   # the GCS's names
 
 
 @pytest.mark.timeout(60)

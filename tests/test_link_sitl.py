@@ -13,11 +13,10 @@ import pytest
 
 from dscvf_gcs.link import mav  # sets MAVLINK20 before pymavlink is imported
 from dscvf_gcs.link import FleetLink, TURN_RADIUS_PARAMS, turn_radius_m
+from dscvf_gcs.protocol import READY_MARK
 from pymavlink import mavutil
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(180)]
-
-READY_MARK = " aircraft ready; "
 
 
 def rig_command() -> list[str]:

@@ -19,7 +19,7 @@ import yaml
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from sim.rig.fleet import parse_ready_line  # noqa: E402
+from dscvf_gcs.protocol import parse_ready_line  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
 

@@ -7,7 +7,7 @@ heartbeat_period_s: 1 s for real aircraft (AUTOPILOT_MAVLINK.md). The autopilot'
 (vehicle) seconds, so a SITL sped up X times needs a period of at most 1/X wall seconds; the period can be
 changed while running (e.g. once the vehicle clock rate has been measured). course_rate_clock: the clock of the
 commanders' course rate limits ("vehicle" or "wall", see commander.py). signing_key: MAVLink 2 signing
-(link/signing.py): every packet sent is signed, every packet received must be; the rejected ones are counted
+(dscvf_gcs/protocol.py): every packet sent is signed, every packet received must be; the rejected ones are counted
 (`unsigned_rejected`) and reported with their source (`signature_rejected` events, rate-limited).
 """
 
@@ -259,7 +259,7 @@ class FleetLink:
         """Count and log one received packet (tlog, not flushed); False for garbage and rejected signatures."""
         if msg.get_type() == "BAD_DATA":
             sysid = _header_sysid(bytes(getattr(msg, "data", b"")))
-            if "signature" in str(getattr(msg, "reason", "")):       # unsigned, forged or replayed (signing.py)
+            if "signature" in str(getattr(msg, "reason", "")):       # unsigned, forged or replayed (protocol.py)
                 self.unsigned_rejected += 1
                 n = self.unsigned_rejected
                 if n <= 10 or n % 1000 == 0:

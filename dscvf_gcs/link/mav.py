@@ -10,7 +10,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from dscvf_gcs.link import signing  # noqa: E402
+from dscvf_gcs.protocol import apply_signing  # noqa: E402
 
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
@@ -75,12 +75,12 @@ def message_id(name: str) -> int:
 
 class Encoder:
     """Thread-safe packer for the GCS identity (sysid 255, comp 190): one sequence counter for all links; with a
-    signing key every packet is signed (link/signing.py), one increasing timestamp for all links."""
+    signing key every packet is signed (dscvf_gcs/protocol.py), one increasing timestamp for all links."""
 
     def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID, signing_key: bytes | None = None):
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         if signing_key is not None:
-            signing.apply(self._mav, signing_key, sign_outgoing=True)
+            apply_signing(self._mav, signing_key, sign_outgoing=True)
         self._lock = threading.Lock()
 
     def pack(self, msg) -> bytes:
@@ -92,9 +92,9 @@ class Encoder:
 
 def new_parser(signing_key: bytes | None = None):
     """A fresh MAVLink parser that reports bad CRC / garbage as MAVLink_bad_data instead of raising; with a
-    signing key, unsigned and badly signed packets too (reason 'Invalid signature', link/signing.py)."""
+    signing key, unsigned and badly signed packets too (reason 'Invalid signature', dscvf_gcs/protocol.py)."""
     parser = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
     parser.robust_parsing = True
     if signing_key is not None:
-        signing.apply(parser, signing_key, sign_outgoing=False)
+        apply_signing(parser, signing_key, sign_outgoing=False)
     return parser

@@ -39,9 +39,9 @@ from pymavlink import mavutil  # noqa: E402
 
 from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
 from dscvf_gcs.mission import load_plan, nearest_w  # noqa: E402
+from dscvf_gcs.protocol import parse_ready_line  # noqa: E402
 from dscvf_gcs.service import TRACKING_LAG_S, engage_clearance_m, static_safety_radius_m  # noqa: E402
 from sim.bench.sitl import stop_rig  # noqa: E402
-from sim.rig.fleet import parse_ready_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 ROLL_IN_DELAY_S = 0.3        # the autopilot realises a turn rate ~0.8 s late (missions/loiter.yaml): delay ...

@@ -55,13 +55,12 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from dscvf_gcs.link import signing  # noqa: E402
+from dscvf_gcs import protocol  # noqa: E402
+from dscvf_gcs.protocol import (DEFAULT_BASE_PORT, PORT_STRIDE, SigningKeyError, apply_signing,  # noqa: E402
+                                load_signing_key)
 from sim.rig.mavlink_endpoint import MavlinkEndpoint  # noqa: E402
 
-PROG = "dscvf-sitl"
-READY_MARK = " aircraft ready; "
-DEFAULT_BASE_PORT = 5760
-PORT_STRIDE = 10
+PROG = protocol.RIG_PROG
 STEP_S = 1.0 / 60.0                  # vehicle time per worker step (2 JSBSim substeps at 120 Hz)
 MAX_CLOCK_SKEW_S = 0.1               # between workers
 PARENT_CHECK_WALL_S = 0.5           # workers exit by themselves this soon after the launcher disappears
@@ -209,11 +208,11 @@ class TcpServer:
 
 def _parser(signing_key: bytes | None = None):
     """A parser for one client; with a signing key it drops what is unsigned or badly signed, as ArduPilot does
-    with a key set (RADIO_STATUS excepted: dscvf_gcs.link.signing)."""
+    with a key set (RADIO_STATUS excepted: dscvf_gcs.protocol)."""
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     if signing_key is not None:
-        signing.apply(parser, signing_key, sign_outgoing=False)
+        apply_signing(parser, signing_key, sign_outgoing=False)
     return parser
 
 
@@ -273,7 +272,7 @@ class FleetWorker:
         endpoint = MavlinkEndpoint(vehicle, spec.sysid, self._sender(server),
                                    slew_commands_long=self.opts.slew_commands_long)
         if self.opts.signing_key is not None:
-            signing.apply(endpoint.mav, self.opts.signing_key, sign_outgoing=True, link_id=spec.instance)
+            apply_signing(endpoint.mav, self.opts.signing_key, sign_outgoing=True, link_id=spec.instance)
         self.vehicles.append(vehicle)
         self.endpoints[spec.sysid] = endpoint
 
@@ -541,23 +540,11 @@ class Launcher:
 
 
 def ready_line(fleet: FleetSpec, opts: WorkerOptions, ports: dict[int, int]) -> str:
+    """The ready line of this fleet (dscvf_gcs.protocol.ready_line; a launcher parses it with parse_ready_line)."""
     sysids = [a.sysid for a in sorted(fleet.aircraft, key=lambda a: a.sysid)]
-    gcs = f"udpin:0.0.0.0:{opts.gcs_addr[1]}" if opts.gcs_addr else "none"
-    tcp = ",".join(f"{opts.tcp_host}:{ports[s]}" for s in sysids) if opts.tcp else "none"
-    speed = "max" if opts.speedup <= 0 else f"{opts.speedup:g}"
-    return (f"{PROG}: {len(sysids)}{READY_MARK}sysids: {','.join(map(str, sysids))}; GCS: {gcs}; tcp: {tcp}; "
-            f"speedup: {speed}")
-
-
-def parse_ready_line(line: str) -> dict | None:
-    """The ready line as a dict (count, sysids, gcs, tcp, speedup); None for any other line."""
-    if not line.startswith(f"{PROG}: ") or READY_MARK not in line:
-        return None
-    head, rest = line.strip().split(READY_MARK, 1)
-    fields = dict(item.split(": ", 1) for item in rest.split("; "))
-    return {"count": int(head.split(": ", 1)[1]), "sysids": [int(s) for s in fields["sysids"].split(",")],
-            "gcs": None if fields["GCS"] == "none" else fields["GCS"],
-            "tcp": [] if fields["tcp"] == "none" else fields["tcp"].split(","), "speedup": fields["speedup"]}
+    gcs = f"udpin:0.0.0.0:{opts.gcs_addr[1]}" if opts.gcs_addr else None
+    tcp = [f"{opts.tcp_host}:{ports[s]}" for s in sysids] if opts.tcp else None
+    return protocol.ready_line(sysids, gcs, tcp, opts.speedup)
 
 
 def _speedup(text: str) -> float:
@@ -638,8 +625,8 @@ def main(argv: list[str] | None = None) -> int:
                 fleet.profiles[spec.type] = load_profile(spec.type)
         if args.workers is not None and args.workers < 1:
             raise SitlError(f"--workers {args.workers}: must be >= 1")
-        key = None if args.signing_key is None else signing.load_key(args.signing_key)
-    except signing.SigningKeyError as exc:
+        key = None if args.signing_key is None else load_signing_key(args.signing_key)
+    except SigningKeyError as exc:
         print(f"{PROG}: error: --signing-key: {exc}", file=sys.stderr)
         return 2
     except SitlError as exc:

@@ -1,7 +1,7 @@
 """Passing a tower that stands on the path with a real autopilot's lag: `gamma: reachable` and `w_episode: abreast`
 (field options beyond DSCVF.md, off by default; missions/loiter.yaml flies them). The flight is the loiter mission's
 first aircraft with both options set, 400 m of path before the tower, in the kinematic model with the roll-in lag
-the GCS measured (sim.bench_loiterers.roll_in_flight). Each flight test also flies the paper's option, so it shows
+the GCS measured (sim.bench.loiterers.roll_in_flight). Each flight test also flies the paper's option, so it shows
 the option is what makes the difference.
 """
 from __future__ import annotations
@@ -14,9 +14,9 @@ import pytest
 
 from dscvf_gcs.field import FieldOptions
 from dscvf_gcs.field.reactive import floor_gain, margin_level, reactive_field, start_gamma
-from dscvf_gcs.mission import load_plan, nearest_w
+from dscvf_gcs.mission import load_plan, start_w
 from dscvf_gcs.station.laws import TRACKING_LAG_S
-from sim.bench_loiterers import STEP_S, roll_in_flight, tower_clearance_m
+from sim.bench.loiterers import STEP_S, roll_in_flight, tower_clearance_m
 
 ROOT = Path(__file__).resolve().parents[1]
 LOITER = ROOT / "missions" / "loiter.yaml"
@@ -44,7 +44,7 @@ def _off_circle_m(flight, radius_m: float) -> np.ndarray:
 def _along_lag_m(plan, flight) -> np.ndarray:
     """Arc length between the aircraft's nearest path point and f(w) (w searched near the flight's own w)."""
     path = plan.paths[0]
-    near = np.array([nearest_w(path, p, w) for p, w in zip(flight["pos_m"], flight["w"])])
+    near = np.array([start_w(path, p, w) for p, w in zip(flight["pos_m"], flight["w"])])
     return np.abs(near - flight["w"]) * np.hypot(*path.df(np.zeros(1))[0])
 
 

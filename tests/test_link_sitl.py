@@ -13,16 +13,15 @@ import pytest
 
 from dscvf_gcs.link import mav  # sets MAVLINK20 before pymavlink is imported
 from dscvf_gcs.link import FleetLink, TURN_RADIUS_PARAMS, turn_radius_m
+from dscvf_gcs.protocol import READY_MARK
 from pymavlink import mavutil
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(180)]
 
-READY_MARK = " aircraft ready; "
-
 
 def rig_command() -> list[str]:
     exe = shutil.which("dscvf-sitl")
-    return [exe] if exe else [sys.executable, "-c", "import sys; from sim.fleet import main; sys.exit(main())"]
+    return [exe] if exe else [sys.executable, "-c", "import sys; from sim.rig.fleet import main; sys.exit(main())"]
 
 
 def start_rig(args: list[str]) -> tuple[subprocess.Popen, str]:

@@ -12,7 +12,7 @@ from .frame import LocalFrame, course_rad_to_heading_deg, heading_deg_to_course_
 from .load import load_mission, mission_from_dict
 from .profiles import AircraftProfile, load_profile_file, turn_radius_m, turn_rate_limit_rps
 from .report import resolved_dict
-from .resolve import Plan, resolve_mission
+from .resolve import Plan, resolve_mission, start_w
 from dscvf_gcs.field.paths import nearest_w
 from .schema import Mission
 
@@ -38,5 +38,5 @@ def validate_main(path) -> int:
 
 __all__ = ["AircraftProfile", "LocalFrame", "Mission", "MissionError", "Plan", "Problem", "course_rad_to_heading_deg",
            "heading_deg_to_course_rad", "load_mission", "load_plan", "load_profile_file", "mission_from_dict",
-           "nearest_w", "resolve_mission", "resolved_dict", "turn_radius_m", "turn_rate_limit_rps",
+           "nearest_w", "start_w", "resolve_mission", "resolved_dict", "turn_radius_m", "turn_rate_limit_rps",
            "validate_main", "wind_velocity_mps"]

@@ -29,7 +29,7 @@ class FlightOptions:
     engage_timeout_wall_s: float = 90.0
     watchdog_wall_s: float = 3.0
     sitl_args: list[str] = field(default_factory=list)
-    signing_key_path: str | None = None   # MAVLink 2 signing key file (link/signing.py); the embedded SITL gets it too
+    signing_key_path: str | None = None   # MAVLink 2 signing key file (protocol.py); the embedded SITL gets it too
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,

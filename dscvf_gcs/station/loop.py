@@ -237,7 +237,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
 
     def _tick_due(self, now: float, next_tick: float) -> bool:
         """True to step now. Positions stream at the control rate but at their own phase, so a fixed tick reads
-        them up to a period old (sim.bench_gcs: 40-90 ms at 1x). In the window next_tick ± TICK_WINDOW_PERIODS
+        them up to a period old (sim.bench.gcs: 40-90 ms at 1x). In the window next_tick ± TICK_WINDOW_PERIODS
         periods (one period long: one position of each aircraft falls in it) the step is taken as soon as every
         aircraft the last step commanded has a position received inside the window and newer than the one it
         used; at the window's end without (telemetry loss: the stale checks apply). Waits at most 50 ms a call."""

@@ -2,18 +2,20 @@
 # turn radius is 0.0898 A = 117 m = 1.54 rho of an Aerosonde (rho = (22 + 3)^2 / (g tan 40 deg) = 76 m). The two
 # no-fly towers keep the figure's positions and radii scaled by the same factor A / 0.6 (r/rho = 2.9 and 5.7, as
 # on the platform: 3 and 6). Gains are Fig. 5's (k_c = 1, k_theta = 5, k_s = 1.25) in normalised units.
+# Field keys: docs/design/DSCVF.md; one record per option: docs/design/decisions/ (README.md).
 name: lissajous
 description: four Aerosondes on a scaled Fig. 5 Lissajous figure with two no-fly towers
 origin: {lat_deg: -35.3632621, lon_deg: 149.1652374, alt_amsl_m: 584}
 path: {type: lissajous, amplitude_m: [1300, 1300], frequency: [3, 2], phase_rad: [0, 0], center_m: [0, 0]}
 field:
-  length_scale_m: auto     # extent / 5 = 260 m
+  length_scale_m: auto     # l, m, auto | > 0: auto = extent / 5 = 260 m (length-scale.md)
+  # k_c (coordination), k_theta (1/s), k_s (r_Q = k_s r + r_c): Fig. 5's gains, normalised by l (mission-gains.md)
   k_c: 1
   k_theta: 5
   k_s: 1.25
-  avoidance: paper
-  trigger: relative        # aircraft the GCS does not command are judged by their motion (loiter.yaml)
-  guard: towers            # no turn gives up the last full turn clear of the towers in reach (loiter.yaml)
+  avoidance: paper         # paper (yields to aircraft listed before) | symmetric | off (DSCVF.md section 4)
+  trigger: relative        # static | relative: other aircraft judged by their motion (relative-trigger.md)
+  guard: towers            # off | towers: no turn gives up the last full turn clear of the towers (tower-guard.md)
 coordination:
   graph: ring
   # Five evenly spaced slots, four used: w*_i = pi/20 + i 2pi/5. On this figure two virtual points meet at a

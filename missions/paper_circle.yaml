@@ -1,6 +1,7 @@
 # The paper's Fig. 4 scenario (DSCVF.md section 6): four unicycle robots on the circle f(w) = (5 sin w, 5 cos w)
 # (clockwise), ring graph, one obstacle, v = 1 m/s and turn limits 1, 2, 3, 4 rad/s. Kinematic simulator only.
 # Panels (b), (c) of Fig. 4 are the same scenario with field.gamma set to 1 or 2.
+# Field keys and the values of section 6: docs/design/DSCVF.md; the options beyond the paper stay off (defaults).
 name: paper_circle
 description: DSCVF paper Fig. 4 - circle, 4 robots, one obstacle (adaptive gamma)
 path: {type: circle, radius_m: 5, center_m: [0, 0], clockwise: true}

@@ -1,6 +1,7 @@
 # The paper's Fig. 5 platform experiment (DSCVF.md section 6): four robots on the Lissajous figure
 # f(w) = (0.6 sin 3w + 1, 0.6 sin 2w + 1), v = 0.1 m/s, turn limit 3 rad/s (rho = 0.033 m), k_c = 1, k_theta = 5,
 # k_s = 1.25, two repulsive circles, 200 s, inter-robot avoidance on. Kinematic simulator only.
+# Field keys and the values of section 6: docs/design/DSCVF.md; the options beyond the paper stay off (defaults).
 name: paper_lissajous
 description: DSCVF paper Fig. 5 - Lissajous, 4 robots, two obstacles, inter-robot avoidance
 path: {type: lissajous, amplitude_m: [0.6, 0.6], frequency: [3, 2], phase_rad: [0, 0], center_m: [1, 1]}

@@ -163,7 +163,7 @@ def test_loop_timing_counts_late_and_missed_steps():
         starved.add(0.4 if k == 0 else 0.2 if k < 138 else 0.1)
     s = starved.summary()
     assert s["expected_steps"] == 1201 and s["missed_steps"] == 140 and s["late_steps"] == 1
-    assert s["starved"] and s["longest_step_s"] == pytest.approx(0.4)
+    assert s["starved"] and s["longest_step_s"] == pytest.approx(0.4) and s["achieved"] == pytest.approx(1060 / 120)
 
 
 def test_the_cli_warns_when_the_control_loop_was_starved(tmp_path):

@@ -14,7 +14,8 @@ from dscvf_gcs.field.options import FieldOptions
 from dscvf_gcs.mission import (MissionError, load_mission, mission_from_dict, resolve_mission, resolved_dict,
                                turn_radius_m, turn_rate_limit_rps, validate_main)
 from dscvf_gcs.mission.checks import path_blocks
-from dscvf_gcs.mission.profiles import G_MPS2, PROJECT_AIRCRAFT_DIR, load_profile_file
+from dscvf_gcs.field.physics import G_MPS2
+from dscvf_gcs.mission.profiles import PROJECT_AIRCRAFT_DIR, load_profile_file
 
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "missions"
 MISSION_FILES = sorted(MISSIONS_DIR.glob("*.yaml"))

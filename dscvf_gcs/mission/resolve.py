@@ -89,7 +89,7 @@ class Plan:
 
 def start_w(path: Path, point_m: np.ndarray, w_near: float, course_rad: float | None = None) -> float:
     """w of a start: the nearest path point on the lap closest to w_near, the branch matching course_rad."""
-    return nearest_w(path, point_m, count=4096, lap_of=w_near, course_rad=course_rad)
+    return nearest_w(path, point_m, count=4096, lap_of=w_near, course_rad=course_rad, beyond=True)
 
 
 def named_edges(graph, n: int) -> list[tuple[int, int]]:

@@ -77,7 +77,7 @@ class LoopTiming:
     def summary(self) -> dict:
         """summary.json's control_rate_hz (ARCHITECTURE.md)."""
         expected = self.expected_steps
-        return {"target": self.rate_hz, "achieved": self.steps / self.span_s if self.span_s > 0 else 0.0,
+        return {"target": self.rate_hz, "achieved": (self.steps - 1) / self.span_s if self.span_s > 0 else 0.0,
                 "steps": self.steps, "expected_steps": expected, "missed_steps": self.missed_steps,
                 "late_steps": self.late_steps, "late_step_s": LATE_STEP_PERIODS / self.rate_hz,
                 "longest_step_s": self.longest_step_s, "starved": starved(self.steps, expected, self.late_steps)}

@@ -9,9 +9,10 @@ BRANCH_TOL_FRACTION = 0.02   # branches of a self-crossing path within 2 % of it
 
 
 def nearest_w(path: Path, pos_m, count: int = 3600, w_range: tuple[float, float] | None = None,
-              lap_of: float | None = None, course_rad: float | None = None) -> float:
+              lap_of: float | None = None, course_rad: float | None = None, beyond: bool = False) -> float:
     """w of the path point nearest to pos_m: `count` samples (over one period, or w_range), then Newton on
-    f′·(f − p) = 0 inside the sampled span. With course_rad, of the branches about equally near (a self-crossing
+    f′·(f − p) = 0 within a sample of the nearest one (beyond: an open path's w may leave the sampled span, as a
+    start past a line's end does). With course_rad, of the branches about equally near (a self-crossing
     path) the one whose tangent best matches the course. With lap_of, on the lap closest to that w."""
     p = np.asarray(pos_m, dtype=float)
     ws = path.sample_w(count, w_range)
@@ -27,7 +28,9 @@ def nearest_w(path: Path, pos_m, count: int = 3600, w_range: tuple[float, float]
             best = int(near[np.argmax(along)])
     step = (ws[1] - ws[0]) if len(ws) > 1 else 1.0
     lo, hi = ws[best] - step, ws[best] + step
-    if path.period_w is None or w_range is not None:
+    if beyond:
+        lo, hi = -np.inf, np.inf
+    elif path.period_w is None or w_range is not None:
         lo, hi = max(lo, ws[0]), min(hi, ws[-1])
     w = float(ws[best])
     for _ in range(8):

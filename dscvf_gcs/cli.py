@@ -30,7 +30,8 @@ def _run_parser() -> argparse.ArgumentParser:
                         "tcp:127.0.0.1:5760; without it the embedded SITL fleet is started")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="vehicle seconds under control before release (default: the mission's control.duration_s)")
-    p.add_argument("--speedup", type=float, default=1.0, metavar="X", help="embedded SITL speed-up (default 1); with --connect: the first guess of the "
+    p.add_argument("--speedup", type=float, default=1.0, metavar="X",
+                   help="embedded SITL speed-up (default 1); with --connect: the first guess of the "
                         "vehicle clock rate (it is then measured from time_boot_ms)")
     p.add_argument("--out", default=None, metavar="DIR", help="run folder (default runs/<mission>-<UTC stamp>/)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
@@ -121,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     late = late_loop_warning(recorder.run_dir / "summary.json")
     if late:
         print(late, file=sys.stderr)
-    print(f"dscvf-gcs: run folder {recorder.run_dir} (summary.json){'' if code == 0 else ' - FAILED, see events.jsonl'}")
+    failed = "" if code == 0 else " - FAILED, see events.jsonl"
+    print(f"dscvf-gcs: run folder {recorder.run_dir} (summary.json){failed}")
     return code
 
 

@@ -16,7 +16,7 @@ import threading
 import time
 from pathlib import Path
 
-from dscvf_gcs.protocol import parse_ready_line   # the rig's ready line: format and parser shared with the rig
+from dscvf_gcs.protocol import parse_ready_line  # the rig's ready line: format and parser shared with the rig
 
 
 def loopback_url(url: str) -> str:

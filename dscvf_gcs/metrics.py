@@ -4,7 +4,7 @@ Fed once per control step with arrays over the mission fleet (vehicle time). Sep
 checked continuously between samples: positions are interpolated linearly between two steps and the closest
 approach on that segment is used, so a crossing between samples is not missed.
 
-"Free" figures (issue 4): `path_error_free_m` uses only the settled samples of an aircraft that has no active
+"Free" figures: `path_error_free_m` uses only the settled samples of an aircraft that has no active
 avoidance episode and had none in the previous T_recover seconds; `coordination_error_free` only the settled
 samples when no controlled aircraft of the fleet is avoiding. T_recover is per aircraft, given by the caller (the
 ground station uses one full turn at the turn limit, 2π/ū = 2π·ρ/V_ground,max). A detour around an obstacle on
@@ -28,11 +28,11 @@ def segment_min_distance_m(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
     return np.hypot(closest[..., 0], closest[..., 1])
 
 
-def stats_rms_p95_max(samples: list[float]) -> dict:
-    """{"rms", "p95", "max"} of the samples; None values when there are none (JSON null)."""
-    if not samples:
-        return {"rms": None, "p95": None, "max": None}
-    x = np.asarray(samples, dtype=float)
+def stats_rms_p95_max(samples, empty=None) -> dict:
+    """{"rms", "p95", "max"} of |samples| (any shape); `empty` for each when there are none (None: JSON null)."""
+    x = np.abs(np.asarray(samples, dtype=float))
+    if x.size == 0:
+        return {"rms": empty, "p95": empty, "max": empty}
     return {"rms": float(np.sqrt(np.mean(x * x))), "p95": float(np.percentile(x, 95)), "max": float(np.max(x))}
 
 

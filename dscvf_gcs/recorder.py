@@ -7,7 +7,6 @@ import json
 import math
 import os
 import threading
-
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Where a silent aircraft can be: the disc the others avoid while its telemetry is lost (issue 4 item 3).
+"""Where a silent aircraft can be: the disc the others avoid while its telemetry is lost.
 
 An aircraft the GCS was steering keeps flying its last course setpoint: ArduPlane's GUIDED_CHANGE_HEADING and PX4's
 Guided Course have no timeout (AUTOPILOT_MAVLINK.md). So the silent aircraft is dead-reckoned, not frozen:
@@ -163,7 +163,8 @@ class SilentTrack:
             (float(course_setpoint_rad) - float(course_rad) + math.pi) % (2 * math.pi) - math.pi)
         # the transition's model error (roll-in, loop time constants known to ±TAU_TOL), reached within τ
         self.transition_m = (ROLL_IN_S * max(v_air, v_cmd) * min(turn_deg, 1.0)
-                             + TAU_TOL * (SPEED_TAU_S * abs(v_cmd - v_air) + tau_s * max(v_air, v_cmd) * min(turn_deg, 1.0)))
+                             + TAU_TOL * (SPEED_TAU_S * abs(v_cmd - v_air)
+                                          + tau_s * max(v_air, v_cmd) * min(turn_deg, 1.0)))
         self.rtl_transition_m = (ROLL_IN_S + TAU_TOL * tau_s) * v_cmd
         self.failsafe = failsafe
         self.v_max_mps = float(v_max_mps)

@@ -1,4 +1,4 @@
-"""Live fleet status (issue 4 item 5): a rich table per aircraft and, with a duration, a progress bar.
+"""Live fleet status: a rich table per aircraft and, with a duration, a progress bar.
 
 The display only reads `GroundStation.rows` (a list replaced atomically each step) and the vehicle time under
 control; it refreshes at a few Hz from its own thread, so it never slows the control loop.

@@ -1,4 +1,4 @@
-"""Supervision of each aircraft (issue 4 item 3): engage, take-over, stale telemetry, release; and the watchdog.
+"""Supervision of each aircraft: engage, take-over, stale telemetry, release; and the watchdog.
 
 One small state machine per sysid, fed with link snapshots (VehicleTrack) by the control loop:
 
@@ -59,7 +59,7 @@ class SupervisionLimits:
     stale_after_s: float = 1.5            # no new position for this long (vehicle time) ...
     stale_min_wall_s: float = 0.3         # ... and at least this long in wall time (a busy 2-core machine
                                           # delays the receiver thread). Short: on a 10x clock 1 s wall was
-                                          # 10 vehicle s of steering a dead-reckoned guess (issue 4 note); a
+                                          # 10 vehicle s of steering a dead-reckoned guess; a
                                           # false alarm only holds w and models the aircraft as silent.py's disc
     engage_retry_wall_s: float = 2.0
     engage_attempts: int = 3

@@ -5,11 +5,11 @@ import numpy as np
 import pymap3d
 import pytest
 
+from dscvf_gcs.field.physics import G_MPS2
 from sim.rig.vehicle import SimVehicle, load_profile
 
 pytestmark = pytest.mark.sitl
 
-G_MPS2 = 9.80665
 ORIGIN = (47.0, 8.0, 400.0)
 # the roll loop overshoots a bank step by < 1 deg (measured on full +/-ROLL_LIMIT reversals); allow 1.5
 BANK_OVERSHOOT_DEG = 1.5

@@ -120,7 +120,7 @@ def test_instrumented_latency_shows_the_controller_an_old_state():
 
     wrapped = suite.Instrumented(spy, {"latency_s": 2 * sc.dt_s})
     truth = []
-    for k in range(5):
+    for _ in range(5):
         robots.pos_m = robots.pos_m + 1.0
         truth.append(robots.pos_m.copy())
         wrapped(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination, sc.options, sc.dt_s)

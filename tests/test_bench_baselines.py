@@ -5,8 +5,19 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dscvf_gcs.field import (Commands, Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
-                             dscvf_step, even_offsets, limit_circle_clearance, ring_graph)
+from dscvf_gcs.field import (
+    Commands,
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    dscvf_step,
+    even_offsets,
+    limit_circle_clearance,
+    ring_graph,
+)
 from dscvf_gcs.field.paths import Circle, Line
 from sim import kinematic
 from sim.bench.baselines.cbf_filter import barrier, cbf_filter_step

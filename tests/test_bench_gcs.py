@@ -3,9 +3,8 @@ import os
 import struct
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
 from sim.bench.gcs import fleet_mission, setpoint_latencies_s  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 
 def _packet(msg, sysid):

@@ -3,8 +3,11 @@ frame, with the ground velocity each GLOBAL_POSITION_INT carries."""
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sim.bench.loiterers import record_tracks
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,12 +4,24 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
-                             complete_graph, consensus_term, dscvf_step, edges_graph, even_offsets, line_graph,
-                             ring_graph)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    complete_graph,
+    consensus_term,
+    dscvf_step,
+    edges_graph,
+    even_offsets,
+    line_graph,
+    ring_graph,
+)
 from dscvf_gcs.field.cooperative import cooperative_field
 from dscvf_gcs.field.paths import Circle
-from sim.kinematic import arc_step   # the simulator's exact arc (tested against RK4 there)
+from sim.kinematic import arc_step  # the simulator's exact arc (tested against RK4 there)
 
 
 class Lissajous2:
@@ -128,6 +140,7 @@ def fly(paths, robots, mem, coordination, options, dt, steps, obstacles=None):
     return cmd, mem
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law, k_theta, dt", [("paper", 40.0, 0.005), ("feedforward", 10.0, 0.02)])
 def test_converges_from_off_path_starts(law, k_theta, dt):
     """Fig. 4 fleet (n = 4, ring, ū = 1..4, v = 1) started off the path with w far from consensus."""

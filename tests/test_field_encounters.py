@@ -9,8 +9,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
-                             edges_graph, limit_circle_clearance, with_robot_velocities)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    dscvf_step,
+    edges_graph,
+    limit_circle_clearance,
+    with_robot_velocities,
+)
 from dscvf_gcs.field.encounter import SAMPLES, clearance_bound, relative_clearance
 from dscvf_gcs.field.paths import Line
 from sim import kinematic
@@ -136,6 +146,7 @@ def test_clearance_bound_stays_a_lower_bound_for_turning_discs():
 
 
 # ---- flights: the relative trigger -------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("avoidance", ["paper", "symmetric"])
 @pytest.mark.parametrize("row", ["S1-uav-mixed_rhoF-offset_rho0", "S2-uav-angle_deg90"])
 def test_relative_trigger_keeps_separation_where_the_static_one_collides(row, avoidance):
@@ -148,6 +159,7 @@ def test_relative_trigger_keeps_separation_where_the_static_one_collides(row, av
     assert np.all(np.sum((final - start) * (-start), axis=1) > 0)      # both flew on through the crossing point
 
 
+@pytest.mark.slow
 def test_relative_trigger_keeps_the_papers_overtaking_and_never_starts_later():
     """S3 (the faster aircraft overtakes, paper rule): the relative test alone fires too late for a disc that moves
     away almost as fast (measured −0.25 m); R4 still fires under `relative`, so the first episode starts no later."""
@@ -279,12 +291,13 @@ def _loiter_track(phase_rad: float, duration_s: float = 60.0) -> np.ndarray:
     return loiter_track(CENTRE, 80.0, 22.0, phase_rad, clockwise=True, duration_s=duration_s)
 
 
+@pytest.mark.slow
 def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_trigger():
-    """The loiter mission flies `trigger: relative` for this case (SITL: a commanded aircraft came within 15 m of
-    one in RTL loitering round its home on the circle, and 18 m of one still waiting in LOITER, against 2 r_c = 20 m).
-    One commanded aircraft (kinematic, with the GCS's lag-margin radius and a roll-in, sim.bench.loiterers) starts
-    400 m of path before the loiter: seen as a static disc where it is, the paper's trigger lets it through the
-    loiter; judged by its motion, every phase of the loiter is passed outside 2 r_c."""
+    """The loiter mission flies `trigger: relative` for this case: an aircraft in RTL loitering round its home on the
+    circle, or still waiting in LOITER (docs/design/decisions/relative-trigger.md). One commanded aircraft (kinematic,
+    with the GCS's lag-margin radius and a roll-in, sim.bench.loiterers) starts 400 m of path before the loiter: seen as
+    a static disc where it is, the paper's trigger lets it through the loiter; judged by its motion, every phase of the
+    loiter is passed outside 2 r_c."""
     from dscvf_gcs.mission import load_plan
     from sim.bench.loiterers import encounter
     plan = load_plan(ROOT / "missions" / "loiter.yaml")
@@ -298,6 +311,7 @@ def test_an_aircraft_loitering_on_the_path_is_passed_clear_with_the_relative_tri
     assert min(relative) >= limit_m, np.round(relative, 1)
 
 
+@pytest.mark.slow
 def test_a_loiterer_turning_into_the_path_is_passed_clear_once_its_turn_is_known():
     """A counter-clockwise 80 m loiter 220 m of path before the loiter mission's tower, from 120° round it: predicted
     straight on, the loiterer turns into the commanded aircraft's path and is passed inside 2 r_c; with its turn

@@ -5,10 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
-                             ring_graph)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    dscvf_step,
+    ring_graph,
+)
 from dscvf_gcs.field.paths import Circle
-from sim.kinematic import arc_step   # the simulator's exact arc (tested against RK4 there)
+from sim.kinematic import arc_step  # the simulator's exact arc (tested against RK4 there)
 
 R_C_M = 0.05
 OBSTACLE = Obstacles(np.array([[5.0, 0.0]]), np.array([1.0 - R_C_M]))      # r_Q = k_s·r_j + r_c = 1 (R3)
@@ -89,6 +97,7 @@ def test_robot_never_enters_the_repulsive_disc_and_returns_to_its_path(adaptive_
     assert log["w"][-1] > W_OBSTACLE                                    # and past the obstacle along the path
 
 
+@pytest.mark.slow
 def test_unlatched_gamma_changes_within_the_episode():
     log = one_pass(FieldOptions(gamma="adaptive-unlatched", k_theta=K_THETA))
     assert log["started"].sum() == 1 and edges(log["avoiding"]) == (1, 1)
@@ -96,6 +105,7 @@ def test_unlatched_gamma_changes_within_the_episode():
     assert gamma.max() - gamma.min() > 0.1
 
 
+@pytest.mark.slow
 def test_fixed_gamma_uses_the_given_level():
     log = one_pass(FieldOptions(gamma=2.0, k_theta=K_THETA))
     on = log["avoiding"]
@@ -105,7 +115,8 @@ def test_fixed_gamma_uses_the_given_level():
     assert log["dist"][on].min() > 1.0
 
 
-@pytest.mark.parametrize("options", [FieldOptions(bump="smooth", law="feedforward", k_theta=K_THETA),
+@pytest.mark.parametrize("options", [pytest.param(FieldOptions(bump="smooth", law="feedforward", k_theta=K_THETA),
+                                                  marks=pytest.mark.slow),
                                      FieldOptions(reactive="literal", k_theta=K_THETA)], ids=["smooth-ff", "literal"])
 def test_options_pass_the_obstacle_with_one_episode(options):
     log = one_pass(options, turn_limit_rps=2.0)

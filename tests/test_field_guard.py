@@ -82,6 +82,7 @@ def test_the_guard_option_is_checked_by_name():
 
 
 # ---- an aircraft loitering just before the loiter mission's tower ------------------------------------------------
+@pytest.mark.slow
 def test_a_loiterer_before_the_tower_no_longer_turns_the_aircraft_into_it():
     """An aircraft the GCS does not command loiters clockwise on 80 m about the path point 190 m of path before the
     tower, from 300° round it; one commanded aircraft starts 400 m of path before it. With the guard off the two
@@ -113,6 +114,7 @@ def _lag_radius_m(plan):
     return float(plan.safety_radius_m[0] + plan.ground_speed_max_mps[0] * TRACKING_LAG_S)
 
 
+@pytest.mark.slow
 def test_the_guard_does_not_cost_the_lone_tower_pass():
     """At the same radius (r_c plus the GCS's lag margin) the guard starts the turn before the trigger, so the pass
     is no deeper into the tower and no farther off the circle than without it."""
@@ -123,6 +125,7 @@ def test_the_guard_does_not_cost_the_lone_tower_pass():
     assert off_circle_on <= off_circle_off
 
 
+@pytest.mark.slow
 def test_with_the_guard_a_tower_needs_no_lag_margin():
     """The GCS judges towers against the true r_c when the guard is on (station/laws.py static_safety_radius_m): the
     barrier closes on Q no faster than e^(−ū·t), so the roll-in lag costs a share of the clearance left. Without the
@@ -139,6 +142,7 @@ def test_with_the_guard_a_tower_needs_no_lag_margin():
 
 
 # ---- clustered towers: S6 (20 towers on a closed path), the paper's field -------------------------------------------
+@pytest.mark.slow
 def test_clustered_towers_are_entered_by_the_papers_field_and_not_with_the_guard():
     """S6-paper-n10: ten robots on a small circle with 20 towers, which stand close together and overlap (the
     paper's Assumption 2 broken). Each disc has its own episode and side, and the fields add up: the paper's field

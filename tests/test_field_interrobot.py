@@ -10,9 +10,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
-                             edges_graph)
-from sim.kinematic import arc_step   # the simulator's exact arc (tested against RK4 there)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    dscvf_step,
+    edges_graph,
+)
+from sim.kinematic import arc_step  # the simulator's exact arc (tested against RK4 there)
 
 R_C_M = 0.5
 DT_S = 0.01
@@ -62,6 +70,7 @@ def sagitta_m(turn_limit_rps=1.0):
     return DT_S ** 2 / (8.0 / turn_limit_rps)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("offset_m, turn_limits", [(0.0, (1.0, 1.0)), (0.5, (1.0, 0.5)), (0.25, (1.0, 2.0))])
 def test_head_on_paper_rule_resolves_and_the_lowest_priority_never_yields(offset_m, turn_limits):
     log = head_on(FieldOptions(k_s=3.0, k_theta=K_THETA), offset_m, turn_limits)
@@ -74,6 +83,7 @@ def test_head_on_paper_rule_resolves_and_the_lowest_priority_never_yields(offset
     assert np.all(log["final_error"] < 0.2)                      # and are back on their lines
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("offset_m", [0.0, 0.5])
 def test_head_on_symmetric_rule_passes_left_to_left(offset_m):
     log = head_on(FieldOptions(k_s=2.0, k_theta=K_THETA, avoidance="symmetric"), offset_m)
@@ -143,6 +153,7 @@ def test_sensing_range_limits_who_is_avoided():
     assert not blind.avoiding.any()
 
 
+@pytest.mark.slow
 def test_a_static_safety_radius_changes_the_towers_discs_only():
     """RobotStates.static_safety_radius_m is r_c against static obstacles (R3: r_Q = k_s·r_j + r_c); the discs of
     sensed robots keep safety_radius_m (r_Q = k_s·(r_c,i + r_c,j)). None is safety_radius_m, bit for bit."""

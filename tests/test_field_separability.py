@@ -7,8 +7,18 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
-                             consensus_term, dscvf_step, edges_graph, even_offsets)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    consensus_term,
+    dscvf_step,
+    edges_graph,
+    even_offsets,
+)
 from dscvf_gcs.field.paths import Circle
 
 N = 7

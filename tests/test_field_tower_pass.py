@@ -27,8 +27,9 @@ def plan():
     return load_plan(LOITER)
 
 
-# docs/RESULTS.md, "A tower on the path". The mission also flies `guard: towers`, which turns the lone aircraft away
-# before the tower's trigger fires (tests/test_field_guard.py); off here, so that these flights are the episode's.
+# docs/design/decisions/gamma-reachable.md and w-episode-abreast.md. The mission also flies `guard: towers`, which
+# turns the lone aircraft away before the tower's trigger fires (tests/test_field_guard.py); off here, so that these
+# flights are the episode's.
 TOWER_OPTIONS = {"gamma": "reachable", "w_episode": "abreast", "guard": "off"}
 
 
@@ -75,6 +76,7 @@ def test_the_new_options_are_checked_by_name():
 
 
 # ---- flights past the loiter mission's tower ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_abreast_keeps_the_virtual_point_beside_the_aircraft_round_the_tower(plan):
     """w_episode: abreast. ẇ's along-track term k1·e·f̃′ pulls f(w) back abreast at the rate λ = v·k1·R/ℓ² (1/s);
     the projection of an aircraft at distance r from the circle's centre moves at (R/r)·v·cos χ along the path, so

@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step,
-                             edges_graph, ring_graph)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    dscvf_step,
+    edges_graph,
+    ring_graph,
+)
 from dscvf_gcs.field.paths import Circle
 
 

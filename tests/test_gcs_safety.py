@@ -1,8 +1,8 @@
 """Safety review of the ground station (engage, take-over, release, bad input): each test failed before its fix.
 
-Unit tests of GroundStation use the stand-in link of test_gcs_service.py; the PX4 engagement and the course
-rate limits run through the real FleetLink and a scripted pymavlink peer (test_link.py) over loopback UDP; the
-repeated Ctrl-C runs the real `dscvf-gcs` process against the real JSBSim rig.
+Unit tests of GroundStation use the stand-in link (the `station` fixture, fakes.FakeLink); the PX4 engagement and
+the course rate limits run through the real FleetLink and a scripted pymavlink peer (fakes.FakePlane) over loopback
+UDP; the repeated Ctrl-C runs the real `dscvf-gcs` process against the real JSBSim rig.
 """
 import math
 import os
@@ -19,8 +19,8 @@ from dscvf_gcs.mission import load_plan
 from dscvf_gcs.station.loop import GroundStation
 from dscvf_gcs.station.setup import setup_from_plan
 from dscvf_gcs.supervisor import State, SupervisionLimits
-from test_gcs_service import MISSION, FakeLink, engage_all, station  # noqa: F401  (station is a fixture)
-from test_link import ORIGIN, FakePlane
+from fakes import LOITER_MISSION as MISSION
+from fakes import ORIGIN, FakeLink, FakePlane, engage_all, wait_for
 
 
 def spawn(sysid: int) -> dict:
@@ -37,12 +37,7 @@ PX4_OFFBOARD = 6 << 16
 
 
 def wait_until(predicate, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+    return wait_for(predicate, timeout_s, poll_s=0.01)
 
 
 def kinds(events):
@@ -370,6 +365,7 @@ def test_a_flight_that_cannot_start_still_writes_its_summary(tmp_path):
     assert [e["event"] for e in events if e["event"] == "fatal"] == ["fatal"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_an_unsupported_autopilot_is_left_alone_and_the_rest_flies(tmp_path):
     link = FleetLink(["udpin:127.0.0.1:0"], str(tmp_path / "fleet.tlog"))
@@ -428,6 +424,7 @@ def px4_link(tmp_path):
     gcs.close()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_px4_aircraft_stays_engaged_in_offboard_and_is_handed_back(px4_link):
     link, plane = px4_link
@@ -490,30 +487,29 @@ def test_px4_commander_takes_rate_clock_and_forwards_vehicle_time(px4_link):
 @pytest.mark.sitl
 @pytest.mark.slow
 def test_repeated_ctrl_c_still_releases_every_aircraft(tmp_path):
-    from test_gcs_sitl import (SYSIDS, all_engaged, assert_run_folder, finish, load_summary, read_events,
-                               sitl_pid_gone, start_gcs, wait_events)
+    import gcs_process as gcs
 
     out = tmp_path / "run"
-    proc = start_gcs(out, "--duration", "600")
+    proc = gcs.start_gcs(out, "--duration", "600")
     try:
-        wait_events(out, proc, all_engaged)
+        gcs.wait_events(out, proc, gcs.all_engaged)
         time.sleep(1.0)
         os.kill(proc.pid, signal.SIGINT)                # Ctrl-C ...
-        wait_events(out, proc, lambda ev: any(e["event"] == "release_all" for e in ev), timeout_wall_s=10)
+        gcs.wait_events(out, proc, lambda ev: any(e["event"] == "release_all" for e in ev), timeout_wall_s=10)
         os.kill(proc.pid, signal.SIGINT)                # ... and again, impatiently, during the hand-back
         time.sleep(0.05)
         os.kill(proc.pid, signal.SIGTERM)
-        rc, _, err = finish(proc)
+        rc, _, err = gcs.finish(proc)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert rc == 0, err[-3000:]
-    events = read_events(out)
+    events = gcs.read_events(out)
     released = {e["sysid"]: e for e in events if e["event"] == "release"}
-    assert set(released) == set(SYSIDS) and all(e["confirmed"] for e in released.values()), released
+    assert set(released) == set(gcs.SYSIDS) and all(e["confirmed"] for e in released.values()), released
     assert [e["event"] for e in events].count("signal_ignored") >= 1
-    summary = load_summary(out)
+    summary = gcs.load_summary(out)
     assert summary["stop_reason"] == "sigint"
     assert all(a["final_mode"] == "LOITER" for a in summary["aircraft"])
-    assert_run_folder(out)
-    assert sitl_pid_gone(events)
+    gcs.assert_run_folder(out)
+    assert gcs.sitl_pid_gone(events)

@@ -1,143 +1,16 @@
-"""Unit tests of the control loop (dscvf_gcs.station.loop.GroundStation) with a stand-in link: what it sends, when it
-stops commanding, and that the watchdog releases a stalled loop. The real link and rig are in test_gcs_sitl.py."""
+"""Unit tests of the control loop (dscvf_gcs.station.loop.GroundStation) with a stand-in link (the `station`
+fixture of conftest.py, fakes.FakeLink): what it sends, when it stops commanding, and that the watchdog releases a
+stalled loop. The real link and rig are in test_gcs_sitl.py."""
 import math
 import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from dscvf_gcs.mission import load_plan
 from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, compass_course_deg, heading_setpoint_rad
-from dscvf_gcs.station.loop import GroundStation
-from dscvf_gcs.station.setup import setup_from_plan
 from dscvf_gcs.supervisor import State
-
-MISSION = Path(__file__).resolve().parents[1] / "missions" / "loiter.yaml"
-
-
-@dataclass
-class FakeTrack:
-    sysid: int
-    east_m: float
-    north_m: float
-    course_rad_enu: float
-    mode: str = "LOITER"
-    custom_mode: int = 12
-    armed: bool = True
-    alt_rel_m: float = 100.0
-    airspeed_mps: float = 22.0
-    vn_mps: float = 0.0
-    ve_mps: float = 0.0
-    roll_rad: float = 0.0
-    time_boot_ms: int = 10_000
-    last_position_wall_s: float = field(default_factory=time.time)
-    duplicate: bool = False
-    duplicate_reason: str = ""
-    wind: tuple | None = None
-    home: tuple | None = None
-    has_position: bool = True
-
-    def enu_m(self, _frame):
-        return self.east_m, self.north_m, 100.0
-
-
-class FakeCommander:
-    def __init__(self, link, sysid):
-        self.link, self.sysid = link, sysid
-        self.courses, self.banks, self.modes, self.vehicle_times_s = [], [], [], []
-        self.commands_sent = self.commands_rejected = 0
-
-    def request_streams(self, rates_hz):
-        pass
-
-    def read_params(self, names, timeout_s):
-        return {"ROLL_LIMIT_DEG": 35.0}          # stricter than the profile's 40°
-
-    def set_mode(self, mode, timeout_s=5.0):
-        self.modes.append(mode)
-        self.link.tracks[self.sysid].mode = mode
-        return True
-
-    def release(self, timeout_s=5.0):
-        return self.set_mode("LOITER", timeout_s)
-
-    def set_altitude(self, alt_rel_m, timeout_s=3.0):
-        return True
-
-    def set_airspeed(self, airspeed_mps, timeout_s=3.0):
-        return True
-
-    def send_course(self, course_deg, accel_mps2, vehicle_time_s=None):
-        self.commands_sent += 1
-        self.courses.append((course_deg, accel_mps2))
-        self.vehicle_times_s.append(vehicle_time_s)
-
-    def send_bank(self, roll_rad):
-        self.commands_sent += 1
-        self.banks.append(roll_rad)
-
-    @property
-    def held_course_deg(self):
-        return self.courses[-1][0] if self.courses else None
-
-
-class FakeLink:
-    """Aircraft flying the loiter circle at their w*, ageing clocks by `advance`."""
-
-    def __init__(self, setup):
-        self.tracks = {}
-        for a in setup.aircraft:
-            w = a.w_star
-            pos = setup.paths[0].f(np.array(w))
-            tangent = setup.paths[0].df(np.array(w))
-            course = math.atan2(tangent[1], tangent[0])
-            self.tracks[a.sysid] = FakeTrack(a.sysid, float(pos[0]), float(pos[1]), course,
-                                             vn_mps=22.0 * math.sin(course), ve_mps=22.0 * math.cos(course))
-        self.commanders = {s: FakeCommander(self, s) for s in self.tracks}
-        self.block = threading.Event()
-
-    def vehicle(self, sysid):
-        while self.block.is_set() and threading.current_thread().name == "loop":   # the loop hangs in here
-            time.sleep(0.01)
-        return self.tracks[sysid]
-
-    def commander(self, sysid):
-        return self.commanders[sysid]
-
-    def wait_for_vehicles(self, sysids, timeout_s):
-        return set(sysids) & set(self.tracks)
-
-    def broadcast(self, msg):
-        pass
-
-    def advance(self, dt_s):
-        for t in self.tracks.values():
-            t.time_boot_ms += int(round(dt_s * 1000))
-            t.last_position_wall_s = time.time()
-
-
-@pytest.fixture()
-def station():
-    setup = setup_from_plan(load_plan(MISSION))
-    link = FakeLink(setup)
-    events = []
-    st = GroundStation(setup, link, lambda kind, **f: events.append((kind, f)), duration_s=None,
-                       clock_rate_hint=1.0, watchdog_wall_s=0.5)
-    st.prepare(wait_wall_s=0.1)
-    yield st, link, events
-    st.watchdog.stop()
-    st._workers.shutdown(wait=True)
-
-
-def engage_all(st, link):
-    st.step(time.monotonic())                    # engage requests go to the worker threads
-    deadline = time.monotonic() + 5.0
-    while not all(st.supervisor.state(s) is State.ENGAGED for s in st.sysids):
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
+from fakes import engage_all
 
 
 def test_heading_setpoint_realises_turn_rate():
@@ -152,7 +25,7 @@ def test_loop_engages_uses_stricter_roll_limit_and_sends_compass_courses(station
     st, link, events = station
     engage_all(st, link)
     assert all(c.modes == ["GUIDED"] for c in link.commanders.values())
-    for k in range(12):
+    for _ in range(12):
         link.advance(0.1)
         st.step(time.monotonic())
     cmds = st.last_commands
@@ -312,7 +185,7 @@ def test_sensed_discs_carry_ground_velocities_for_the_relative_trigger(station):
 def test_an_aircraft_loitering_toward_the_tower_is_engaged_only_once_it_can_turn_clear(station):
     """Engage gate: aircraft 1 as measured in the SITL, 138 m from the tower's centre heading toward it (course
     −23°): both its limit circles come within ENGAGE_LEAD_S of flight of the repulsive disc, so it is not taken
-    over there (it cut 3 m into the tower's disc when it was); on the far side of its loiter it is."""
+    over there (docs/design/decisions/engage-gate.md); on the far side of its loiter it is."""
     st, link, events = station
     tr = link.tracks[1]
     course = math.radians(-23.0)
@@ -376,6 +249,7 @@ def test_the_tick_steps_on_fresh_positions_within_half_a_period(station):
     assert st._tick_due(now, next_tick=now)
 
 
+@pytest.mark.slow
 def test_a_silent_aircraft_is_steered_blind_on_its_dead_reckoning_with_its_w_frozen(station):
     """Telemetry of aircraft 3 stops (its downlink; the uplink may work): the GCS keeps steering it on the
     steered hypothesis of silent.py - course setpoints that follow the circle, not the one it held - while its w
@@ -451,9 +325,10 @@ def test_an_aircraft_flying_against_its_path_is_engaged_only_once_its_loiter_tur
 
 
 def test_status_nearest_column_is_the_closest_clearance_to_an_aircraft_or_obstacle():
-    """The live table's 'nearest' (station/report.py nearest_labels): distance minus both safety radii to the closest other
-    aircraft, or minus the obstacle's radius and its own r_c to the closest obstacle; '-' for an unheard one."""
+    """The live table's 'nearest' (station/report.py nearest_labels): distance minus both safety radii to the closest
+    other aircraft, or minus the obstacle's radius and its own r_c to the closest obstacle; '-' for an unheard one."""
     from types import SimpleNamespace
+
     from dscvf_gcs.station.report import nearest_labels
     setup = SimpleNamespace(obstacle_center_m=[[100.0, 0.0]], obstacle_radius_m=[40.0], obstacle_names=["tower"])
     pos = np.array([[0.0, 0.0], [30.0, 0.0], [95.0, 60.0], [500.0, 500.0]])
@@ -463,10 +338,11 @@ def test_status_nearest_column_is_the_closest_clearance_to_an_aircraft_or_obstac
 
 
 def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(station):
-    """station/laws.py static_safety_radius_m: with `guard: towers` (the shipped missions) the field sees each tower's r_Q
-    with the aircraft's own r_c; without the guard, with r_c + V_ground,max·TRACKING_LAG_S like every disc. The
+    """station/laws.py static_safety_radius_m: with `guard: towers` (the shipped missions) the field sees each tower's
+    r_Q with the aircraft's own r_c; without the guard, with r_c + V_ground,max·TRACKING_LAG_S like every disc. The
     discs of other aircraft keep the lag margin either way."""
     import dataclasses
+
     from dscvf_gcs.station.laws import TRACKING_LAG_S, static_safety_radius_m
     st, _, _ = station
     assert st.setup.options.guard == "towers"

@@ -4,18 +4,16 @@ Each test runs the real `dscvf-gcs` process on missions/loiter.yaml, sped up 10�
 - a flight with a pilot taking one aircraft back from ANOTHER pymavlink client mid-run (DO_SET_MODE FBWA);
 - Ctrl-C (SIGINT) mid-run: every aircraft released to LOITER, run folder complete, exit 0;
 - one aircraft's telemetry cut for a while by a UDP relay between the rig and the GCS (--connect);
-- the acceptance physics of issue 4 where a short flight allows it: zero violations in every flight, and, on the
-  same circle, wind and turbulence without the tower, a settled path-error p95 within 10 m (the free tracking).
-  (With the tower ON the circle the detours make 10 m impossible by design; measured values are in the report.)
+- the acceptance (docs/design/BENCHMARKS.md "SITL-side benchmarks") where a short flight allows it: zero violations
+  in every flight, and, on the same circle, wind and turbulence without the tower, a settled path-error p95 within
+  10 m (the free tracking). (With the tower ON the circle the detours make 10 m impossible by design:
+  docs/design/decisions/path-block-floor.md.)
 """
-import json
 import math
 import os
 import select
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 import warnings
@@ -25,112 +23,35 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from gcs_process import (  # noqa: E402
+    MISSION,
+    SPEEDUP,
+    SYSIDS,
+    all_engaged,
+    assert_run_folder,
+    finish,
+    load_summary,
+    read_events,
+    sitl_pid_gone,
+    start_gcs,
+    wait_events,
+)
+from rig import single_port_rig, tcp_rig  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
-
-from dscvf_gcs.station.timing import LATE_STEP_PERIODS, STARVED_FRACTION  # noqa: E402
-from rig import single_port_rig, tcp_rig  # noqa: E402  (tests/rig.py)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
-MISSION = ROOT / "missions" / "loiter.yaml"
-SYSIDS = [1, 2, 3, 4]
-SPEEDUP = 10
-ACCEPTANCE_SPEEDUP = 10     # the acceptance's own speed-up (issue 4). Until the receiver stamped packets on arrival
-                            # (link/connection.py), the 2-core machine's loop ran late at 10x in some runs, and the
-                            # flights judged on these figures flew at 5x (docs/RESULTS.md, "Late positions")
+ACCEPTANCE_SPEEDUP = 10     # the acceptance's own speed-up; the loop keeps up at 10x on a 2-core machine since the
+                            # receiver stamps packets on arrival (docs/design/decisions/arrival-stamps.md)
 
-AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_deg_observed",
-                 "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
-                 "min_separation_m", "min_obstacle_clearance_m", "avoidance_active_frac", "commands_sent",
-                 "commands_rejected", "final_mode", "path_error_free_m", "coordination_error_free",
-                 "free_recover_time_s"}
-FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violations", "obstacle_violations",
-              "curvature_violations", "failsafe_events", "path_error_p95_m", "path_error_free_p95_m",
-              "coordination_error_max", "coordination_error_free_max"}
-PATH_ERROR_P95_MAX_M = 10.0                   # issue 4 acceptance: settled path-error p95
-COORDINATION_MAX_W = math.radians(5.0)        # issue 4 acceptance: 5° of spacing (w is the circle's angle)
+PATH_ERROR_P95_MAX_M = 10.0                   # the acceptance: settled path-error p95
+COORDINATION_MAX_W = math.radians(5.0)        # the acceptance: 5° of spacing (w is the circle's angle)
 SAFETY_RADIUS_M = 10.0                        # the Aerosonde profile's safety radius r_c
 SILENT_BLIND_MPS = 30.0 + 3.0                 # its AIRSPEED_MAX plus the mission's wind: the old blind growth
 CIRCLE_RADIUS_M = 250.0                       # the loiter circle (w is its angle)
-TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def gcs_command(out_dir, *extra, mission=MISSION, speedup=SPEEDUP):
-    return [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission), "--speedup", str(speedup),
-            "--out", str(out_dir), "-q", *extra]
-
-
-def start_gcs(out_dir, *extra, mission=MISSION, speedup=SPEEDUP):
-    env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0")
-    return subprocess.Popen(gcs_command(out_dir, *extra, mission=mission, speedup=speedup), cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-
-
-def read_events(out_dir):
-    path = Path(out_dir) / "events.jsonl"
-    if not path.exists():
-        return []
-    events = []
-    for line in path.read_text().splitlines():
-        try:
-            events.append(json.loads(line))
-        except json.JSONDecodeError:     # a line being written
-            pass
-    return events
-
-
-def wait_events(out_dir, proc, predicate, timeout_wall_s=60.0):
-    deadline = time.monotonic() + timeout_wall_s
-    while time.monotonic() < deadline:
-        events = read_events(out_dir)
-        if predicate(events):
-            return events
-        if proc.poll() is not None:
-            raise AssertionError(f"dscvf-gcs exited early ({proc.returncode}): {proc.stderr.read()[-3000:]}")
-        time.sleep(0.05)
-    raise AssertionError(f"timed out; last events: {[e['event'] for e in read_events(out_dir)][-20:]}")
-
-
-def all_engaged(events):
-    return {e["sysid"] for e in events if e["event"] == "engage"} == set(SYSIDS)
-
-
-def finish(proc, timeout_wall_s=120.0):
-    try:
-        out, err = proc.communicate(timeout=timeout_wall_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f"dscvf-gcs did not finish: {err[-3000:]}")
-    return proc.returncode, out, err
-
-
-def load_summary(out_dir):
-    summary = json.loads((Path(out_dir) / "summary.json").read_text())
-    assert TOP_KEYS <= set(summary)
-    rate = summary["control_rate_hz"]
-    assert {"target", "achieved", "steps", "expected_steps", "missed_steps", "late_steps", "late_step_s",
-            "longest_step_s", "starved"} <= set(rate)
-    if rate["steps"]:                # the loop's timing: the longest step is at least a period, late ones are counted
-        assert 0 <= rate["late_steps"] <= rate["steps"] and rate["longest_step_s"] >= 0.5 / rate["target"]
-        assert rate["late_step_s"] == pytest.approx(LATE_STEP_PERIODS / rate["target"])
-        # every period of the vehicle time flown had a step, or was missed
-        assert rate["missed_steps"] == max(0, rate["expected_steps"] - rate["steps"])
-        assert rate["starved"] == (rate["missed_steps"] > STARVED_FRACTION * rate["expected_steps"]
-                                   or rate["late_steps"] > STARVED_FRACTION * rate["steps"])
-    assert FLEET_KEYS <= set(summary["fleet"])
-    assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
-    for a in summary["aircraft"]:
-        assert AIRCRAFT_KEYS <= set(a), AIRCRAFT_KEYS - set(a)
-        assert {"rms", "p95", "max"} <= set(a["path_error_m"]) and {"rms", "p95", "max"} <= set(a["path_error_free_m"])
-        assert {"rms", "max"} <= set(a["coordination_error"]) and {"rms", "max"} <= set(a["coordination_error_free"])
-        # T_recover is one full turn at the turn limit: 2π·ρ/V_ground,max (metrics.py, station/setup.py recover_time_s)
-        assert a["free_recover_time_s"] == pytest.approx(360.0 / a["turn_rate_limit_dps"], rel=1e-6)
-    return summary
-
-
 def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE_SPEEDUP):
     """A whole flight to its --duration, judged only once its loop kept up (control_rate_hz.starved false: at most
     STARVED_FRACTION of its periods missed or late): the figures are then the field's, not a starved loop's. A
@@ -152,7 +73,7 @@ def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE
             assert "starved" not in err            # the CLI warns exactly when summary.json says starved
             return summary, out
         assert "the control loop was starved" in err, err[-2000:]
-        warnings.warn(f"the control loop was starved at {x:g}x ({rate}); flying again at {x / 2:g}x")
+        warnings.warn(f"the control loop was starved at {x:g}x ({rate}); flying again at {x / 2:g}x", stacklevel=2)
     pytest.fail(f"the control loop was starved at {speedup:g}x and {speedup / 2:g}x: {rate}")
 
 
@@ -165,23 +86,6 @@ def assert_safe(summary, check_separation=True):
     for a in summary["aircraft"]:
         # |u| <= ū by construction (DSCVF.md section 5); the limit reported is ū at the commanded airspeed
         assert a["max_turn_rate_cmd_dps"] <= a["turn_rate_limit_dps"] * (1 + 1e-9)
-
-
-def assert_run_folder(out_dir):
-    out = Path(out_dir)
-    for name in ("mission.resolved.yaml", "fleet.tlog", "events.jsonl", "summary.json"):
-        assert (out / name).stat().st_size > 0, name
-    assert sorted(p.name for p in (out / "plots").glob("*.png")) == ["errors.png", "gamma.png", "roll.png",
-                                                                     "trajectories.png"]
-
-
-def sitl_pid_gone(events):
-    pid = next(e["pid"] for e in events if e["event"] == "sitl_started")
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
 
 
 def steering_sent_after(tlog, sysid, wall_s):
@@ -443,10 +347,8 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
     # strict while aircraft 3 is silent (+ 10 s after): the case this test is about - the others keep clear of
     # each other and of its disc
     assert not [c for c in close if t_loss <= c[1] <= t_back + 10.0], f"violation around the loss: {close}"
-    # ... and over the whole flight. Until the tenth session's arrival stamps this was a known gap, reported as
-    # XFAIL: the join against an aircraft still waiting in LOITER (7.2-18 m apart, ~1 flight in 31) and two
-    # commanded aircraft converging by the tower (10.7 m, ~1 in 25), with positions up to 0.5 s stale; since then
-    # none in the tenth session's loops of this test and the link-cut one, nor in 70 flights of the eleventh
+    # ... and over the whole flight: the joins and the tower pass too, which fresh positions keep clear
+    # (docs/design/decisions/arrival-stamps.md)
     assert summary["fleet"]["separation_violations"] == 0, (
         f"separation violation outside the loss (silent from {t_loss:.1f} to {t_back:.1f} s): {close}, "
         f"{[round(a['min_separation_m'], 1) for a in summary['aircraft']]}")
@@ -511,14 +413,13 @@ class CutRelay:
 
 
 def test_the_acceptance_flight(tmp_path):
-    """Issue 4's acceptance as a user runs it: `dscvf-gcs --mission missions/loiter.yaml --duration 300 --speedup 10
+    """The acceptance as a user runs it: `dscvf-gcs --mission missions/loiter.yaml --duration 300 --speedup 10
     -q`, plots included: four aircraft on the 250 m circle, the tower standing on it, ring graph, light wind. Zero
     separation, obstacle and curvature violations; the settled free path-error p95 at most 10 m (the whole flight's
     cannot be: the tower forces p95 >= 34.6 m on any controller, `dscvf-gcs validate`); a coordination error of at
     most 5° of spacing over the whole flight; every run-folder file; every aircraft handed back in LOITER; the loop
-    kept up. Without the speed law's progress feed-forward the coordination max was 0.073-0.081 rad in ten runs and
-    0.092-0.094 in two CI suites of four; with it, 0.050-0.068 in fourteen runs, free p95 4.1-4.7 m, tower
-    clearance 10.5-11.4 m (docs/RESULTS.md, "The passer wins the spacing back")."""
+    kept up. The coordination bound holds with the speed law's progress feed-forward
+    (docs/design/decisions/speed-progress-feedforward.md)."""
     summary, out = fly_on_time(tmp_path / "run", 300.0)
     assert_safe(summary)
     assert_run_folder(out)
@@ -576,11 +477,9 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
     assert summary["fleet"]["curvature_violations"] == 0
     # nobody inside 2 r_c of anybody, before, during and after the cut (aircraft 3's row is a disc centre while
     # it is silent, skipped). In RTL aircraft 3 loiters round its home, which the rig puts on the circle, and the
-    # others pass it by its motion (the mission's `trigger: relative`; seen as a static disc it was passed closer
-    # than 20 m in 2 of 7 runs, down to 15.4 m). The join before the cut was a known gap, reported as XFAIL until
-    # the tenth session's arrival stamps (7.2 m once in 31 flights, head-on with an aircraft spiralling out of its
-    # loiter while the relays delivered its telemetry in ~0.4 vehicle-s bursts); none since in the tenth session's
-    # loops of this test and the telemetry-loss one, nor in 70 flights of the eleventh
+    # others pass it by its motion (the mission's `trigger: relative`, docs/design/decisions/relative-trigger.md;
+    # seen as a static disc it was passed inside 2 r_c). The join before the cut keeps clear on fresh positions
+    # (docs/design/decisions/arrival-stamps.md)
     if summary["fleet"]["separation_violations"]:
         hist = np.load(out / "history.npz")
         t, pos = hist["t_s"], hist["pos_m"]
@@ -597,10 +496,9 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
 
 def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
     """The loiter mission's circle, fleet, wind and light turbulence without the tower: 120 vehicle seconds, the
-    last 60 settled. Acceptance (issue 4): zero violations, a settled path-error p95 of at most 10 m and a
-    coordination error of at most 5° of spacing (300 s flights of it at 5x: p95 1.4 m, coordination max 0.024-0.027
-    rad, with the standard's light turbulence; docs/RESULTS.md, "What a tower pass costs"). Flown at
-    ACCEPTANCE_SPEEDUP, and the loop must have kept up: the figures are then the field's."""
+    last 60 settled. The acceptance: zero violations, a settled path-error p95 of at most 10 m and a coordination
+    error of at most 5° of spacing (docs/design/decisions/speed-law-spacing.md). Flown at ACCEPTANCE_SPEEDUP, and
+    the loop must have kept up: the figures are then the field's."""
     import yaml
 
     mission = yaml.safe_load(MISSION.read_text())

@@ -10,11 +10,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dscvf_gcs.field import ring_graph
-from dscvf_gcs.field.paths import Circle
 from dscvf_gcs.field.cooperative import laplacian_edges, sub_laplacian
-from dscvf_gcs.field.paths import lap_aligned, nearest_w
-from dscvf_gcs.station.laws import (G_MPS2, bank_for_turn_rate_rad, compass_course_deg, course_to_heading_rate_rps,
-                                    dead_reckon, turn_limit_rps, turn_rate_from_roll_rps, wrap_pi)
+from dscvf_gcs.field.paths import Circle, lap_aligned, nearest_w
+from dscvf_gcs.station.laws import (
+    G_MPS2,
+    bank_for_turn_rate_rad,
+    compass_course_deg,
+    course_to_heading_rate_rps,
+    dead_reckon,
+    turn_limit_rps,
+    turn_rate_from_roll_rps,
+    wrap_pi,
+)
 from dscvf_gcs.station.timing import ClockRate, heartbeat_period_s
 
 

@@ -4,8 +4,13 @@ import numpy as np
 import pytest
 
 from sim.kinematic import arc_step
-from sim.kinematic.metrics import (ContinuousMonitor, arc_deviation_bound_m, arc_pair_distance_lower_bound_m,
-                         arc_point_distance_m, wrap_pi)
+from sim.kinematic.metrics import (
+    ContinuousMonitor,
+    arc_deviation_bound_m,
+    arc_pair_distance_lower_bound_m,
+    arc_point_distance_m,
+    wrap_pi,
+)
 
 
 def _rk4_unicycle(pos, course, v, u, dt, substeps=4000):

@@ -6,8 +6,10 @@ import pytest
 
 from sim import kinematic
 
+pytestmark = pytest.mark.slow      # its two module-scoped runs take tens of seconds
+
 MISSION = Path(__file__).resolve().parent.parent / "missions" / "paper_circle.yaml"
-# 40 s: every robot passes the obstacle once (first passes at t ≈ 13-23 s) and then has > 15 s without avoidance.
+# 40 s: every robot passes the obstacle once (at t ≈ 13-23 s) and then has > 15 s without avoidance.
 DURATION_S = 40.0
 
 
@@ -85,7 +87,7 @@ def test_continuous_minimum_is_below_the_sampled_minimum(adaptive):
 def test_detour_adaptive_versus_gamma_two(adaptive, gamma2):
     _, _, s_a = adaptive
     _, _, s_2 = gamma2
-    # γ ≡ 2 keeps the robots on a wider boundary than the adaptive level set (issue 2 expectation)
+    # γ ≡ 2 keeps the robots on a wider boundary than the adaptive level set
     assert s_2["fleet"]["episodes"] >= 4
     assert s_a["fleet"]["detour_ratio"] < s_2["fleet"]["detour_ratio"]
 

@@ -1,8 +1,8 @@
 """Link layer (dscvf_gcs.link) against a scripted pymavlink peer over real loopback UDP sockets.
 
-The peer below is a small stand-in vehicle (allowed for the unit tests of one module): it speaks MAVLink through
-pymavlink's own mavutil connection, answers commands with scripted COMMAND_ACK results, flies a unicycle whose
-course follows GUIDED_CHANGE_HEADING, and can be told to drop ACKs or to send garbage.
+The peer is fakes.FakePlane, a small stand-in vehicle (allowed for the unit tests of one module): it speaks MAVLink
+through pymavlink's own mavutil connection, answers commands with scripted COMMAND_ACK results, flies a unicycle
+whose course follows GUIDED_CHANGE_HEADING, and can be told to drop ACKs or to send garbage.
 """
 
 import math
@@ -16,146 +16,14 @@ import time
 
 import pytest
 
-from dscvf_gcs.link import mav  # sets MAVLINK20 before pymavlink is imported
-from dscvf_gcs.link import AckResult, CommandRefused, FleetLink
+from dscvf_gcs.link import AckResult, CommandRefused, FleetLink, mav
 from dscvf_gcs.link.ardupilot import turn_radius_m
 from dscvf_gcs.link.commander import COURSE_KEEPALIVE_S
+from fakes import FBWA, GUIDED, ORIGIN, PARAMS, FakePlane, wait_for
 from pymavlink import mavutil
 
 mavlink = mav.mavlink
 pytestmark = pytest.mark.timeout(60)
-
-ORIGIN = (-35.3632621, 149.1652374, 584.0)
-GUIDED, LOITER, FBWA = 15, 12, 5
-PARAMS = {"ROLL_LIMIT_DEG": 45.0, "AIRSPEED_CRUISE": 20.0, "AIRSPEED_MIN": 14.0, "AIRSPEED_MAX": 28.0,
-          "WP_LOITER_RAD": 80.0}
-
-
-class FakePlane:
-    """Scripted ArduPlane-like peer: pymavlink udpout to the GCS's udpin port."""
-
-    def __init__(self, gcs_port: int, sysid: int = 1, autopilot: int = 3, results: dict | None = None,
-                 drop_acks: dict | None = None, lat_deg: float = ORIGIN[0], lon_deg: float = ORIGIN[1],
-                 course_deg: float = 0.0, boot_ms: int = 100_000, mode: int = FBWA, custom_mode: int | None = None,
-                 clock_rate: float = 1.0):
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=sysid,
-                                               source_component=1, dialect="ardupilotmega")
-        self.sysid, self.autopilot = sysid, autopilot
-        self.results = dict(results or {})         # command id -> MAV_RESULT to answer (default 0)
-        self.drop_acks = dict(drop_acks or {})     # command id -> how many ACKs to swallow first
-        self.custom_mode = mode if custom_mode is None else custom_mode
-        self.lat_deg, self.lon_deg, self.alt_amsl_m = lat_deg, lon_deg, ORIGIN[2] + 100.0
-        self.course_deg, self.course_target_deg, self.speed_mps = course_deg, course_deg, 20.0
-        self.roll_rad = 0.0
-        self.boot_s, self.clock_rate = boot_ms * 1e-3, clock_rate    # clock_rate: a sped-up SITL's vehicle clock
-        self.received: list = []                   # every message from the GCS
-        self.intervals: dict[int, float] = {}
-        self.heartbeats_on = True
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def start(self):
-        self._thread.start()
-        return self
-
-    def stop(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.conn.close()
-
-    @property
-    def boot_ms(self) -> int:
-        return int(self.boot_s * 1000)
-
-    @boot_ms.setter
-    def boot_ms(self, value: int):
-        self.boot_s = value * 1e-3
-
-    def of_type(self, mtype: str) -> list:
-        return [m for m in list(self.received) if m.get_type() == mtype]
-
-    def commands(self, command: int) -> list:
-        return [m for m in list(self.received)
-                if m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and m.command == command]
-
-    def _run(self):
-        next_hb = next_pos = 0.0
-        last = time.monotonic()
-        while not self._stop.is_set():
-            now = time.monotonic()
-            self._fly(now - last)
-            last = now
-            if now >= next_hb:
-                next_hb = now + 0.5
-                if self.heartbeats_on:
-                    self.conn.mav.heartbeat_send(1, self.autopilot, 1 | 128, self.custom_mode, 4)
-            if now >= next_pos:
-                next_pos = now + 0.05
-                self.send_position()
-            while True:
-                msg = self.conn.recv_match(blocking=False)
-                if msg is None:
-                    break
-                if msg.get_type() != "BAD_DATA":
-                    self.received.append(msg)
-                    self._answer(msg)
-            time.sleep(0.005)
-
-    def _fly(self, dt_s: float):
-        self.boot_s += dt_s * self.clock_rate
-        err = (self.course_target_deg - self.course_deg + 180.0) % 360.0 - 180.0
-        self.course_deg = (self.course_deg + max(-15 * dt_s, min(15 * dt_s, err))) % 360.0
-        d_m = self.speed_mps * dt_s
-        self.lat_deg += math.degrees(d_m * math.cos(math.radians(self.course_deg)) / 6371000.0)
-        self.lon_deg += math.degrees(d_m * math.sin(math.radians(self.course_deg)) / 6371000.0 /
-                                     math.cos(math.radians(self.lat_deg)))
-
-    def send_position(self, **override):
-        vn = self.speed_mps * math.cos(math.radians(self.course_deg))
-        ve = self.speed_mps * math.sin(math.radians(self.course_deg))
-        fields = dict(time_boot_ms=self.boot_ms, lat=round(self.lat_deg * 1e7), lon=round(self.lon_deg * 1e7),
-                      alt=round(self.alt_amsl_m * 1000), relative_alt=100_000, vx=round(vn * 100),
-                      vy=round(ve * 100), vz=0, hdg=round(self.course_deg * 100) % 36000)
-        fields.update(override)
-        self.conn.mav.global_position_int_send(**fields)
-        self.conn.mav.attitude_send(self.boot_ms, self.roll_rad, 0.02, math.radians(self.course_deg), 0, 0, 0)
-        self.conn.mav.vfr_hud_send(21.0, self.speed_mps, int(self.course_deg), 50, self.alt_amsl_m, 0.0)
-
-    def _ack(self, command: int):
-        if self.drop_acks.get(command, 0) > 0:
-            self.drop_acks[command] -= 1
-            return None
-        result = self.results.get(command, 0)
-        self.conn.mav.command_ack_send(command, result, 0, 0, 255, 190)
-        return result
-
-    def _answer(self, msg):
-        mtype = msg.get_type()
-        if mtype == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            if name in PARAMS:
-                self.conn.mav.param_value_send(name.encode(), PARAMS[name], 9, len(PARAMS), 0)
-        elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.target_system == self.sysid:
-            result = self._ack(msg.command)
-            if result != 0 and result is not None:
-                return
-            if msg.command == mav.MAV_CMD_DO_SET_MODE:
-                self.custom_mode = int(msg.param2)
-            elif msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-                self.intervals[int(msg.param1)] = msg.param2
-            elif msg.command == mav.MAV_CMD_GUIDED_CHANGE_HEADING:
-                self.course_target_deg = msg.param2
-        elif mtype == "SET_ATTITUDE_TARGET" and msg.target_system == self.sysid:
-            self.roll_rad = 2 * math.atan2(msg.q[1], msg.q[0])
-
-
-def wait_for(predicate, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 @pytest.fixture
@@ -194,6 +62,7 @@ def test_url_errors_name_the_url_and_the_fix():
         FleetLink([], None)
 
 
+@pytest.mark.slow
 def test_gcs_heartbeat_identity_and_rate(link, planes):
     plane = add_plane(planes, link)
     time.sleep(3.2)
@@ -264,6 +133,7 @@ def test_params_streams_and_mode_confirmed(link, planes):
         cmd.set_mode("GUIDED_NOGPS", 1.0)
 
 
+@pytest.mark.slow
 def test_course_command_flown_and_rate_limited(link, planes):
     plane = add_plane(planes, link, sysid=4, mode=GUIDED, course_deg=0.0)
     link.wait_for_vehicles({4}, 5.0)
@@ -327,6 +197,7 @@ def test_course_rate_limits_on_the_vehicle_clock_while_the_course_changes(link, 
     assert n <= k
 
 
+@pytest.mark.slow
 def test_course_rate_clock_wall_and_heartbeat_period(tmp_path, planes):
     gcs = FleetLink(["udpin:127.0.0.1:0"], None, heartbeat_period_s=0.1, course_rate_clock="wall")
     gcs.start()
@@ -418,6 +289,7 @@ def test_unsupported_heading_falls_back_to_bank_then_reposition(link, planes):
     assert fallbacks[0]["old"] == "heading" and fallbacks[0]["new"] == "bank"
 
 
+@pytest.mark.slow
 def test_ignored_bank_falls_back_to_reposition_carrot(link, planes):
     plane = add_plane(planes, link, sysid=10, mode=GUIDED, course_deg=0.0,
                       results={mav.MAV_CMD_GUIDED_CHANGE_HEADING: mav.MAV_RESULT_UNSUPPORTED})
@@ -532,6 +404,7 @@ def test_duplicate_sysid_behind_one_address_seen_in_telemetry(link, planes):
     assert "inconsistent telemetry" in link.vehicle(21).duplicate_reason
 
 
+@pytest.mark.slow
 def test_reboot_and_heartbeat_gap_rerequest_streams(link, planes):
     plane = add_plane(planes, link, sysid=22)
     link.wait_for_vehicles({22}, 5.0)
@@ -607,6 +480,7 @@ def test_unknown_autopilot_is_refused(link, planes):
         link.commander(31)
 
 
+@pytest.mark.slow
 def test_px4_modes_and_course(link, planes):
     hold = (4 << 16) | (3 << 24)
     plane = add_plane(planes, link, sysid=32, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=hold)

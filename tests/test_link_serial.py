@@ -17,8 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from dscvf_gcs.link import mav  # sets MAVLINK20 before pymavlink is imported
-from dscvf_gcs.link import FleetLink
+from dscvf_gcs.link import FleetLink, mav
 from dscvf_gcs.link.connection import SERIAL_DEFAULT_BAUD, parse_url
 from rig import single_port_rig  # tests/rig.py
 

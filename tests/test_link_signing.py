@@ -1,5 +1,5 @@
 """MAVLink 2 signing (dscvf_gcs/protocol.py, `--signing-key`): real loopback sockets, pymavlink on the vehicle
-side (the scripted FakePlane of test_link.py with pymavlink's own signing), and the SITL rig with a key set.
+side (the scripted fakes.FakePlane with pymavlink's own signing), and the SITL rig with a key set.
 
 The claims: with a key, everything the GCS sends is signed and a vehicle holding the same key accepts it (one with
 another key, or none, gets nothing it can use); whatever arrives unsigned or badly signed - a spoofer reusing an
@@ -18,8 +18,8 @@ import pytest
 
 from dscvf_gcs.link import FleetLink, mav, signing
 from dscvf_gcs.protocol import SigningKeyError, load_signing_key
+from fakes import FakePlane, wait_for
 from pymavlink import mavutil
-from test_link import FakePlane, wait_for as wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "loiter.yaml"
@@ -60,14 +60,14 @@ def test_signed_link_talks_to_a_signed_vehicle_and_drops_a_spoofer_of_its_sysid(
     spoofer = wrong_key = None
     try:
         assert gcs.wait_for_vehicles({1}, 5.0) == {1}
-        assert wait_until(lambda: gcs.vehicle(1).has_position)
+        assert wait_for(lambda: gcs.vehicle(1).has_position)
         # the GCS's heartbeats reach the vehicle, and they are signed with the key (it accepts nothing else)
-        assert wait_until(lambda: any(m.get_srcSystem() == mav.GCS_SYSID for m in plane.of_type("HEARTBEAT")))
+        assert wait_for(lambda: any(m.get_srcSystem() == mav.GCS_SYSID for m in plane.of_type("HEARTBEAT")))
         assert plane.conn.mav.signing.goodsig_count > 0
         # a spoofer of sysid 1 (no key) 2 km away, and a sender with another key: both dropped before the registry
         spoofer = FakePlane(port, sysid=1, lat_deg=-35.345, autopilot=mav.MAV_AUTOPILOT_PX4).start()
         wrong_key = signed(FakePlane(port, sysid=9), key=hashlib.sha256(b"another key").digest()).start()
-        assert wait_until(lambda: gcs.unsigned_rejected >= 40)
+        assert wait_for(lambda: gcs.unsigned_rejected >= 40)
         track = gcs.vehicle(1)
         assert not track.duplicate, track.duplicate_reason
         assert track.autopilot == "ardupilot"                              # not the spoofer's PX4
@@ -115,6 +115,8 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_the_rig_with_a_key_ignores_unsigned_commands_and_obeys_signed_ones(tmp_path):
     base = _free_port()
@@ -146,6 +148,8 @@ def test_the_rig_with_a_key_ignores_unsigned_commands_and_obeys_signed_ones(tmp_
         rig.wait(timeout=15)
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_a_signed_flight_on_the_embedded_sitl_and_a_bad_key_file(tmp_path):
     out = tmp_path / "run"

@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from dscvf_gcs.link import mav  # sets MAVLINK20 before pymavlink is imported
-from dscvf_gcs.link import FleetLink, TURN_RADIUS_PARAMS, turn_radius_m
+from dscvf_gcs.link import TURN_RADIUS_PARAMS, FleetLink, mav, turn_radius_m
 from dscvf_gcs.protocol import READY_MARK
+from fakes import wait_for
 from pymavlink import mavutil
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(180)]
@@ -59,15 +59,6 @@ def angle_diff_deg(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
-def wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
-
-
 def test_fleet_over_one_udp_socket(tmp_path):
     tlog = tmp_path / "fleet.tlog"
     link = FleetLink(["udpin:127.0.0.1:0"], str(tlog), allowed_sysids={1, 2})
@@ -76,7 +67,7 @@ def test_fleet_over_one_udp_socket(tmp_path):
     try:
         proc, ready = start_rig(["--count", "2", "--single-port", str(link.local_ports()[0]), "--speedup", "1"])
         assert link.wait_for_vehicles({1, 2}, 10.0) == {1, 2}
-        assert wait_for(lambda: all(link.vehicle(s).has_position for s in (1, 2)), 5.0)
+        assert wait_for(lambda: all(link.vehicle(s).has_position for s in (1, 2)), 5.0, poll_s=0.05)
         for sysid in (1, 2):
             track = link.vehicle(sysid)
             assert track.autopilot == "ardupilot" and track.mode == "LOITER" and track.armed
@@ -114,7 +105,7 @@ def test_fleet_over_one_udp_socket(tmp_path):
         assert len(sustained_rolls_deg) > 20
         assert all(abs(r + bank_limit_deg) < 3.0 for r in sustained_rolls_deg)   # left wing down, at the limit
         assert cmd.commands_rejected == 0
-        assert wait_for(lambda: cmd.commands_accepted >= 3, 3.0)      # mode + course ACKs
+        assert wait_for(lambda: cmd.commands_accepted >= 3, 3.0, poll_s=0.05)      # mode + course ACKs
 
         # bank setpoint (roll only, >= 5 Hz): the aircraft banks to it
         bank_deg = 20.0

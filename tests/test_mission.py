@@ -1,4 +1,4 @@
-"""Mission schema, aircraft profiles, geometry checks and resolution (issue 2, item 3)."""
+"""Mission schema, aircraft profiles, geometry checks and resolution."""
 from __future__ import annotations
 
 import copy
@@ -11,10 +11,18 @@ import yaml
 
 from dscvf_gcs.field.cooperative import complete_graph, ring_graph
 from dscvf_gcs.field.options import FieldOptions
-from dscvf_gcs.mission import (MissionError, load_mission, mission_from_dict, resolve_mission, resolved_dict,
-                               turn_radius_m, turn_rate_limit_rps, validate_main)
-from dscvf_gcs.mission.checks import path_blocks
 from dscvf_gcs.field.physics import G_MPS2
+from dscvf_gcs.mission import (
+    MissionError,
+    load_mission,
+    mission_from_dict,
+    resolve_mission,
+    resolved_dict,
+    turn_radius_m,
+    turn_rate_limit_rps,
+    validate_main,
+)
+from dscvf_gcs.mission.checks import path_blocks
 from dscvf_gcs.mission.profiles import PROJECT_AIRCRAFT_DIR, load_profile_file
 
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "missions"
@@ -353,7 +361,7 @@ def test_assumption_3_start_whose_turning_circle_cuts_an_obstacle_is_an_error(pr
         center = c_right + np.array([offset, 0.0])
         d_plus, d_minus = start_clearance([0, 250], 0.0, RHO_TEST_M, center, r_q)
         assert (min(d_plus, d_minus) <= 0) == expect_error
-        data = edit(lambda d: d.update(obstacles=[{"center_m": center.tolist(), "radius_m": 40, "name": "mast"}]))
+        data = edit(lambda d: d.update(obstacles=[{"center_m": center.tolist(), "radius_m": 40, "name": "mast"}]))  # noqa: B023
         if expect_error:
             msgs = errors_of(data, profile_dir)
             assert any(m.startswith("missions/x.yaml: vehicles[0].start: ") and "mast" in m
@@ -528,9 +536,10 @@ def test_validate_reports_the_floor_of_the_loiter_missions_tower(capsys):
     plan = resolve_mission(load_mission(MISSIONS_DIR / "loiter.yaml"))
     (b,) = blocks_of(plan)
     assert f"{b.deviation_m:.3g} m off the path" in line and f"p95 below {b.percentile_floor_m(95):.3g} m" in line
-    assert b.percentile_floor_m(95) > 10.0     # the acceptance's 10 m p95 cannot hold over whole laps (issue 4)
+    assert b.percentile_floor_m(95) > 10.0     # the acceptance's 10 m p95 cannot hold over whole laps
 
 
+@pytest.mark.slow
 def test_the_floor_is_below_what_the_field_flies_past_the_tower():
     """The bound is a lower bound: DSCVF's own kinematic passes of the loiter mission's tower (each aircraft once in
     80 s) stay farther off the circle than it, at every threshold."""

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.field import FieldMemory, Sensed, dscvf_step
-from dscvf_gcs.mission import (LocalFrame, course_rad_to_heading_deg, heading_deg_to_course_rad, load_plan,
-                               wind_velocity_mps)
+from dscvf_gcs.mission import (
+    LocalFrame,
+    course_rad_to_heading_deg,
+    heading_deg_to_course_rad,
+    load_plan,
+    wind_velocity_mps,
+)
 
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "missions"
 FRAME = LocalFrame(-35.3632621, 149.1652374, 584.0)

@@ -40,8 +40,8 @@ def test_protocol_imports_neither_side():
 def test_the_rig_imports_nothing_of_the_gcs_side():
     gcs_side = ("dscvf_gcs.link", "dscvf_gcs.station", "dscvf_gcs.supervisor",
                 "dscvf_gcs.embedded_sitl", "dscvf_gcs.cli")
-    for statement in ("import sim.rig.fleet",
-                      "import sim.rig.fleet, sim.rig.vehicle; sim.rig.fleet.fleet_from_mission('missions/loiter.yaml')"):
+    loaded = "import sim.rig.fleet, sim.rig.vehicle; sim.rig.fleet.fleet_from_mission('missions/loiter.yaml')"
+    for statement in ("import sim.rig.fleet", loaded):
         mods = imported_after(statement)
         assert not [m for m in mods if m.startswith(gcs_side)], statement
         assert not [m for m in mods if m.startswith(("sim.kinematic", "sim.bench"))], statement

@@ -5,6 +5,8 @@ import pytest
 
 from sim.bench import reproduce
 
+pytestmark = pytest.mark.slow      # its module-scoped reproduction takes several seconds
+
 
 @pytest.fixture(scope="module")
 def out_dir(tmp_path_factory):

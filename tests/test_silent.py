@@ -14,10 +14,10 @@ from hypothesis import strategies as st
 
 os.environ.setdefault("JSBSIM_DEBUG", "0")
 
+from dscvf_gcs.field.physics import G_MPS2 as G  # noqa: E402
 from dscvf_gcs.silent import Failsafe, SilentTrack, covering_disc  # noqa: E402
 from sim.rig.vehicle import SimVehicle, load_profile  # noqa: E402
 
-G = 9.80665
 ROLL_LIMIT_DEG = 40.0
 TAU_S = 2.5                      # station/laws.py HEADING_LOOP_TAU_S
 WIND = {"speed_mps": 5.0, "from_deg": 270.0, "turbulence": "light", "seed": 7}
@@ -52,6 +52,7 @@ def check_inside(v, track, seconds, switch_at_s=None, switch=None):
     return worst
 
 
+@pytest.mark.sitl
 @pytest.mark.parametrize("turn_deg, airspeed_cmd_mps", [(90.0, 28.0), (-150.0, 18.0), (0.0, 26.0), (45.0, 22.0)])
 def test_silent_aircraft_on_its_last_setpoints_stays_in_the_disc(turn_deg, airspeed_cmd_mps):
     v = fly_guided(0.0, 22.0, 20.0)
@@ -68,6 +69,7 @@ def test_silent_aircraft_on_its_last_setpoints_stays_in_the_disc(turn_deg, airsp
     assert r10 < 0.5 * 35.0 * 10.0
 
 
+@pytest.mark.sitl
 def test_silent_aircraft_whose_failsafe_sends_it_home_stays_in_the_covering_disc():
     v = fly_guided(30.0, 22.0, 20.0)
     pos, course, airspeed = state(v)
@@ -82,6 +84,7 @@ def test_silent_aircraft_whose_failsafe_sends_it_home_stays_in_the_covering_disc
     check_inside(v2, SilentTrack(*state(v2)[:3], u_bar, state(v2)[1], 22.0, WIND_ENU, fs, 35.0, TAU_S), 60.0)
 
 
+@pytest.mark.sitl
 def test_silent_aircraft_steered_blind_stays_in_the_steered_disc():
     """Blind steering (silent.py): the GCS steers the silent aircraft on the steered hypothesis - a curving path's
     setpoints θ + τ·u every 0.2 s and a 70° break at 12 s - and the aircraft hears them. It stays within the

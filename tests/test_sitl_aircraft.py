@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dscvf_gcs.field.physics import G_MPS2
 from sim.rig.vehicle import SimVehicle, load_profile
 
 pytestmark = pytest.mark.sitl
 
 AIRCRAFT = Path(__file__).resolve().parent.parent / "aircraft"
-G_MPS2 = 9.80665
 M_PER_FT = 0.3048
 N_PER_LBF = 4.4482216152605
 KG_PER_SLUG_FT3_TO_SI = 515.378818   # slug/ft^3 -> kg/m^3
@@ -203,8 +203,8 @@ def test_turbulence_is_seeded_and_shakes_the_airframe():
 def test_local_frame_agrees_with_pymap3d_within_centimetres():
     import pymap3d
 
-    from sim.rig.autopilot import LocalFrame
-    frame = LocalFrame(47.0, 8.0, 400.0)
+    from sim.rig.autopilot import EquirectangularFrame
+    frame = EquirectangularFrame(47.0, 8.0, 400.0)
     for east_m, north_m in [(1000.0, 0.0), (0.0, -1500.0), (2000.0, 2000.0)]:
         lat, lon, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, 47.0, 8.0, 400.0)
         n, e = frame.to_ne(lat, lon)

@@ -17,9 +17,8 @@ import pytest
 import yaml
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
 from dscvf_gcs.protocol import parse_ready_line  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
 

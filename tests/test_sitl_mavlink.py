@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 os.environ.setdefault("MAVLINK20", "1")
+from dscvf_gcs.field.physics import G_MPS2  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(300)]
@@ -26,7 +27,6 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(300)]
 ROOT = Path(__file__).resolve().parent.parent
 PROFILE = yaml.safe_load((ROOT / "aircraft" / "aerosonde.yaml").read_text())
 SPEEDUP = 10.0
-GRAVITY_MPS2 = 9.80665
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
 LOITER, RTL, GUIDED = 12, 11, 15
 CUSTOM_MODE_ENABLED, SAFETY_ARMED = 1, 128
@@ -220,7 +220,7 @@ def test_guided_change_heading_turns_within_roll_limit(gcs):
     start = gcs.wait(1, "GLOBAL_POSITION_INT")
     target = round((course_deg(start) - 120.0) % 360.0)   # a left turn: the loiter banks right (clockwise)
     bank_deg = 30.0                                     # below ROLL_LIMIT_DEG (40) to see the accel limit act
-    accel = GRAVITY_MPS2 * math.tan(math.radians(bank_deg))
+    accel = G_MPS2 * math.tan(math.radians(bank_deg))
     ack = gcs.command_int(1, 43002, 0, target, accel)
     assert ack is not None and ack.result == ACCEPTED
     assert ack.target_system == 255 and ack.target_component == 190

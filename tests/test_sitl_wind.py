@@ -31,7 +31,7 @@ def _series(gusts, steps, dt_s, airspeed_mps=22.0, h_agl_m=100.0):
     return np.array([gusts.step(dt_s, airspeed_mps, h_agl_m) for _ in range(steps)])
 
 
-@pytest.mark.parametrize("dt_s", [0.025, 0.25])
+@pytest.mark.parametrize("dt_s", [pytest.param(0.025, marks=pytest.mark.slow), 0.25])
 def test_gusts_have_the_standards_sigma_and_correlation_time(dt_s):
     # the wind blows toward the east: u is the east component, v the north one
     duration_s, v_mps, h_m = 12000.0, 22.0, 100.0

@@ -33,13 +33,22 @@ from . import episodes as ep
 from .avoidance import KIND_SENSED, candidate_pairs
 from .compose import composite, degenerate_turn_sign, unit_rows
 from .cooperative import consensus_term, cooperative_field, path_points
+from .encounter import clearance_bound, relative_clearance
 from .guard import guard_turn
 from .heading import feedforward_law, paper_law, wrap_angle
-from .encounter import clearance_bound, relative_clearance
 from .limit_circles import limit_circle_clearance
 from .options import FieldOptions
-from .reactive import (bumps_constant, bumps_smooth, choose_side, exit_level, floor_gain, level, margin_level,
-                       reactive_field, start_gamma)
+from .reactive import (
+    bumps_constant,
+    bumps_smooth,
+    choose_side,
+    exit_level,
+    floor_gain,
+    level,
+    margin_level,
+    reactive_field,
+    start_gamma,
+)
 
 FD_STEP_N = 1e-6   # feed-forward finite-difference displacement, normalised units
 
@@ -446,9 +455,9 @@ def _relative_encounters(pairs, robots, pos_n, rho_n, v_n, heading, xp, grad, ma
     """`trigger: relative`: the sensed pairs' δ±, approach / recede gates and step slack in the frame moving with
     the disc (encounter.py). Obstacle pairs keep R4 (static). Returns (δ+, δ−, radial, field_away, step).
     The sampled δ±_rel is computed only where it can matter — active episodes, pairs inside Q, and approaching pairs
-    whose cheap lower bound (clearance_bound) would let both turns trigger; elsewhere that lower bound stands in: it cannot
-    fire the trigger, the degenerate fallback reads active pairs only, and the R8 tie rule then sees a conservative
-    clearance for such a disc."""
+    whose cheap lower bound (clearance_bound) would let both turns trigger; elsewhere that lower bound stands in: it
+    cannot fire the trigger, the degenerate fallback reads active pairs only, and the R8 tie rule then sees a
+    conservative clearance for such a disc."""
     dplus, dminus, radial, field_away, step_n = (np.array(a, copy=True) for a in static)
     mv = np.flatnonzero(pairs.kind == KIND_SENSED)
     if len(mv) == 0:

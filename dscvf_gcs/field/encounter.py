@@ -1,9 +1,9 @@
 """Limit-circle clearance against a MOVING disc (option `trigger: relative`; extends DSCVF.md section 2, R4).
 
-The paper's trigger (R4, δ± ≤ 0) asks: does a full left / right turn started now still miss the inflated disc? It
-treats the disc as static. Closing at v_i + v_j, that question is asked too late: on S1-uav (D = 0) the yielding
-aircraft triggers at 53 m, 1.3 s before contact (docs/RESULTS.md). Reading used here: ask the same question in time,
-against the disc's predicted position o_j + v_j·t (constant velocity over the look-ahead):
+The paper's trigger (R4, δ± ≤ 0) asks: does a full left / right turn started now still miss the inflated disc? It treats
+the disc as static. Closing at v_i + v_j, that question is asked too late: on S1-uav (D = 0) the yielding aircraft
+triggers at 53 m, 1.3 s before contact (docs/design/decisions/relative-trigger.md). Reading used here: ask the same
+question in time, against the disc's predicted position o_j + v_j·t (constant velocity over the look-ahead):
 
     δ±_rel = min_{0 ≤ t ≤ T} ‖p±(t) − (o_j + v_j·t)‖ − r_Q,   p±(t) = the full left / right turn started at ξ_i,
 
@@ -12,23 +12,22 @@ against the disc's predicted position o_j + v_j·t (constant velocity over the l
 The horizon T is the time to turn through `horizon_turns` of a full turn, T = 2π·horizon_turns/ū_i. Default half a
 turn: by then the aircraft flies the opposite course, its full turn has reached its farthest point 2ρ from the
 start, and any approach still to come is the other disc's own motion, not this robot's escape. A full turn (1) would
-bring the turn back through its start point and trigger on discs that reach that point ~2π/ū later (measured on
-S1-uav D = 0: with a one-turn horizon the pair passes 213 m apart, against 2.9 m with half a turn). With v_j = 0 and
+bring the turn back through its start point and trigger on discs that reach that point ~2π/ū later (S1-uav
+passes far apart, decisions/relative-trigger.md). With v_j = 0 and
 one full turn this is exactly R4's δ± (the min over a circle of the distance to a point is |‖o − c‖ − ρ|), which a
 test checks.
 
 A disc that turns (Sensed.turn_rate_rps ≠ 0: the GCS gives an aircraft it does not command the coordinated turn of
 its measured roll) is predicted on its arc instead, o_j + S·v_j + C·E v_j with S = sin(ω_j t)/ω_j and
-C = (1 − cos ω_j t)/ω_j (disc_track). Straight on, a loiterer turning into the robot's path is seen too late:
-measured in the roll-in replay of the loiter mission (sim.bench.loiterers), a counter-clockwise 80 m loiter 220 m
-before the tower was passed at 13.6 m, and one of the rig's own loiters at 14.6 m, against 2 r_c = 20 m.
+C = (1 − cos ω_j t)/ω_j (disc_track). Straight on, a loiterer turning into the robot's path is seen too late and
+passed inside 2 r_c (docs/design/decisions/turning-discs.md).
 
 The trigger under `trigger: relative` (dscvf.py): a sensed pair fires when both δ±_rel ≤ (v_i + |v_j|)·dt (the gap
 closes at most that much in one step), OR when the paper's static test (R4) fires. The union keeps every trigger of
 the paper and adds the earlier ones of closing discs. R4 is kept because the reactive field
 flown after the trigger (eq. 13) circulates round the disc's current position, which suits a disc the robot
-overtakes (S3) as in the paper, while for a closing disc only the relative test fires in time (measured: the relative
-test alone lets S3-paper collide, -0.25 m). Approach and recede gates (R6) use the relative velocity ξ̇_i − v_j,
+overtakes (S3) as in the paper, while for a closing disc only the relative test fires in time (the relative test
+alone lets S3-paper collide). Approach and recede gates (R6) use the relative velocity ξ̇_i − v_j,
 and the side (R8) the relative δ± (a head-on tie still breaks left; `symmetric` still forces s = +1, turn right).
 
 The minimum is taken on `samples` equal steps of the turn angle and refined by the parabola through the smallest

@@ -3,9 +3,8 @@
 The trigger (R4) certifies one disc at a time: when it fires, a full turn on the chosen side grazes Q, and that disc's
 reactive field alone circulates round it. With a second disc at once (an aircraft loitering just before a tower, or
 two towers whose discs overlap: the paper's Assumption 2 broken) the composite R10 adds the fields, and the other
-one's can turn the robot into the tower. Measured: an aircraft loitering 160-190 m of path before the loiter
-mission's tower drove a commanded one 7-20 m deep (kinematic replay with the roll-in lag), and DSCVF entered towers
-in S5-paper (15 %, 30 %) and S6 (docs/RESULTS.md, "Two discs at once: the tower guard").
+one's can turn the robot into the tower: an aircraft loitering just before the loiter mission's tower, or the
+clustered towers of S5 and S6 (docs/design/decisions/tower-guard.md).
 
 Certificate over the towers within the robot's reach (candidate_pairs: every tower whose repulsive disc a limit
 circle can touch soon), with the geometry of R4 (limit_circles.py): h = max over sides ± of min_j δ±_j, the clearance

@@ -3,13 +3,13 @@
 Every gain, radius and level here is in normalised units (positions divided by ``length_scale_m``, R2), except
 ``length_scale_m``, ``sensing_range_m`` and ``gamma_margin_m`` (metres), ``wdot_max`` (w units per second),
 ``w_substep_s`` (seconds) and ``trigger_horizon_turns`` (turns). Options beyond DSCVF.md, all off by default (the
-paper's behaviour, bit for bit): ``trigger="relative"`` (sensed discs are judged by their relative motion, encounter.py),
-``gamma_margin_m`` (a radial margin outside Q for the adaptive γ and its trigger, reactive.py; metres, because
-what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path size ℓ),
-``gamma="reachable"`` (a tower's level latched at the circle the trigger certified, Q + margin, as a floor;
+paper's behaviour, bit for bit): ``trigger="relative"`` (sensed discs are judged by their relative motion,
+encounter.py), ``gamma_margin_m`` (a radial margin outside Q for the adaptive γ and its trigger, reactive.py; metres,
+because what it absorbs — the autopilot's lag and tracking error — is a distance that does not scale with the path
+size ℓ), ``gamma="reachable"`` (a tower's level latched at the circle the trigger certified, Q + margin, as a floor;
 reactive.py), ``w_episode="abreast"`` (during an episode w follows the robot's progress along its path instead of
-stalling; dscvf.py step 8), ``guard="towers"`` (the turn command keeps a full turn clear of every tower within
-reach; guard.py) and a finite ``w_substep_s`` (a long step integrates w in sub-steps; dscvf.py step 10).
+stalling; dscvf.py step 8), ``guard="towers"`` (the turn command keeps a full turn clear of every tower within reach;
+guard.py) and a finite ``w_substep_s`` (a long step integrates w in sub-steps; dscvf.py step 10).
 """
 from __future__ import annotations
 

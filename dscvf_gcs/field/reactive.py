@@ -5,31 +5,26 @@ All quantities are per (robot, disc) pair, vectorised over flat pair arrays, nor
 - X_Rj = s_j·E∇φ_j − k_r·(φ_j − γ_j)·∇φ_j (R7, `default`); `literal` uses φ_j in the second term (printed eq. 13).
 - γ (R5): `adaptive` latches φ_j(ξ_i) at the episode start; `adaptive-unlatched` re-evaluates it every step;
   a number is a fixed level. γ is never below 0, so R_j always contains Q_j (a start inside Q pushes out).
-- γ margin (option `gamma_margin_m`, here m = gamma_margin_m/ℓ, adaptive γ only; not in DSCVF.md): the trigger (R4) fires when a full turn
-  just grazes Q, so the latched level through the robot is flown at ~zero clearance (Fig. 4: +0.12 mm) and any lag
-  of a real autopilot cuts into Q. With m > 0 the trigger is evaluated against the disc r_Q + m (it fires earlier,
-  when the full turn grazes the bigger circle) and the latched level is floored at that circle,
+- γ margin (option `gamma_margin_m`, here m = gamma_margin_m/ℓ, adaptive γ only; DSCVF.md section 8.2): the trigger (R4)
+  fires when a full turn just grazes Q, so the latched level through the robot is flown at ~zero clearance (Fig. 4:
+  +0.12 mm) and any lag of a real autopilot cuts into Q. With m > 0 the trigger is evaluated against the disc r_Q + m
+  (it fires earlier, when the full turn grazes the bigger circle) and the latched level is floored at that circle,
   γ_j ≥ (r_Q + m)² − r_Q² (start_gamma): the robot is held at least m outside Q, not on it. m = 0 is the paper's.
-- `reachable` (not in DSCVF.md; static obstacles only, sensed discs keep `adaptive`): while a tower episode is its
-  robot's only one, it is flown at that circle, γ = (r_Q + m)² − r_Q², whatever the level through the robot, and
-  that level is a floor: the radial term only pushes out below it, k·min(φ − γ, 0). The trigger certifies that a
-  full turn grazes r_Q + m, not the level through the robot: flying at a disc, a turn-limited robot comes no closer
-  than √(d² + ρ²) − ρ once it turns at distance d, so it cannot hold the level it triggered on (d ≈ 125 m, ρ = 76 m:
-  70 m), dives to Q, and the term k_r(φ − γ)∇φ, large there, throws it out past the level (measured in the SITL:
-  210 m off its path after an 87.5 m disc). Its level exit (R6) is taken only while receding (dscvf.py), or it would end
-  at the trigger, already beyond its own level. The floor is soft (the push grows with the depth below it), so m
-  must cover the robot's tracking error: with m = r_c at the paper's scale (0.01 m) Fig. 4's robots ride Q's edge
-  and dip 1 mm in. Its push is sized to the robot's turn (floor_gain): k_r·|φ − γ| ≈ 2·k_r·r·Δr reaches 1 (45° out
-  from the circulation) at Δr = 1/(2·k_r·r) below the floor of radius r; the gain is capped so that this is at least
-  ρ/2, k = min(k_r, 1/(r·ρ)). The paper's Fig. 4 robots (r ≈ 1, ρ ≤ 1) keep k_r = 1; an Aerosonde at the loiter
-  mission's tower (r = r_Q = 87.5 m, ρ = 76 m, ℓ = 50 m) gets 0.38. Uncapped, with a 20 m margin (r = 107.5 m), it
-  went out at 52° from 16 m below the floor, overshot ρ(1 − cos 52°) = 29 m past it, left the episode on the level
-  exit and came back into a second (roll-in model, sim.bench.loiterers).
+- `reachable` (DSCVF.md section 8.3; static obstacles only, sensed discs keep `adaptive`): while a tower episode is
+  its robot's only one, it is flown at that circle, γ = (r_Q + m)² − r_Q², whatever the level through the robot,
+  and that level is a floor: the radial term only pushes out below it, k·min(φ − γ, 0). The trigger certifies that
+  a full turn grazes r_Q + m, not the level through the robot: flying at a disc, a turn-limited robot comes no
+  closer than √(d² + ρ²) − ρ once it turns at distance d, so it cannot hold the level it triggered on, dives to Q,
+  and the term k_r(φ − γ)∇φ, large there, throws it out past the level. Its level exit (R6) is taken only while
+  receding (dscvf.py), or it would end at the trigger, already beyond its own level. The floor is soft (the push
+  grows with the depth below it), so m must cover the robot's tracking error. Its push is sized to the robot's turn
+  (floor_gain): k_r·|φ − γ| ≈ 2·k_r·r·Δr reaches 1 (45° out from the circulation) at Δr = 1/(2·k_r·r) below the
+  floor of radius r; the gain is capped so that this is at least ρ/2, k = min(k_r, 1/(r·ρ)) (uncapped, the push
+  overshoots past the floor and out of the episode).
 - While the robot has another episode too, the tower is flown at the paper's latched level (stored for every
   episode, R5) with the two-sided term: a floor pushes only below Q, and the other disc's field can drive the robot
-  through it (a loiterer just before the loiter mission's tower: −16.5 m with the floor, 6.7 m with the latch;
-  docs/RESULTS.md, "A tower on the path"). The choice is made every step from the robot's active episodes.
-  missions/loiter.yaml flies it.
+  through it. The choice is made every step from the robot's active episodes. missions/loiter.yaml flies it
+  (docs/design/decisions/gamma-reachable.md).
 - Side (R8): s = 2σ(δ+ − δ−) − 1; near-ties go to the side whose limit circle has the larger clearance to the
   robot's other candidate discs, then left (s = −1, circulate clockwise, turn left).
 - Bumps (R9, multi-disc reading): ⊔_j = 0 inside Q_j, `a` while episode j is active, 1 when it is not;
@@ -106,7 +101,7 @@ def exit_level(gamma, repulsive_n, margin: float):
     return (1.0 + margin) ** 2 * (gamma + repulsive_n ** 2) - repulsive_n ** 2
 
 
-def bumps_smooth(phi, gamma, repulsive_n, margin: float, l: float):
+def bumps_smooth(phi, gamma, repulsive_n, margin: float, l: float):  # noqa: E741  (the paper's l)
     """(⊔_j, ⊓_j) for active pairs, smooth option (Yao TAC 2022 zero-in / zero-out)."""
     top = np.maximum(exit_level(gamma, repulsive_n, margin), 1e-9)
     below = phi < top

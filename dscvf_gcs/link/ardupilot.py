@@ -1,7 +1,6 @@
 """ArduPlane dialect (AUTOPILOT_MAVLINK.md, ArduPlane modes and commands)."""
 
-import math
-
+from dscvf_gcs.field import physics
 from dscvf_gcs.link import mav
 from dscvf_gcs.link.acks import AckResult
 from dscvf_gcs.link.commander import Commander, _finite
@@ -48,4 +47,4 @@ def turn_radius_m(params: dict, airspeed_mps: float | None = None) -> float:
     speed = airspeed_mps if airspeed_mps is not None else params.get("AIRSPEED_CRUISE")
     if roll_limit_deg is None or speed is None:
         raise ValueError("turn_radius_m needs ROLL_LIMIT_DEG and AIRSPEED_CRUISE (read_params them first)")
-    return speed ** 2 / (mav.GRAVITY_MPS2 * math.tan(math.radians(roll_limit_deg)))
+    return float(physics.turn_radius_m(roll_limit_deg, speed))

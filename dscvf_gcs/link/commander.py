@@ -14,6 +14,7 @@ while the vehicle clock is unknown.
 import math
 import time
 
+from dscvf_gcs.field.heading import wrap_angle
 from dscvf_gcs.link import mav
 from dscvf_gcs.link.acks import AckResult
 from dscvf_gcs.link.frame import offset_geodetic
@@ -43,10 +44,6 @@ class CommandRefused(RuntimeError):
 
 def wrap_deg(angle_deg: float) -> float:
     return angle_deg % 360.0
-
-
-def wrap_pi(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
 
 
 def _finite(name: str, value: float, fix: str) -> float:
@@ -203,7 +200,7 @@ class Commander:
             for name in missing:
                 self._send(mavlink.MAVLink_param_request_read_message(self.sysid, self.compid,
                                                                         name.encode(), -1))
-            registry.wait_until(lambda: all(n in registry.track_locked(self.sysid).params for n in missing),
+            registry.wait_until(lambda: all(n in registry.track_locked(self.sysid).params for n in missing),  # noqa: B023
                                 min(0.5, max(0.0, deadline - time.monotonic())))
         params = self.track.params
         got = {n: params[n] for n in names if n in params}
@@ -353,7 +350,7 @@ class Commander:
         if course_now_cw is None:
             roll = 0.0
         else:
-            error_rad = wrap_pi(math.radians(course) - course_now_cw)
+            error_rad = float(wrap_angle(math.radians(course) - course_now_cw))
             roll = math.atan(speed * (error_rad / HEADING_TAU_S) / mav.GRAVITY_MPS2)
         roll_max = math.atan(accel / mav.GRAVITY_MPS2)
         roll = max(-roll_max, min(roll_max, roll))

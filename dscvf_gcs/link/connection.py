@@ -6,12 +6,11 @@ Unlike pymavlink's mavudp, every packet is returned with the address it came fro
 its own per peer (needed for duplicate-sysid detection, AUTOPILOT_MAVLINK.md Identity), and a packet can be
 sent to one peer only (the one a vehicle was heard from) instead of every peer.
 
-Receive time: each packet comes with the wall time (time.time()) it reached this host. On Linux a UDP datagram's is
-the kernel's receive stamp (SO_TIMESTAMPNS), so a receiver thread that runs late (the GIL held by the control loop)
-does not make old positions look fresh: in the SITL at 10x the receiver dispatched packets 27 ms (median) and up
-to 160 ms wall after they arrived, and the loop, reading that as no latency, stepped on positions up to 1.6 vehicle
-s old without dead-reckoning them. On a tcp stream it is the kernel's stamp of the newest segment in a read (the
-older packets of a backlog look a little fresher than they are); elsewhere (serial, other systems) the read time.
+Receive time: each packet comes with the wall time (time.time()) it reached this host. On Linux a UDP datagram's is the
+kernel's receive stamp (SO_TIMESTAMPNS), so a receiver thread that runs late (the GIL held by the control loop) does not
+make old positions look fresh (docs/design/decisions/arrival-stamps.md). On a tcp stream it is the kernel's stamp of the
+newest segment in a read (the older packets of a backlog look a little fresher than they are); elsewhere (serial, other
+systems) the read time.
 """
 
 import os
@@ -31,8 +30,7 @@ PEER_ALIVE_S = 10.0       # a udpin peer silent for longer gets no broadcasts
 TCP_RETRY_S = 1.0
 SERIAL_RETRY_S = 1.0
 UDP_RCVBUF_BYTES = 4 << 20   # a fleet's telemetry in bursts (a sped-up SITL, a busy host): the default ~200 KB
-                             # overflowed in the SITL (1353 datagrams dropped in 20 s wall with 16 aircraft at 10x);
-                             # the kernel caps it at net.core.rmem_max
+                             # overflowed (decisions/arrival-stamps.md); the kernel caps it at net.core.rmem_max
 UDP_DRAIN_MAX = 64            # datagrams read per wake-up (one select, then non-blocking reads: fewer GIL hand-offs)
 # Linux's SO_TIMESTAMPNS (asm-generic value; Python does not export it): a (sec, nsec) receive stamp per datagram
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35) if sys.platform.startswith("linux") else None

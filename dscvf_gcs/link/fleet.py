@@ -17,7 +17,7 @@ from collections import deque
 from typing import Callable
 
 from dscvf_gcs.link import mav
-from dscvf_gcs.link.acks import AckTracker, RETRY_S
+from dscvf_gcs.link.acks import RETRY_S, AckTracker
 from dscvf_gcs.link.ardupilot import ArduPlaneCommander
 from dscvf_gcs.link.commander import RATE_CLOCKS, Commander, CommandRefused
 from dscvf_gcs.link.connection import Connection

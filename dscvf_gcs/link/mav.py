@@ -8,9 +8,9 @@ import threading
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
+from dscvf_gcs.field.physics import G_MPS2 as GRAVITY_MPS2  # noqa: E402, F401  (the link's name for g)
 from dscvf_gcs.protocol import apply_signing  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
@@ -54,8 +54,6 @@ MAV_CMD_GUIDED_CHANGE_HEADING = 43002
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-
-GRAVITY_MPS2 = 9.80665
 
 
 def result_name(result: int | None) -> str:

@@ -9,7 +9,7 @@ import time
 
 from dscvf_gcs.link import mav
 from dscvf_gcs.link.acks import AckResult
-from dscvf_gcs.link.commander import Commander, _finite, DEFAULT_SPEED_MPS
+from dscvf_gcs.link.commander import DEFAULT_SPEED_MPS, Commander, _finite
 from dscvf_gcs.link.frame import offset_geodetic
 
 mavlink = mav.mavlink

@@ -14,8 +14,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
-from dscvf_gcs.link import mav
-from dscvf_gcs.link import telemetry
+from dscvf_gcs.link import mav, telemetry
 from dscvf_gcs.link.frame import geodetic_to_enu_m
 
 RECONNECT_GAP_S = 3.0        # heartbeat back after a longer gap: re-request message intervals

@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import sys
 
+from dscvf_gcs.field.paths import nearest_w
+
 from .errors import MissionError, Problem
 from .frame import LocalFrame, course_rad_to_heading_deg, heading_deg_to_course_rad, wind_velocity_mps
 from .load import load_mission, mission_from_dict
 from .profiles import AircraftProfile, load_profile_file, turn_radius_m, turn_rate_limit_rps
 from .report import resolved_dict
 from .resolve import Plan, resolve_mission, start_w
-from dscvf_gcs.field.paths import nearest_w
 from .schema import Mission
 
 

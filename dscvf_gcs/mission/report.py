@@ -69,9 +69,10 @@ def plan_text(plan) -> str:
                     cost = (f"it stays > {floor:.3g} m off for {tail:g} % of a lap: at constant speed no controller "
                             f"flies a lap with path-error p{PATH_ERROR_PERCENTILE:g} below {floor:.3g} m" if floor > 0
                             else f"the pass can take under {tail:g} % of a lap")
-                    lines.append(f"    stands on path {b.path} at ({b.point_m[0]:.4g}, {b.point_m[1]:.4g}) m: a pass is "
-                                 f">= {b.deviation_m:.3g} m off the path abeam it ({b.side} side); at the planned speed and "
-                                 f"turn-rate limit (radius {b.turn_radius_m:.3g} m relative to the path) {cost}")
+                    lines.append(f"    stands on path {b.path} at ({b.point_m[0]:.4g}, {b.point_m[1]:.4g}) m: a "
+                                 f"pass is >= {b.deviation_m:.3g} m off the path abeam it ({b.side} side); at the "
+                                 f"planned speed and turn-rate limit (radius {b.turn_radius_m:.3g} m relative to the "
+                                 f"path) {cost}")
     for p in plan.warnings:
         lines.append(p.text(plan.source))
     return "\n".join(lines)

@@ -18,8 +18,15 @@ from dscvf_gcs.field.paths import Path, make_path, nearest_w
 from . import checks
 from .errors import MissionError, Problem
 from .frame import LocalFrame
-from .profiles import (AircraftProfile, available_types, find_profile, load_profile_file, profile_dirs,
-                       turn_radius_m, turn_rate_limit_rps)
+from .profiles import (
+    AircraftProfile,
+    available_types,
+    find_profile,
+    load_profile_file,
+    profile_dirs,
+    turn_radius_m,
+    turn_rate_limit_rps,
+)
 from .schema import EdgesGraph, Mission
 
 AUTO_SCALE_DIVISOR = 5.0   # auto ℓ = path.extent_m() / 5: a 5 m-radius circle (the paper's Fig. 4) gets ℓ = 1 (R2)

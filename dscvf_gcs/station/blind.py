@@ -89,9 +89,9 @@ class BlindSteeringMixin:
     def _blind_rows(self, states, stale, age_s, pos_m, course_rad, speed_mps):
         """The field's inputs with the silent aircraft steered blind (State.STALE, steered by heading, silent.py)
         on their steered hypothesis: (blind (N,) bool, positions, courses, ground speeds, w). Their safety radius
-        stays r_c: growing it with the hypothesis' uncertainty moves the level set of a γ latched before the loss
-        (SITL: an aircraft in a tower episode 107 m from the tower was put inside its own grown disc by a 3 s
-        loss and cut 12 m into the tower on resume); the steered state was 4.6-8.2 m off after 13 s (test_gcs_sitl)."""
+        stays r_c: growing it with the hypothesis' uncertainty moves the level set of a γ latched before the loss,
+        which can put an aircraft in a tower episode inside its own grown disc (test_gcs_sitl checks the steered
+        state)."""
         pos_m, course_rad, speed_mps = np.array(pos_m, float), np.array(course_rad, float), np.array(speed_mps, float)
         w = np.array(self.memory.w, dtype=float)
         blind = np.zeros(self.n, dtype=bool)

@@ -1,5 +1,5 @@
-"""Engagement and hand-back (ARCHITECTURE.md "Safety"): the vehicles' preparation, the engage gate, the GUIDED
-transaction, and the confirmed LOITER hand-back of every aircraft the GCS is responsible for.
+"""Engagement and hand-back (AUTOPILOT_MAVLINK.md "Failsafes and the hand-back"): the vehicles' preparation, the
+engage gate, the GUIDED transaction, and the confirmed LOITER hand-back of every aircraft the GCS is responsible for.
 
 A mixin of GroundStation (loop.py): it uses the station's setup, link, supervisor, live, event, _workers,
 _snapshot, _wind_speed and static_radius_m."""
@@ -13,8 +13,14 @@ import time
 import numpy as np
 
 from dscvf_gcs.field.paths import nearest_w
-from dscvf_gcs.station.laws import (ENGAGE_LEAD_S, G_MPS2, JOIN_COURSE_MAX_DEG, engage_clearance_m, turn_limit_rps,
-                                    wrap_pi)
+from dscvf_gcs.station.laws import (
+    ENGAGE_LEAD_S,
+    G_MPS2,
+    JOIN_COURSE_MAX_DEG,
+    engage_clearance_m,
+    turn_limit_rps,
+    wrap_pi,
+)
 from dscvf_gcs.supervisor import GUIDED, State
 
 log = logging.getLogger("dscvf_gcs.station")
@@ -73,14 +79,13 @@ class EngagementMixin:
     def _engage_holds(self, known, pos, course, speed, airspeed, tracks, states_before) -> list[str]:
         """Engage gate: an aircraft is taken over only while one of its limit circles (section 2) still clears
         every tower's repulsive disc by ENGAGE_LEAD_S of flight - the GUIDED switch and the first setpoint take
-        that long - so the field's trigger fires with its whole margin. An aircraft the autopilot
-        loiters toward a tower is engaged on the far side of its loiter instead (measured in the SITL: engaged
-        138 m from the loiter mission's tower while banking toward it, it cut 3 m into the tower's disc)."""
+        that long - so the field's trigger fires with its whole margin. An aircraft the autopilot loiters toward a
+        tower is engaged on the far side of its loiter instead (docs/design/decisions/engage-gate.md)."""
         holds = [""] * self.n
         waiting = [i for i in range(self.n) if known[i] and states_before[i] is State.WAITING]
         # join with the traffic: an aircraft flying against its path's direction turns up to 180° after the
         # take-over, sweeping both limit circles - at a tower's trigger range the latched γ then sends it round the
-        # wrong side (SITL join scan: two aircraft 7.1 m apart against 20 m, one of them into the tower's disc).
+        # wrong side (decisions/engage-gate.md).
         # A loitering aircraft's course sweeps every direction once a loiter turn (~20 s for an Aerosonde), so the
         # wait is bounded.
         for i in waiting:

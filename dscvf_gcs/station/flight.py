@@ -58,7 +58,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
     try:
         key = None
         if opts.signing_key_path is not None:
-            from dscvf_gcs.protocol import SigningKeyError, load_signing_key as load_key
+            from dscvf_gcs.protocol import SigningKeyError
+            from dscvf_gcs.protocol import load_signing_key as load_key
             try:
                 key = load_key(opts.signing_key_path)
             except SigningKeyError as exc:
@@ -73,8 +74,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
         try:
             link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
                              # --speedup is the first guess of the clock rate with --connect too: at 1 s wall
-                             # before the rate is measured, a sped-up SITL's GCS failsafe (5 vehicle s) fired during
-                             # the parameter reads and sent the fleet to RTL (SITL serial-link flight)
+                             # before the rate is measured, a sped-up SITL's GCS failsafe (5 vehicle s) would fire
+                             # during the parameter reads and send the fleet to RTL
                              heartbeat_period_s=heartbeat_period_s(opts.speedup),
                              course_rate_clock="vehicle", signing_key=key)
             link.start()

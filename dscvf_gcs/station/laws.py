@@ -48,8 +48,7 @@ def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     """r_c against the towers (RobotStates.static_safety_radius_m): with `guard: towers` the true r_c, else the
     lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's barrier closes on a tower's Q no faster than
     e^(−ū·t), so the roll-in lag costs a share of the clearance left, not a fixed V·lag (DSCVF's trigger alone fires
-    with a full turn grazing Q: it needs the margin). SITL, loiter mission: the detour 60 m off the circle instead of
-    90 m, clearance 9-10 m beyond r_c (docs/RESULTS.md, "The lag margin and the tower guard"). The discs of other
+    with a full turn grazing Q: it needs the margin; docs/design/decisions/lag-margin.md). The discs of other
     aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
     (step())."""
     return np.asarray(safety_radius_m if options.guard == "towers" else field_radius_m, dtype=float)
@@ -110,7 +109,7 @@ def heading_setpoint_rad(course_rad, turn_rate_cmd_rps, loop_tau_s: float = HEAD
     """Course setpoint that makes a first-order heading loop (θ̇ = (θ_sp − θ)/τ) fly the field's turn rate u:
     θ_sp = θ + τ·u. Sending θ_d itself would make the autopilot's loop the heading law (gain 1/τ, ~0.4 /s),
     which on a 250 m circle settles ~50 m outside the path; with θ + τ·u the law is the field's (section 5) and
-    the bank limit still caps |u| (measured in the SITL, no wind: path-error p95 2.7 m against 50 m)."""
+    the bank limit still caps |u| (docs/design/decisions/heading-setpoint.md)."""
     return wrap_pi(np.asarray(course_rad, dtype=float) + loop_tau_s * np.asarray(turn_rate_cmd_rps, dtype=float))
 
 

@@ -27,15 +27,31 @@ from dscvf_gcs.field.paths import lap_aligned, nearest_w
 from dscvf_gcs.metrics import FleetMetrics, StepSample
 from dscvf_gcs.station.blind import BlindSteeringMixin
 from dscvf_gcs.station.engage import EngagementMixin
-from dscvf_gcs.station.laws import (G_MPS2, SPEED_LEAD_S, TRACKING_LAG_S, bank_for_turn_rate_rad,
-                                    compass_course_deg, course_to_heading_rate_rps, dead_reckon,
-                                    heading_setpoint_rad, static_safety_radius_m, turn_limit_rps,
-                                    turn_rate_from_roll_rps, wrap_pi)
+from dscvf_gcs.station.laws import (
+    G_MPS2,
+    SPEED_LEAD_S,
+    TRACKING_LAG_S,
+    bank_for_turn_rate_rad,
+    compass_course_deg,
+    course_to_heading_rate_rps,
+    dead_reckon,
+    heading_setpoint_rad,
+    static_safety_radius_m,
+    turn_limit_rps,
+    turn_rate_from_roll_rps,
+    wrap_pi,
+)
 from dscvf_gcs.station.report import nearest_labels
 from dscvf_gcs.station.setup import ControlSetup, recover_time_s
 from dscvf_gcs.station.speed import SpeedHoldMixin
-from dscvf_gcs.station.timing import (MAX_DT_PERIODS, TICK_WINDOW_PERIODS, W_SUBSTEP_PERIODS, ClockRate, LoopTiming,
-                                      heartbeat_period_s)
+from dscvf_gcs.station.timing import (
+    MAX_DT_PERIODS,
+    TICK_WINDOW_PERIODS,
+    W_SUBSTEP_PERIODS,
+    ClockRate,
+    LoopTiming,
+    heartbeat_period_s,
+)
 from dscvf_gcs.supervisor import State, SupervisionLimits, Supervisor, Watchdog, is_stale, telemetry_age_s
 
 log = logging.getLogger("dscvf_gcs.station")
@@ -545,11 +561,9 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         turn); zero for the commanded ones (they avoid, and their next turn is the field's) and when stale."""
         idx = np.flatnonzero(known)
         # the other aircraft's own safety radius: the lag margin is the avoider's (its r_c in RobotStates), counted
-        # once - with both it was r_Q = 95 m between Aerosondes, and at a crowded join the episodes flung them
-        # across the circle into each other (SITL: 3 of 9 joins violated separation; 0 of 9 with it counted once)
-        # ... but an aircraft that does not avoid (taken over, not engaged, silent) moves on during the avoider's
-        # lag as well: its own lag margin is added (SITL: an aircraft in RTL, loitering round its home on the
-        # circle, came within 6 m of a commanded one seen as a plain 10 m disc)
+        # once (twice flung crowded joins across the circle into each other) ... but an aircraft that does not avoid
+        # (taken over, not engaged, silent) moves on during the avoider's lag as well: its own lag margin is added
+        # (docs/design/decisions/lag-margin.md)
         r_c = np.where(controlled, self.safety_radius_m, self.field_radius_m)
         v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
         blind = np.where(stale, v_max * age_s, 0.0)
@@ -566,7 +580,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         """Bank every step, or the course θ + τ·u; sample_vehicle_s (the time_boot_ms of this step's sample) is
         the course's stamp on the vehicle clock for the commander's rate limits, both dialects (ARCHITECTURE.md
         Time). The sample's own stamp, not time_boot_ms + age: that estimate jitters with the receive latency
-        times the speed-up (measured in the SITL: 15 % fewer commands sent, 104 against 122 in 20 vehicle s)."""
+        times the speed-up and sent fewer commands (docs/design/decisions/heading-setpoint.md)."""
         lv = self.live[i]
         sysid = self.sysids[i]
         cmd = self.link.commander(sysid)

@@ -13,10 +13,19 @@ import numpy as np
 
 from dscvf_gcs.mission.frame import wind_velocity_mps
 from dscvf_gcs.station.engage import describe
-from dscvf_gcs.station.laws import (GROUND_SPEED_FILTER_S, GROUND_SPEED_INT_MAX_MPS, GROUND_SPEED_KI_PS,
-                                    GROUND_SPEED_KP, PROGRESS_COS_MIN, PROGRESS_RATIO_MAX, SPEED_MARGIN_MPS,
-                                    SPEED_MIN_PERIOD_S, SPEED_RESEND_MPS, airspeed_for_ground_speed_mps,
-                                    spacing_ground_speed_mps)
+from dscvf_gcs.station.laws import (
+    GROUND_SPEED_FILTER_S,
+    GROUND_SPEED_INT_MAX_MPS,
+    GROUND_SPEED_KI_PS,
+    GROUND_SPEED_KP,
+    PROGRESS_COS_MIN,
+    PROGRESS_RATIO_MAX,
+    SPEED_MARGIN_MPS,
+    SPEED_MIN_PERIOD_S,
+    SPEED_RESEND_MPS,
+    airspeed_for_ground_speed_mps,
+    spacing_ground_speed_mps,
+)
 
 log = logging.getLogger("dscvf_gcs.station")
 

@@ -17,9 +17,19 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
-                             dscvf_step, even_offsets, ring_graph)
+from dscvf_gcs.field import (
+    Coordination,
+    FieldMemory,
+    FieldOptions,
+    Obstacles,
+    RobotStates,
+    Sensed,
+    dscvf_step,
+    even_offsets,
+    ring_graph,
+)
 from dscvf_gcs.field.paths import Circle
+from dscvf_gcs.field.physics import turn_rate_limit_rps
 from sim.kinematic import arc_step
 
 # UAV-scale fleet (BENCHMARKS.md): 20 m/s, 35° bank, 10 m safety radius, 40 m towers.
@@ -29,7 +39,6 @@ SAFETY_RADIUS_M = 10.0
 SPACING_M = 200.0                 # along the path between neighbours
 OBSTACLE_RADIUS_M = 40.0
 N_OBSTACLES = 20
-G_MPS2 = 9.80665
 
 
 def _place_obstacles(path, radius_m, starts_m, rng):
@@ -51,7 +60,7 @@ def make_fleet(n: int, avoidance: str, seed: int = 0):
     rng = np.random.default_rng(seed)
     radius_m = max(n * SPACING_M / (2 * np.pi), 400.0)
     path = Circle(radius_m)
-    u_max = G_MPS2 * np.tan(np.radians(ROLL_LIMIT_DEG)) / SPEED_MPS
+    u_max = float(turn_rate_limit_rps(ROLL_LIMIT_DEG, SPEED_MPS))
     w_star = even_offsets(n, path.period_w)
     w0 = w_star.copy()
     pos = path.f(w0) + rng.normal(0.0, 5.0, (n, 2))

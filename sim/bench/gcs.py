@@ -1,4 +1,5 @@
-"""GCS loop latency: telemetry receipt -> setpoint sent, measured from the run's own fleet.tlog (BENCHMARKS.md, cost).
+"""GCS loop latency: telemetry receipt -> setpoint sent, measured from the run's own fleet.tlog
+(BENCHMARKS.md "SITL-side benchmarks").
 
     python -m sim.bench.gcs [--sizes 4 16] [--duration 60] [--speedup 1] [--out runs/bench_gcs.json]
 
@@ -11,8 +12,8 @@ tick plus the field step plus the send. Prints median / p99 per N and writes JSO
 
 How to read it: the positions stream at the control rate (10 Hz vehicle time), so the latency is the phase between
 the telemetry and the control step (anywhere in one telemetry interval, also printed) plus the step up to the send.
-A loop ticking at a fixed phase makes that phase a constant of the run, drawn by the start-up timing: at 1x the same
-16-aircraft fleet measured 46, 72 and 90 ms medians in three runs (the step itself: ~6 ms). At a high speed-up a
+A loop ticking at a fixed phase makes that phase a constant of the run, drawn by the start-up timing, so the median
+differs from run to run of one fleet (docs/design/decisions/aligned-tick.md). At a high speed-up a
 position can arrive while the step runs, so "the latest position" is then newer than the one the step used and the
 figure is a lower bound.
 """

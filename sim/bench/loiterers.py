@@ -14,9 +14,9 @@ gate: a full turn must clear every tower's repulsive disc by ENGAGE_LEAD_S of fl
 `--synthetic` replaces the rig's tracks by ideal loiters (loiter_track: `--radius` m at the aircraft's cruise,
 clockwise as ArduPlane's default and counter-clockwise) centred on the path `--before` metres of path ahead of the
 first tower, every 30° of phase: the loiterer next to the tower, where the two episodes overlap. Methods (both
-modes): the mission's options with the paper's trigger; with the relative one, the loiterer's turn rate known (as the GCS
-gives it, from the roll of an aircraft it does not command); the same predicting it straight on; and that with
-`guard: off` (the fifth session's mission).
+modes): the mission's options with the paper's trigger; with the relative one, the loiterer's turn rate known (as the
+GCS gives it, from the roll of an aircraft it does not command); the same predicting it straight on; and that with
+`guard: off` (the mission without the tower guard, docs/design/decisions/tower-guard.md).
 Prints a table and writes JSON. A benchmark, not a test: tests/test_field_encounters.py and tests/test_field_guard.py
 assert the synthetic cases.
 """
@@ -35,13 +35,12 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
 from dscvf_gcs.field import Coordination, FieldMemory, RobotStates, Sensed, dscvf_step  # noqa: E402
 from dscvf_gcs.mission import load_plan, start_w  # noqa: E402
 from dscvf_gcs.protocol import parse_ready_line  # noqa: E402
 from dscvf_gcs.station.laws import TRACKING_LAG_S, engage_clearance_m, static_safety_radius_m  # noqa: E402
 from sim.bench.sitl import stop_rig  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 ROLL_IN_DELAY_S = 0.3        # the autopilot realises a turn rate ~0.8 s late (missions/loiter.yaml): delay ...

@@ -19,13 +19,12 @@ from pathlib import Path as FsPath
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dscvf_gcs.field import (Coordination, FieldOptions, Obstacles, RobotStates, edges_graph, even_offsets,
-                             ring_graph)
+from dscvf_gcs.field import Coordination, FieldOptions, Obstacles, RobotStates, edges_graph, even_offsets, ring_graph
 from dscvf_gcs.field.paths import Circle, Line
+from dscvf_gcs.field.physics import turn_rate_limit_rps
 from sim import kinematic
 
 MISSIONS_DIR = FsPath(__file__).resolve().parents[2] / "missions"
-G_MPS2 = 9.80665
 
 # ---------------------------------------------------------------- scales (BENCHMARKS.md "UAV-scale variants")
 SCALES = {
@@ -45,7 +44,7 @@ def scale_values(scale: str) -> dict:
         raise ValueError(f"scale: unknown scale {scale!r}. Fix: use one of {sorted(SCALES)}")
     s = dict(SCALES[scale])
     if "turn_limit_rps" not in s:
-        s["turn_limit_rps"] = G_MPS2 * np.tan(np.radians(s["roll_limit_deg"])) / s["speed_mps"]
+        s["turn_limit_rps"] = float(turn_rate_limit_rps(s["roll_limit_deg"], s["speed_mps"]))
     s["rho_m"] = s["speed_mps"] / s["turn_limit_rps"]
     s["length_scale_m"] = s["length_unit_m"] / 5.0
     return s

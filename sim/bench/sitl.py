@@ -20,10 +20,9 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
 from dscvf_gcs.protocol import parse_ready_line  # noqa: E402
 from sim.rig.fleet import default_workers  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 TARGETS = {1: 50.0, 16: 10.0}

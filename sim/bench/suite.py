@@ -1,4 +1,4 @@
-"""Benchmark: DSCVF against the strongest baselines on the scenario suite S0–S7 (BENCHMARKS.md, issue 5).
+"""Benchmark: DSCVF against the strongest baselines on the scenario suite S0–S7 (BENCHMARKS.md).
 
     python -m sim.bench [--quick] [--out DIR] [--families S1 S4] [--scales paper uav] [--methods dscvf cbf]
                         [--seeds K] [--max-duration S] [--no-plots]
@@ -33,7 +33,6 @@ from sim.bench.baselines.composite_gvf import composite_gvf_step  # noqa: E402
 from sim.bench.baselines.gvf_only import gvf_only_step  # noqa: E402
 from sim.bench.baselines.orca import orca_step  # noqa: E402
 from sim.kinematic import metrics  # noqa: E402
-
 
 # ---------------------------------------------------------------- methods
 SAFETY_RADIUS = object()     # a dscvf_variant value: the fleet's largest safety radius r_c (metres)
@@ -71,10 +70,10 @@ METHODS = {
     "dscvf-margin": dscvf_variant(gamma_margin_m=SAFETY_RADIUS),
     "dscvf-rel-margin": dscvf_variant(trigger="relative", gamma_margin_m=SAFETY_RADIUS),
     # w kept abreast while avoiding; with it, a tower's level at the circle the trigger certified (gamma: reachable)
-    # and the relative trigger: the options missions/loiter.yaml flies (docs/RESULTS.md, "A tower on the path")
+    # and the relative trigger: the options missions/loiter.yaml flies (docs/design/decisions/gamma-reachable.md)
     "dscvf-abreast": dscvf_variant(w_episode="abreast"),
     "dscvf-rel-reach": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast"),
-    # the turn command keeps a full turn clear of the towers being avoided (docs/RESULTS.md, "Two episodes at once"):
+    # the turn command keeps a full turn clear of the towers being avoided (docs/design/decisions/tower-guard.md):
     # alone on the paper's field, and with the options above (what missions/loiter.yaml flies)
     "dscvf-guard": dscvf_variant(guard="towers"),
     "dscvf-rel-reach-guard": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast", guard="towers"),
@@ -333,6 +332,7 @@ def plot_scenario(results: dict, out_png):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from sim.kinematic import plots
     names = list(results)
     cols = min(5, len(names))

@@ -10,14 +10,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dscvf_gcs.field.cooperative import laplacian_edges as _edge_array
+from dscvf_gcs.field.heading import wrap_angle as wrap_pi  # noqa: F401  (wrap to (−π, π], the field's)
+from dscvf_gcs.metrics import stats_rms_p95_max as _stats
+
 TWO_PI = 2.0 * np.pi
 # Below this |u·dt| an arc is treated as its chord, minus the chord-deviation bound (kept conservative).
 STRAIGHT_TURN_RAD = 1e-4
-
-
-def wrap_pi(angle_rad):
-    """Wrap to (−π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), TWO_PI)
 
 
 def arc_deviation_bound_m(speed_mps, turn_rate_rps, dt_s):
@@ -182,12 +181,10 @@ class ContinuousMonitor:
 # ---------------------------------------------------------------- statistics of recorded series
 
 def stats_rms_p95_max(values) -> dict:
-    """{rms, p95, max} of |values| (nan-safe); nan entries when empty."""
-    x = np.abs(np.asarray(values, dtype=float))
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return {"rms": float("nan"), "p95": float("nan"), "max": float("nan")}
-    return {"rms": float(np.sqrt(np.mean(x * x))), "p95": float(np.percentile(x, 95)), "max": float(x.max())}
+    """{rms, p95, max} of |values| over the finite ones (dscvf_gcs.metrics.stats_rms_p95_max); nan entries when
+    there are none."""
+    x = np.asarray(values, dtype=float)
+    return _stats(x[np.isfinite(x)], empty=float("nan"))
 
 
 def true_path_distance_m(path, points_m, w_hint, samples: int = 4000, newton_steps: int = 3):
@@ -226,13 +223,6 @@ def pair_errors(w, w_star, i, j):
 
 
 def laplacian_edges(laplacian):
-    """Undirected edge list (i < j) of a Laplacian (off-diagonal non-zeros)."""
-    coo = laplacian.tocoo() if hasattr(laplacian, "tocoo") else None
-    if coo is None:
-        rows, cols = np.nonzero(np.asarray(laplacian))
-        vals = np.asarray(laplacian)[rows, cols]
-    else:
-        rows, cols, vals = coo.row, coo.col, coo.data
-    keep = (rows < cols) & (vals != 0)
-    edges = np.unique(np.stack([rows[keep], cols[keep]], axis=1), axis=0)
+    """Undirected edge list (i < j) of a Laplacian as (i, j) index arrays (dscvf_gcs.field.cooperative's edges)."""
+    edges = _edge_array(laplacian)
     return edges[:, 0], edges[:, 1]

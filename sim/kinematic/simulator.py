@@ -19,11 +19,9 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from dscvf_gcs.field import (Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed,
-                             dscvf_step)
+from dscvf_gcs.field import Coordination, FieldMemory, FieldOptions, Obstacles, RobotStates, Sensed, dscvf_step
 from dscvf_gcs.field.paths import Line
 from sim.kinematic import metrics
-
 
 # ---------------------------------------------------------------- integration
 
@@ -93,7 +91,8 @@ def parse_gamma(text):
     try:
         return float(text)
     except ValueError:
-        raise ValueError(f"gamma: {text!r} is not valid. Fix: use adaptive, adaptive-unlatched, reachable or a number")
+        raise ValueError(f"gamma: {text!r} is not valid. "
+                         "Fix: use adaptive, adaptive-unlatched, reachable or a number") from None
 
 
 # ---------------------------------------------------------------- results

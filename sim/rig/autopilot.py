@@ -38,7 +38,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-GRAVITY_MPS2 = 9.80665
+from dscvf_gcs.field.physics import G_MPS2, turn_radius_m
+
 MODE_NUMBERS = {"MANUAL": 0, "CIRCLE": 1, "FBWA": 5, "AUTO": 10, "RTL": 11, "LOITER": 12, "TAKEOFF": 13,
                 "GUIDED": 15}
 MODE_NAMES = {number: name for name, number in MODE_NUMBERS.items()}
@@ -104,8 +105,9 @@ class NavOutput:
     target_alt_amsl_m: float | None = None
 
 
-class LocalFrame:
-    """North/east metres about a reference point: equirectangular with the WGS-84 radii of curvature there.
+class EquirectangularFrame:
+    """North/east metres about a reference point: equirectangular with the WGS-84 radii of curvature there (not the
+    mission's tangent-plane LocalFrame of dscvf_gcs/mission/frame.py: plain floats, cheap at the autopilot's rate).
     Local scale is exact to ~1e-4 within 10 km; positions differ from a tangent-plane ENU by < d^2/R. Targets and
     positions arrive as lat/lon and go through this one frame, so navigation is self-consistent."""
 
@@ -135,7 +137,7 @@ def _clip(x: float, lo: float, hi: float) -> float:
 class Autopilot:
     """One aircraft's autopilot. The vehicle calls `outer` at 40 Hz and `inner` at 120 Hz."""
 
-    def __init__(self, profile: dict, sysid: int, frame: LocalFrame, trim_throttle: float = 0.7,
+    def __init__(self, profile: dict, sysid: int, frame: EquirectangularFrame, trim_throttle: float = 0.7,
                  turn_pitch_ff_rad: float = 0.12) -> None:
         self.params: dict[str, float] = default_params(profile, sysid)
         self.frame = frame                         # home frame: (0, 0) is home, altitudes relative to home
@@ -218,7 +220,7 @@ class Autopilot:
             return False
         accel_mps2 = max(float(lateral_accel_mps2), 0.0)
         self._course_cmd_rad = math.radians(course_deg)
-        self._course_bank_limit_rad = min(math.atan(accel_mps2 / GRAVITY_MPS2), self._roll_limit_rad())
+        self._course_bank_limit_rad = min(math.atan(accel_mps2 / G_MPS2), self._roll_limit_rad())
         return True
 
     def guided_clear_heading(self) -> None:
@@ -352,7 +354,7 @@ class Autopilot:
         elevator = scale * (-(PITCH_KP * e_pitch + PITCH_KI * self._i_pitch) + PITCH_KD * (q_rps - q_ref))
         # rudder: yaw damper about the coordinated-turn rate g sin(phi) cos(theta) / V, plus PI driving the body-y
         # specific force ny to zero (sideslip beta > 0 gives ny < 0, and -rudder yaws the nose right into it)
-        r_turn = GRAVITY_MPS2 * math.sin(roll_rad) * math.cos(pitch_rad) / max(self.tas_mps, 5.0)
+        r_turn = G_MPS2 * math.sin(roll_rad) * math.cos(pitch_rad) / max(self.tas_mps, 5.0)
         self._i_slip = _clip(self._i_slip + ny_g * dt_s, -0.15 / SLIP_KI, 0.15 / SLIP_KI)
         rudder = scale * (YAW_KR * (r_rps - r_turn) + SLIP_KP * ny_g + SLIP_KI * self._i_slip)
         return (_clip(aileron, -AILERON_MAX_RAD, AILERON_MAX_RAD), _clip(elevator, -ELEVATOR_MAX_RAD, ELEVATOR_MAX_RAD),
@@ -414,7 +416,7 @@ class Autopilot:
         error = _wrap_pi(self._course_cmd_rad - self.course_rad)
         self._nav_course_rad = self._course_cmd_rad
         rate_rps = error / COURSE_TAU_S
-        bank_rad = math.atan(self.tas_mps * rate_rps / GRAVITY_MPS2)
+        bank_rad = math.atan(self.tas_mps * rate_rps / G_MPS2)
         bank_limit = min(self._course_bank_limit_rad, limit_rad) if self.mode == "GUIDED" else limit_rad
         return _clip(bank_rad, -bank_limit, bank_limit)
 
@@ -426,7 +428,7 @@ class Autopilot:
         bank_limit_deg = _clip(self.params["NAVL1_LIM_BANK"], 0.0, 89.0)
         if bank_limit_deg <= 0.0:
             return radius * eas2tas_sq
-        sea_level_radius = self.airspeed_target_mps ** 2 / (GRAVITY_MPS2 * math.tan(math.radians(bank_limit_deg)))
+        sea_level_radius = float(turn_radius_m(bank_limit_deg, self.airspeed_target_mps))
         return radius * eas2tas_sq if sea_level_radius > radius else max(sea_level_radius * eas2tas_sq, radius)
 
     def _loiter(self, limit_rad: float) -> float:
@@ -460,7 +462,7 @@ class Autopilot:
         # reported nav bearing: toward the centre while capturing, the circle's tangent once on it
         bearing_out = math.atan2(ue, un)
         self._nav_course_rad = bearing_out + math.pi if capture else bearing_out + direction * 0.5 * math.pi
-        bank_rad = math.atan(accel / GRAVITY_MPS2)
+        bank_rad = math.atan(accel / G_MPS2)
         return _clip(bank_rad, -limit_rad, limit_rad)
 
     def _longitudinal(self, dt_s: float, roll_rad: float) -> None:

@@ -53,12 +53,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
 from dscvf_gcs import protocol  # noqa: E402
-from dscvf_gcs.protocol import (DEFAULT_BASE_PORT, PORT_STRIDE, SigningKeyError, apply_signing,  # noqa: E402
-                                load_signing_key)
+from dscvf_gcs.protocol import DEFAULT_BASE_PORT, PORT_STRIDE, SigningKeyError, apply_signing, load_signing_key  # noqa: E402
 from sim.rig.mavlink_endpoint import MavlinkEndpoint  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 PROG = protocol.RIG_PROG
 STEP_S = 1.0 / 60.0                  # vehicle time per worker step (2 JSBSim substeps at 120 Hz)

@@ -12,7 +12,14 @@ from pathlib import Path
 import pymap3d
 import yaml
 
-from sim.rig.autopilot import AILERON_MAX_RAD, ELEVATOR_MAX_RAD, OUTER_DIVIDER, RUDDER_MAX_RAD, Autopilot, LocalFrame
+from sim.rig.autopilot import (
+    AILERON_MAX_RAD,
+    ELEVATOR_MAX_RAD,
+    OUTER_DIVIDER,
+    RUDDER_MAX_RAD,
+    Autopilot,
+    EquirectangularFrame,
+)
 from sim.rig.jsbsim_model import AIRCRAFT_DIR, FT_PER_M, M_PER_FT, STEP_RATE_HZ, JSBSimModel
 from sim.rig.wind import Wind
 
@@ -62,7 +69,7 @@ class SimVehicle:
         lat, lon, _ = pymap3d.enu2geodetic(start_east_m, start_north_m, 0.0, origin_lat_deg, origin_lon_deg,
                                            origin_alt_amsl_m)
         self.home = (float(lat), float(lon), float(origin_alt_amsl_m))   # ground below the start point
-        self.frame = LocalFrame(*self.home)
+        self.frame = EquirectangularFrame(*self.home)
         self.model = JSBSimModel(profile["jsbsim_model"], aircraft_root)
         self.crashed = False
         self._bind_nodes()

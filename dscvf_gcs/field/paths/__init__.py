@@ -43,4 +43,5 @@ def make_path(spec: dict) -> Path:
         raise ValueError(f"path ({kind}): {exc}. Fix: give the parameters {accepted}") from exc
 
 
-__all__ = ["Path", "Circle", "Ellipse", "Lissajous", "Line", "Spline", "PATH_TYPES", "make_path", "nearest_w", "lap_aligned"]
+__all__ = ["Path", "Circle", "Ellipse", "Lissajous", "Line", "Spline", "PATH_TYPES", "make_path", "nearest_w",
+           "lap_aligned"]

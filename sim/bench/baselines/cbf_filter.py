@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import (BaselineMemory, clip_turn, commands, cooperative, course_demand, disc_pairs, next_state)
+from .common import BaselineMemory, clip_turn, commands, cooperative, course_demand, disc_pairs, next_state
 
 GRID = 13             # turn-rate candidates across [−ū, ū] (besides the nominal)
 

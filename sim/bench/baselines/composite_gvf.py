@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import (BaselineMemory, clip_turn, commands, cooperative, course_demand, disc_pairs, lookup)
+from .common import BaselineMemory, clip_turn, commands, cooperative, course_demand, disc_pairs, lookup
 
 MARGIN_RHO = 1.0      # r_M = r_Q + 1·ρ: the reactive path
 BOUNDARY_RHO = 2.0    # r_R = r_Q + 2·ρ: the reactive boundary
@@ -27,7 +27,7 @@ def _h(x):
     return np.where(x > 0.0, np.exp(-1.0 / np.maximum(x, 1e-300)), 0.0)
 
 
-def smooth_weight(phi, phi_m, phi_r, l=BUMP_L):
+def smooth_weight(phi, phi_m, phi_r, l=BUMP_L):  # noqa: E741  (the paper's l)
     """λ: 1 for φ ≤ φ_m, 0 for φ ≥ φ_r, C∞ in between (the step uses φ_m = 0, the repulsive boundary)."""
     band = np.maximum(phi_r - phi_m, 1e-12)
     a = _h((phi_r - phi) / (l * band))

@@ -16,7 +16,7 @@ from dscvf_gcs.station.timing import LATE_STEP_PERIODS, STARVED_FRACTION
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "loiter.yaml"
 SYSIDS = [1, 2, 3, 4]
-SPEEDUP = 10
+SPEEDUP = 5                 # the flights judged on behaviour, at a speed-up a 2-core machine holds (late-steps.md)
 AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_deg_observed",
                  "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
                  "min_separation_m", "min_obstacle_clearance_m", "avoidance_active_frac", "commands_sent",

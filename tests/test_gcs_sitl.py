@@ -1,6 +1,7 @@
 """The ground station against the real JSBSim SITL fleet (dscvf-sitl) over loopback MAVLink.
 
-Each test runs the real `dscvf-gcs` process on missions/loiter.yaml, sped up 10×:
+Each test runs the real `dscvf-gcs` process on missions/loiter.yaml, sped up 5× (gcs_process.SPEEDUP), the flights
+judged on their figures at 10× (the acceptance's) or, when the loop starved there, slower (fly_on_time):
 - a flight with a pilot taking one aircraft back from ANOTHER pymavlink client mid-run (DO_SET_MODE FBWA);
 - Ctrl-C (SIGINT) mid-run: every aircraft released to LOITER, run folder complete, exit 0;
 - one aircraft's telemetry cut for a while by a UDP relay between the rig and the GCS (--connect);
@@ -41,8 +42,9 @@ from pymavlink import mavutil  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
-ACCEPTANCE_SPEEDUP = 10     # the acceptance's own speed-up; the loop keeps up at 10x on a 2-core machine since the
-                            # receiver stamps packets on arrival (docs/design/decisions/arrival-stamps.md)
+ACCEPTANCE_SPEEDUP = 10     # the acceptance's own speed-up; a flight whose loop starved there (a slow or busy host:
+                            # docs/design/decisions/late-steps.md) is flown again slower (fly_on_time)
+SLOWER_SPEEDUPS = (5, 2.5)  # ... at these, in turn
 
 PATH_ERROR_P95_MAX_M = 10.0                   # the acceptance: settled path-error p95
 COORDINATION_MAX_W = math.radians(5.0)        # the acceptance: 5° of spacing (w is the circle's angle)
@@ -55,9 +57,10 @@ CIRCLE_RADIUS_M = 250.0                       # the loiter circle (w is its angl
 def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE_SPEEDUP):
     """A whole flight to its --duration, judged only once its loop kept up (control_rate_hz.starved false: at most
     STARVED_FRACTION of its periods missed or late): the figures are then the field's, not a starved loop's. A
-    starved flight (a busy machine) is reported and flown again at half the speed-up, once; the summary of the
-    flight that kept up and its run folder."""
-    for attempt, x in enumerate((speedup, speedup / 2.0)):
+    starved flight (a slow or busy host) is reported and flown again at the next of SLOWER_SPEEDUPS; the summary
+    of the flight that kept up and its run folder."""
+    tried = []
+    for attempt, x in enumerate((speedup, *(v for v in SLOWER_SPEEDUPS if v < speedup))):
         out = Path(out_dir) if attempt == 0 else Path(f"{out_dir}-{x:g}x")
         proc = start_gcs(out, "--duration", f"{duration_s:g}", *extra, mission=mission, speedup=x)
         try:
@@ -73,8 +76,10 @@ def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE
             assert "starved" not in err            # the CLI warns exactly when summary.json says starved
             return summary, out
         assert "the control loop was starved" in err, err[-2000:]
-        warnings.warn(f"the control loop was starved at {x:g}x ({rate}); flying again at {x / 2:g}x", stacklevel=2)
-    pytest.fail(f"the control loop was starved at {speedup:g}x and {speedup / 2:g}x: {rate}")
+        tried.append(f"{x:g}x: {rate['missed_steps']} of {rate['expected_steps']} periods missed, "
+                     f"{rate['late_steps']} late")
+        warnings.warn(f"the control loop was starved at {x:g}x ({rate}); flying again slower", stacklevel=2)
+    pytest.fail(f"the control loop was starved at every speed-up tried: {'; '.join(tried)}")
 
 
 def assert_safe(summary, check_separation=True):

@@ -195,6 +195,7 @@ def test_degenerate_direction_holds_course_and_w_and_turns_at_full_rate():
     assert np.all(np.isfinite(cmd.course_cmd_rad)) and mem.w[1] != w[1]
 
 
+@pytest.mark.slow
 def test_feedforward_removes_the_steady_course_lag_of_the_paper_law():
     """On a circle the paper law needs a course error e = κv/k_θ to turn, which shows as a steady offset
     φ_n ≈ ‖f′‖·tan(e)/k from the path; the feed-forward law turns with θ̇_d and has (almost) none."""

@@ -202,6 +202,7 @@ def _tower_clearance(margin, offset, dt_s=0.02):
     return clearance
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("offset", [0.0, 0.3, -0.6])
 def test_gamma_margin_holds_the_robot_outside_q(offset):
     """The trigger certifies a full turn grazing r_Q + m and fires at most one step (v·dt) late relative to the

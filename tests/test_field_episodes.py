@@ -70,6 +70,7 @@ def adaptive_passes():
     return {u_bar: one_pass(FieldOptions(k_theta=K_THETA), turn_limit_rps=u_bar) for u_bar in (1.0, 4.0)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("u_bar", [1.0, 4.0])
 def test_one_episode_per_pass_without_chattering(adaptive_passes, u_bar):
     log = adaptive_passes[u_bar]
@@ -118,6 +119,7 @@ def test_fixed_gamma_uses_the_given_level():
 @pytest.mark.parametrize("options", [pytest.param(FieldOptions(bump="smooth", law="feedforward", k_theta=K_THETA),
                                                   marks=pytest.mark.slow),
                                      FieldOptions(reactive="literal", k_theta=K_THETA)], ids=["smooth-ff", "literal"])
+@pytest.mark.slow
 def test_options_pass_the_obstacle_with_one_episode(options):
     log = one_pass(options, turn_limit_rps=2.0)
     assert log["started"].sum() == 1 and edges(log["avoiding"]) == (1, 1)

@@ -102,6 +102,7 @@ def test_off_ignores_other_robots():
     assert log["sep"].min() < 0.05                               # they fly straight through each other
 
 
+@pytest.mark.slow
 def test_non_cooperative_disc_is_avoided_even_by_the_lowest_priority():
     """A disc (an aircraft a pilot took back) hovering on robot 0's line: robot 0, priority 0, goes round it."""
     paths = [Line((-8.0, 0.0), (1.0, 0.0))]

@@ -96,6 +96,7 @@ def test_abreast_keeps_the_virtual_point_beside_the_aircraft_round_the_tower(pla
     assert _along_lag_m(plan, paper).max() > bound_m
 
 
+@pytest.mark.slow
 def test_reachable_comes_back_to_the_path_sooner_than_the_latched_level(plan):
     """gamma: reachable with w_episode: abreast against the paper's latched γ, both at the mission's gains. The
     aircraft triggers ~125 m from the tower's centre with ρ = 76 m: it cannot hold that level (closest approach

@@ -23,6 +23,7 @@ def _run(*args, timeout=300):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_cli_writes_summary_trajectories_and_plots(tmp_path):
     out = tmp_path / "run"
     proc = _run("--mission", MISSION, "--duration", "1.0", "--out", out)
@@ -48,6 +49,7 @@ def test_cli_writes_summary_trajectories_and_plots(tmp_path):
         assert (out / "plots" / f"{name}.png").stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_cli_overrides_reach_the_field_and_no_plots(tmp_path):
     out = tmp_path / "run"
     proc = _run("--mission", MISSION, "--duration", "0.5", "--gamma", "2", "--reactive", "literal",

@@ -164,6 +164,7 @@ def test_course_command_flown_and_rate_limited(link, planes):
         cmd.send_course(float("nan"), accel)
 
 
+@pytest.mark.slow
 def test_course_rate_limits_hold_in_vehicle_time(link, planes):
     plane = add_plane(planes, link, sysid=13, mode=GUIDED, clock_rate=10.0)    # a SITL at 10x real time
     link.wait_for_vehicles({13}, 5.0)
@@ -177,6 +178,7 @@ def test_course_rate_limits_hold_in_vehicle_time(link, planes):
     assert 12 <= n <= 25                     # ~1 Hz keep-alive in vehicle time (not 2 in 2 wall seconds)
 
 
+@pytest.mark.slow
 def test_course_rate_limits_on_the_vehicle_clock_while_the_course_changes(link, planes):
     plane = add_plane(planes, link, sysid=14, mode=GUIDED, clock_rate=10.0)    # a SITL at 10x real time
     link.wait_for_vehicles({14}, 5.0)
@@ -366,6 +368,7 @@ def test_ack_for_another_gcs_is_not_ours(link, planes):
     assert events_of(link, "command_timeout")
 
 
+@pytest.mark.slow
 def test_duplicate_sysid_from_two_addresses_is_refused(link, planes):
     first = add_plane(planes, link, sysid=20, mode=GUIDED)
     link.wait_for_vehicles({20}, 5.0)
@@ -510,6 +513,7 @@ def test_px4_modes_and_course(link, planes):
     assert targets[-1].vx > 15.0 and abs(targets[-1].vy) < 0.5     # velocity along the course (north)
 
 
+@pytest.mark.slow
 def test_tlog_is_readable_by_pymavlink(tmp_path, planes):
     path = tmp_path / "fleet.tlog"
     gcs = FleetLink(["udpin:127.0.0.1:0"], str(path))
@@ -571,6 +575,7 @@ def _read_messages(sock, parser, wanted: set[str], timeout_s: float) -> dict[str
     return got
 
 
+@pytest.mark.slow
 def test_tcp_client_reconnects_and_rerequests_streams():
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

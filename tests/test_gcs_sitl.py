@@ -45,6 +45,8 @@ pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 ACCEPTANCE_SPEEDUP = 10     # the acceptance's own speed-up; a flight whose loop starved there (a slow or busy host:
                             # docs/design/decisions/late-steps.md) is flown again slower (fly_on_time)
 SLOWER_SPEEDUPS = (5, 2.5)  # ... at these, in turn
+LINK_CUT_SPEEDUP = 10       # the link-cut flight's script is timed in wall seconds around the 10x it was built for:
+                            # at 5x aircraft 3's own RTL (the rig's, which avoids nothing) crossed the tower's disc
 
 PATH_ERROR_P95_MAX_M = 10.0                   # the acceptance: settled path-error p95
 COORDINATION_MAX_W = math.radians(5.0)        # the acceptance: 5° of spacing (w is the circle's angle)
@@ -447,10 +449,10 @@ def test_an_aircraft_whose_link_fails_both_ways_is_predicted_into_its_failsafe_a
     out = tmp_path / "run"
     relays, proc = [], None
     try:
-        with tcp_rig(MISSION, SPEEDUP) as addresses:
+        with tcp_rig(MISSION, LINK_CUT_SPEEDUP) as addresses:
             relays = [CutRelay(address).start() for address in addresses]      # sysid order 1..4
             connect = [arg for r in relays for arg in ("--connect", r.url)]
-            proc = start_gcs(out, *connect, "--duration", "70")
+            proc = start_gcs(out, *connect, "--duration", "70", speedup=LINK_CUT_SPEEDUP)
             wait_events(out, proc, all_engaged)
             time.sleep(1.5)
             relays[2].cut = True                                                # aircraft 3: nothing either way

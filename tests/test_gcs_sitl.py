@@ -125,7 +125,7 @@ def test_flight_with_pilot_takeover(tmp_path):
         events = wait_events(out, proc, all_engaged)
         ready = next(e for e in events if e["event"] == "sitl_started")["ready_line"]
         tcp = ready.split("tcp: ", 1)[1].split(";", 1)[0].split(",")
-        time.sleep(2.0)                                        # ~20 s of vehicle time under DSCVF control
+        time.sleep(20.0 / SPEEDUP)                             # ~20 s of vehicle time under DSCVF control
         # the pilot: another MAVLink client on aircraft 2's own port takes it back (FBWA)
         pilot = mavutil.mavlink_connection(f"tcp:{tcp[1]}", source_system=250, source_component=190)
         try:
@@ -172,7 +172,7 @@ def test_sigint_releases_every_aircraft(tmp_path):
     proc = start_gcs(out, "--duration", "600")
     try:
         wait_events(out, proc, all_engaged)
-        time.sleep(2.0)
+        time.sleep(20.0 / SPEEDUP)                                 # ~20 vehicle s
         os.kill(proc.pid, signal.SIGINT)                       # Ctrl-C to the dscvf-gcs process only
         rc, _, err = finish(proc)
     finally:
@@ -283,11 +283,11 @@ def test_telemetry_loss_of_one_aircraft(tmp_path):
         with single_port_rig(MISSION, relay.rig_port, SPEEDUP):
             proc = start_gcs(out, "--connect", f"udpin:127.0.0.1:{gcs_port}", "--duration", "70")
             wait_events(out, proc, all_engaged)
-            time.sleep(1.5)
+            time.sleep(15.0 / SPEEDUP)                         # the script in vehicle seconds
             relay.drop_sysid = 3                               # aircraft 3 goes silent ...
             wait_events(out, proc, lambda ev: any(e["event"] == "telemetry_lost" and e["sysid"] == 3 for e in ev),
                         timeout_wall_s=20)
-            time.sleep(1.0)                                    # ... for ~10 more vehicle seconds (3 s wall at most:
+            time.sleep(10.0 / SPEEDUP)                         # ... for ~10 more vehicle seconds (3 s wall at most:
                                                                # the link calls a vehicle lost after 3 s)
             relay.drop_sysid = None
             rc, _, err = finish(proc)

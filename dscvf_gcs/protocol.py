@@ -6,8 +6,13 @@ only the standard library.
 MAVLink 2 message signing: with a key, every packet a side sends is signed, and every packet it receives must carry
 a valid signature (HMAC: SHA-256 of key + packet, 48 bits, with a 48-bit timestamp in 10 µs units since 2015-01-01
 that may never go back per stream) - an unsigned or forged packet (a spoofed HEARTBEAT with one of our sysids, a
-replay) is dropped before the registry sees it and counted. The only unsigned message accepted is RADIO_STATUS: SiK
-telemetry radios inject it themselves, unsigned (ArduPilot accepts it unsigned for the same reason).
+replay) is dropped before the registry sees it and counted. A receiver with many peers keeps ONE ReplayGuard for all
+of them: a stream's (link id, sysid, compid) newest timestamp is the same whichever socket or address a packet came
+from, so a signed packet replayed from a new address is as old there as on the first (one parser per peer with its own
+state would take it as a new stream), and the timestamp is committed only after the signature checked (a forged
+one cannot push a stream's timestamp ahead and lock the real sender out). The only unsigned message accepted is
+RADIO_STATUS: SiK telemetry radios inject it themselves, unsigned (ArduPilot accepts it unsigned for the same
+reason).
 
 The key file: 64 hexadecimal characters (the 32-byte key itself), or a passphrase on its first line, whose SHA-256
 is the key - the convention of MAVProxy's `signing setup` and Mission Planner, so a key set on an autopilot with
@@ -26,6 +31,8 @@ READY_MARK (parse_ready_line).
 from __future__ import annotations
 
 import hashlib
+import hmac
+import threading
 import time
 from pathlib import Path
 
@@ -82,6 +89,38 @@ def apply_signing(mav, key: bytes, sign_outgoing: bool, link_id: int = 0) -> Non
     mav.signing.sign_outgoing = bool(sign_outgoing)
     mav.signing.timestamp = signing_timestamp_now()
     mav.signing.allow_unsigned_callback = _allow_unsigned
+
+
+NEW_STREAM_WINDOW = 60 * 100_000          # a stream never heard before may start at most 1 min behind now (MAVLink)
+
+
+class ReplayGuard:
+    """The signature and timestamp check of every parser of one receiver (module docstring); thread-safe. Use it as
+    the parsers' check_signature (mav.new_parser)."""
+
+    def __init__(self, key: bytes):
+        if len(key) != SIGNING_KEY_BYTES:
+            raise SigningKeyError(f"a MAVLink signing key is {SIGNING_KEY_BYTES} bytes (got {len(key)})")
+        self._key = bytes(key)
+        self._streams: dict[tuple, int] = {}
+        self._lock = threading.Lock()
+        self.replays = 0            # well-signed packets refused for their timestamp (replayed or too old)
+
+    def check(self, msgbuf, src_system: int, src_component: int) -> bool:
+        packet = bytes(msgbuf)
+        digest = hashlib.sha256(self._key + packet[:-6]).digest()[:6]
+        if not hmac.compare_digest(digest, packet[-6:]):
+            return False
+        stamp = int.from_bytes(packet[-12:-6], "little")
+        stream = (packet[-13], int(src_system), int(src_component))
+        with self._lock:
+            last = self._streams.get(stream)
+            fresh = stamp > last if last is not None else stamp + NEW_STREAM_WINDOW >= signing_timestamp_now()
+            if not fresh:
+                self.replays += 1
+                return False
+            self._streams[stream] = stamp
+        return True
 
 
 # ---------------------------------------------------------------- the rig's ports and ready line

@@ -7,6 +7,7 @@ One small state machine per sysid, fed with link snapshots (VehicleTrack) by the
        +------ failed -------+                             +--mode changed, not by us--> TAKEN_OVER (never again)
     any commanded state --release--> RELEASING --> RELEASED (final mode recorded)
     STALE for release_stale_after_s --> RELEASING (LOITER sent blind: a heading setpoint never times out)
+    ENGAGED / STALE, sysid found duplicate --> RELEASING (never steered again, handed back at once)
 
 Only ENGAGED aircraft are commanded. A take-over is final: an aircraft whose mode was changed away from the
 guided mode by someone else (pilot, fence, RC failsafe) is never commanded again, even if it later shows the
@@ -84,12 +85,22 @@ class Aircraft:
     guided_heartbeat_wall_s: float = -math.inf   # the heartbeat that confirmed the engagement (link clock)
 
 
-def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits) -> str:
-    """'' when the aircraft may be engaged, else the reason it may not (never arm or take off anything)."""
+def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits, wall_now_s: float | None = None) -> str:
+    """'' when the aircraft may be engaged, else the reason it may not (never arm or take off anything). wall_now_s
+    (the link's time.time() clock): a sysid another source claimed this recently is not engaged (registry.py)."""
     if track is None:
         return "not heard"
     if track.duplicate:
         return f"duplicate sysid ({track.duplicate_reason})"
+    rival = track.rival_claim(wall_now_s) if wall_now_s is not None and hasattr(track, "rival_claim") else ""
+    if rival:
+        return (f"duplicate sysid: another vehicle claims it from {rival}; give one of them a new sysid "
+                "(SYSID_THISMAV, MAV_SYSID on ArduPilot 4.7) or remove the other source")
+    other = (track.other_gcs_on_link(wall_now_s)
+             if wall_now_s is not None and hasattr(track, "other_gcs_on_link") else "")
+    if other and track.mode in (GUIDED, "OFFBOARD"):
+        return (f"already in {track.mode} with another ground station ({other}) on its link: it may be flying it; "
+                "stop that GCS (or put the aircraft in LOITER) before this one engages it")
     if not track.armed:
         return "disarmed"
     if track.mode not in ENGAGE_FROM_MODES:
@@ -152,6 +163,14 @@ class Supervisor:
                     # worker thread): its mode is the one we changed, not a pilot's (SITL: 1 run in 60 read
                     # the LOITER before our GUIDED as a take-over, 1 ms after the engagement)
                     return False
+                if getattr(track, "duplicate", False):
+                    # two aircraft behind one sysid (registry.py): neither may be steered; hand it back at once
+                    a.state = State.RELEASING
+                    a.reason = f"duplicate sysid ({track.duplicate_reason})"
+                    self._pending_release.append(sysid)
+                    self.failsafe_events += 1
+                    self._on_event("duplicate_release", sysid=sysid, reason=track.duplicate_reason)
+                    return False
                 if track.mode != a.guided_mode:
                     self._taken_over(a, track)
                     return False
@@ -189,7 +208,7 @@ class Supervisor:
             return out
 
     def _maybe_engage(self, a: Aircraft, track, wall_now_s: float, hold: str = "") -> bool:
-        why_not = eligibility(track, a.min_airspeed_mps, self.limits) or hold
+        why_not = eligibility(track, a.min_airspeed_mps, self.limits, wall_now_s) or hold
         if why_not != a.reason:
             if hold and why_not == hold:
                 self._on_event("engage_deferred", sysid=a.sysid, reason=hold)

@@ -150,6 +150,7 @@ class FakePlane:
                                                source_component=1, dialect="ardupilotmega")
         self.sysid, self.autopilot = sysid, autopilot
         self.results = dict(results or {})         # command id -> MAV_RESULT to answer (default 0)
+        self.denied_modes: set[int] = set()        # DO_SET_MODE to these custom modes: DENIED
         self.drop_acks = dict(drop_acks or {})     # command id -> how many ACKs to swallow first
         self.custom_mode = mode if custom_mode is None else custom_mode
         self.lat_deg, self.lon_deg, self.alt_amsl_m = lat_deg, lon_deg, ORIGIN[2] + 100.0
@@ -244,6 +245,9 @@ class FakePlane:
             if name in PARAMS:
                 self.conn.mav.param_value_send(name.encode(), PARAMS[name], 9, len(PARAMS), 0)
         elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.target_system == self.sysid:
+            if msg.command == mav.MAV_CMD_DO_SET_MODE and int(msg.param2) in self.denied_modes:
+                self.conn.mav.command_ack_send(msg.command, mav.MAV_RESULT_DENIED, 0, 0, 255, 190)
+                return
             result = self._ack(msg.command)
             if result != 0 and result is not None:
                 return

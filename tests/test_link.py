@@ -19,6 +19,7 @@ import pytest
 from dscvf_gcs.link import AckResult, CommandRefused, FleetLink, mav
 from dscvf_gcs.link.ardupilot import turn_radius_m
 from dscvf_gcs.link.commander import COURSE_KEEPALIVE_S
+from dscvf_gcs.supervisor import SupervisionLimits, eligibility
 from fakes import FBWA, GUIDED, ORIGIN, PARAMS, FakePlane, wait_for
 from pymavlink import mavutil
 
@@ -327,19 +328,25 @@ def test_ignored_bank_falls_back_to_reposition_carrot(link, planes):
     assert carrot.param3 == pytest.approx(radius_m, rel=0.05) and int(carrot.param2) & 1
 
 
-def test_release_falls_back_to_reposition_when_loiter_refused(link, planes):
-    plane = add_plane(planes, link, sysid=14, mode=GUIDED, results={mav.MAV_CMD_DO_SET_MODE: mav.MAV_RESULT_DENIED})
+def test_release_falls_back_to_rtl_never_to_guided_when_loiter_refused(link, planes):
+    plane = add_plane(planes, link, sysid=14, mode=GUIDED)
+    plane.denied_modes = {12}                                    # LOITER refused (a fence, a mode switch option)
     link.wait_for_vehicles({14}, 5.0)
     assert wait_for(lambda: link.vehicle(14).has_position)
-    cmd = link.commander(14)
-    cmd.read_params(["WP_LOITER_RAD"], 3.0)
-    result = cmd.release(timeout_s=2.0)
-    assert result.ok and result.command == mav.MAV_CMD_DO_REPOSITION
-    here = plane.commands(mav.MAV_CMD_DO_REPOSITION)[-1]
-    assert here.x * 1e-7 == pytest.approx(plane.lat_deg, abs=2e-4) and here.y * 1e-7 == pytest.approx(
-        plane.lon_deg, abs=2e-4)                         # within ~20 m: where the aircraft is
-    assert here.param3 == pytest.approx(PARAMS["WP_LOITER_RAD"])
-    assert len(plane.commands(mav.MAV_CMD_DO_SET_MODE)) == 1     # DENIED is final: not retried
+    result = link.commander(14).release(timeout_s=2.0)
+    assert result.ok and result.command == mav.MAV_CMD_DO_SET_MODE
+    assert wait_for(lambda: link.vehicle(14).mode == "RTL")      # flies home on its own, whatever the GCS does next
+    assert [int(c.param2) for c in plane.commands(mav.MAV_CMD_DO_SET_MODE)] == [12, 11]   # DENIED is final
+    assert plane.commands(mav.MAV_CMD_DO_REPOSITION) == []       # a reposition would switch it back to GUIDED
+
+
+def test_release_refused_twice_is_reported_and_sends_nothing_guided(link, planes):
+    plane = add_plane(planes, link, sysid=15, mode=GUIDED)
+    plane.denied_modes = {12, 11}
+    link.wait_for_vehicles({15}, 5.0)
+    result = link.commander(15).release(timeout_s=2.0)
+    assert not result.ok and "LOITER: DENIED" in result.detail and "RTL" in result.detail
+    assert plane.commands(mav.MAV_CMD_DO_REPOSITION) == [] and link.vehicle(15).mode == "GUIDED"
 
 
 def test_lost_ack_is_retried_with_confirmation_incremented(link, planes):
@@ -369,29 +376,32 @@ def test_ack_for_another_gcs_is_not_ours(link, planes):
 
 
 @pytest.mark.slow
-def test_duplicate_sysid_from_two_addresses_is_refused(link, planes):
+def test_second_source_of_a_sysid_is_dropped_and_blocks_only_its_engagement(link, planes):
     first = add_plane(planes, link, sysid=20, mode=GUIDED)
     link.wait_for_vehicles({20}, 5.0)
+    assert wait_for(lambda: link.vehicle(20).has_position)
     cmd = link.commander(20)
     assert cmd.set_mode("GUIDED", 3.0).ok
-    second = add_plane(planes, link, sysid=20, mode=GUIDED, lat_deg=ORIGIN[0] + 0.01)
-    assert wait_for(lambda: events_of(link, "duplicate_sysid"))
-    assert link.vehicle(20).duplicate
-    dup = events_of(link, "duplicate_sysid")
-    assert dup and dup[0]["sysid"] == 20 and "two sources" in dup[0]["reason"]
+    bound = link.vehicle(20).source
+    second = add_plane(planes, link, sysid=20, mode=FBWA, lat_deg=ORIGIN[0] + 0.01)   # another address, 1.1 km N
+    assert wait_for(lambda: events_of(link, "foreign_source"))
+    time.sleep(0.5)
+    track = link.vehicle(20)
+    assert track.source == bound and track.mode == "GUIDED"            # neither its mode nor its position taken
+    assert track.lat_deg == pytest.approx(first.lat_deg, abs=2e-4) and not track.duplicate
+    assert track.foreign_packets > 0 and track.rival_claim(time.time())     # engagement would be refused
+    assert "another vehicle claims it" in eligibility(track, 10.0, SupervisionLimits(), time.time())
     first.received.clear()
     second.received.clear()
     for _ in range(5):
         cmd.send_course(45.0, 9.8)
-        cmd.send_bank(0.2)
         time.sleep(0.25)
-    result = cmd.set_mode("LOITER", 1.0)
-    assert not result.ok and result.detail.startswith("refused")
-    time.sleep(0.3)
-    for plane in (first, second):
-        assert plane.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING) == []
-        assert plane.commands(mav.MAV_CMD_DO_SET_MODE) == [] and plane.of_type("SET_ATTITUDE_TARGET") == []
-    assert events_of(link, "command_refused")
+    assert cmd.release(timeout_s=2.0).ok                               # the hand-back goes through
+    assert first.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING) and first.commands(mav.MAV_CMD_DO_SET_MODE)
+    assert [m.get_type() for m in second.received if m.get_type() != "HEARTBEAT"] == []   # only the GCS's beacon
+    second.stop()
+    planes.remove(second)
+    assert wait_for(lambda: not link.vehicle(20).rival_claim(time.time()), 5.0)   # gone: engageable again
 
 
 def test_duplicate_sysid_behind_one_address_seen_in_telemetry(link, planes):
@@ -462,16 +472,21 @@ def test_malformed_and_absurd_telemetry_is_counted_and_dropped(link, planes):
     assert stats["bad_packets"] == link.registry.bad_packets and stats["packets_rx"] > 10
 
 
-def test_unknown_sysid_tracked_but_not_commandable(tmp_path, planes):
+def test_unknown_sysid_counted_never_registered_nor_commandable(tmp_path, planes):
     gcs = FleetLink(["udpin:127.0.0.1:0"], None, allowed_sysids={1})
     gcs.start()
     try:
-        add_plane(planes, gcs, sysid=30)
-        assert gcs.wait_for_vehicles({30}, 5.0) == {30}
+        for sysid in (30, 31, 32):
+            add_plane(planes, gcs, sysid=sysid)
+        assert wait_for(lambda: set(gcs.registry.unknown_sysids) == {30, 31, 32})
+        assert wait_for(lambda: min(gcs.registry.unknown_sysids.values()) >= 2)
+        assert gcs.registry.sysids() == set()                    # no track, however many of them or how long
+        assert sorted(e["sysid"] for e in events_of(gcs, "unknown_vehicle")) == [30, 31, 32]   # once each
+        assert gcs.stats()["unknown_sysids"].keys() == {30, 31, 32}
         with pytest.raises(CommandRefused, match="not in allowed_sysids"):
             gcs.commander(30)
-        with pytest.raises(KeyError, match="sysid 99"):
-            gcs.vehicle(99)
+        with pytest.raises(KeyError, match=r"sysid 1 has sent no vehicle heartbeat.*mission: \[30, 31, 32\]"):
+            gcs.vehicle(1)
     finally:
         gcs.close()
 

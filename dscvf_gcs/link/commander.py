@@ -1,9 +1,10 @@
 """Per-vehicle command interface shared by the ArduPlane and PX4 dialects (AUTOPILOT_MAVLINK.md).
 
 Every packet names its target_system / target_component explicitly. A sysid marked duplicate is never
-commanded. Course setpoints are re-sent on a change > ~1 deg or at 1 Hz (at most 5 Hz); their ACKs are
-tracked asynchronously: rejections are counted and reported, UNSUPPORTED moves the vehicle down the fallback
-chain heading -> bank -> DO_REPOSITION carrot.
+steered; it is only handed back (HANDBACK_MODES: with two aircraft behind one sysid both may take it). Course
+setpoints are re-sent on a change > ~1 deg or at 1 Hz (at most 5 Hz); their ACKs are tracked asynchronously:
+rejections are counted and reported, UNSUPPORTED moves the vehicle down the fallback chain heading -> bank ->
+DO_REPOSITION carrot (steering only: the hand-back never uses a reposition, release()).
 
 The course rate limits run on `rate_clock`: "vehicle" (default) measures them on the vehicle's own clock
 (time_boot_ms, or the caller's vehicle_time_s), so a sped-up SITL gets the command rate a real aircraft would
@@ -35,6 +36,7 @@ DEFAULT_SPEED_MPS = 20.0
 REBOOT_BACK_S = 1.0          # the vehicle clock going back by more than this is a reboot (registry.py)
 TIMEOUT_EVENT_PERIOD_S = 10.0   # lost ACKs of streamed setpoints: counted always, reported at most this often
 FALLBACK_CHAIN = ("heading", "bank", "reposition")
+HANDBACK_MODES = ("LOITER", "RTL")   # the hand-back: modes that fly on without this GCS (never GUIDED again)
 RATE_CLOCKS = ("vehicle", "wall")
 
 
@@ -125,9 +127,10 @@ class Commander:
         return mavlink.MAVLink_command_int_message(self.sysid, self.compid, frame, command, 0, 0, *p,
                                                    int(x), int(y), float(z))
 
-    def _blocking(self, command: int, build, timeout_s: float, what: str) -> AckResult:
-        """Submit with retries every ~1 s until timeout_s; wait for the ACK."""
-        if self._refused(what):
+    def _blocking(self, command: int, build, timeout_s: float, what: str, handback: bool = False) -> AckResult:
+        """Submit with retries every ~1 s until timeout_s; wait for the ACK. handback: a hand-back request, sent
+        even to a sysid marked duplicate."""
+        if not handback and self._refused(what):
             return AckResult(command, None, 0, detail=f"refused: {self.refusal() or 'duplicate sysid'}")
         attempts = max(1, int(timeout_s / self._link.tracker_retry_s))
 
@@ -219,7 +222,7 @@ class Commander:
         t_end = time.monotonic() + timeout_s
         result = self._blocking(mav.MAV_CMD_DO_SET_MODE,
                                 lambda c: self.command_long(mav.MAV_CMD_DO_SET_MODE, params, c),
-                                timeout_s, f"DO_SET_MODE {mode}")
+                                timeout_s, f"DO_SET_MODE {mode}", handback=mode in HANDBACK_MODES)
         if result.detail.startswith("refused"):
             return result
         registry = self._link.registry
@@ -238,13 +241,15 @@ class Commander:
         return result
 
     def release(self, timeout_s: float = 5.0) -> AckResult:
-        """Hand the aircraft back: LOITER, or a DO_REPOSITION at its position if LOITER is refused."""
-        result = self.set_mode("LOITER", timeout_s)
-        track = self.track
-        if result.ok or result.detail.startswith("refused") or not track.has_position:
+        """Hand the aircraft back: LOITER, else RTL (HANDBACK_MODES) - never a command that needs GUIDED (a
+        DO_REPOSITION would put it back in GUIDED, flying a setpoint nobody refreshes)."""
+        result = self.set_mode(HANDBACK_MODES[0], timeout_s)
+        if result.ok:
             return result
-        return self.reposition(track.lat_deg, track.lon_deg, float(track.params.get("WP_LOITER_RAD", 80.0)),
-                               timeout_s)
+        fallback = self.set_mode(HANDBACK_MODES[1], timeout_s)
+        if not fallback.ok:
+            fallback.detail = f"LOITER: {result.detail or result.result_name}; RTL: {fallback.detail}"
+        return fallback
 
     # -- steering ----------------------------------------------------------------------------------------
     @property

@@ -108,10 +108,11 @@ def parse_url(url: str) -> LinkUrl:
 class Connection:
     """Sockets of one URL. receive() and send() may be called from different threads."""
 
-    def __init__(self, url: str, index: int = 0, signing_key: bytes | None = None):
+    def __init__(self, url: str, index: int = 0, signing_key: bytes | None = None, signing_guard=None):
         self.url = parse_url(url)
         self.index = index
-        self.signing_key = signing_key          # MAVLink 2 signing: every peer's parser checks signatures
+        self.signing_key = signing_key          # MAVLink 2 signing: every peer's parser checks signatures ...
+        self.signing_guard = signing_guard      # ... against one replay guard (protocol.ReplayGuard), if given
         self._udp: socket.socket | None = None
         self._listen: socket.socket | None = None
         self._tcp: dict[tuple, socket.socket] = {}   # peer address -> stream socket
@@ -344,12 +345,12 @@ class Connection:
     def _parse(self, addr, data: bytes) -> list:
         parser = self._parsers.get(addr)
         if parser is None:
-            parser = self._parsers[addr] = new_parser(self.signing_key)
+            parser = self._parsers[addr] = new_parser(self.signing_key, self.signing_guard)
         self.peers_last_rx[addr] = time.monotonic()
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception as exc:  # pymavlink can raise on pathological input; never let it kill the receiver
-            self._parsers[addr] = new_parser(self.signing_key)
+            self._parsers[addr] = new_parser(self.signing_key, self.signing_guard)
             return [_Garbage(data, f"parser error: {exc}")]
         return msgs
 

@@ -11,6 +11,7 @@ commanders' course rate limits ("vehicle" or "wall", see commander.py). signing_
 (`unsigned_rejected`) and reported with their source (`signature_rejected` events, rate-limited).
 """
 
+import os
 import threading
 import time
 from collections import deque
@@ -24,6 +25,7 @@ from dscvf_gcs.link.connection import Connection
 from dscvf_gcs.link.px4 import PX4Commander
 from dscvf_gcs.link.registry import VehicleRegistry, VehicleTrack
 from dscvf_gcs.link.tlog import TlogWriter
+from dscvf_gcs.protocol import ReplayGuard
 
 mavlink = mav.mavlink
 
@@ -43,7 +45,9 @@ class FleetLink:
         if not urls:
             raise ValueError("urls is empty: give at least one connection URL such as udpin:127.0.0.1:14550")
         self.signing = signing_key is not None
-        self.connections = [Connection(url, i, signing_key) for i, url in enumerate(urls)]   # parses URLs now
+        self.signing_guard = ReplayGuard(signing_key) if signing_key is not None else None   # all peers, one state
+        self.connections = [Connection(url, i, signing_key, self.signing_guard)                 # parses URLs now
+                            for i, url in enumerate(urls)]
         self.tlog_path = tlog_path
         self.allowed_sysids = None if allowed_sysids is None else {int(s) for s in allowed_sysids}
         if course_rate_clock not in RATE_CLOCKS:
@@ -55,7 +59,12 @@ class FleetLink:
         self._on_event = on_event
         self._log_sent = log_sent
         self.events: deque = deque(maxlen=2000)
-        self.registry = VehicleRegistry(on_event=self.emit, on_reconnect=self._on_reconnect)
+        # this process's GCS heartbeat carries a random session token as custom_mode (unused by GCS heartbeats): a
+        # GCS heartbeat with our sysid but another token is another GCS (registry.py, Other ground stations)
+        self.heartbeat_token = int.from_bytes(os.urandom(4), "little")
+        self.registry = VehicleRegistry(on_event=self.emit, on_reconnect=self._on_reconnect,
+                                        allowed_sysids=self.allowed_sysids,
+                                        own_gcs=(mav.GCS_SYSID, mav.GCS_COMPID, self.heartbeat_token))
         self.tracker = AckTracker(self._send_tracked, RETRY_S)
         self.tracker_retry_s = RETRY_S
         self._encoder = mav.Encoder(signing_key=signing_key)
@@ -75,7 +84,9 @@ class FleetLink:
         if self.started:
             return
         if self.tlog_path is not None:
-            self._tlog = TlogWriter(self.tlog_path)
+            self._tlog = TlogWriter(self.tlog_path, on_failure=lambda reason: self.emit(dict(
+                event="recording_failed", file=os.path.basename(self.tlog_path), reason=reason,
+                hint="the flight goes on without its tlog; free space in the run folder's file system")))
         for conn in self.connections:
             try:
                 conn.open()
@@ -121,10 +132,15 @@ class FleetLink:
         return dict(packets_rx=self.packets_rx, packets_tx=self.packets_tx,
                     bad_packets=self.registry.bad_packets, receiver_errors=self.receiver_errors,
                     signing=self.signing, unsigned_rejected=self.unsigned_rejected,
+                    replays_rejected=self.signing_guard.replays if self.signing_guard is not None else 0,
                     ignored_heartbeats=self.registry.ignored_heartbeats,
                     unregistered_packets=self.registry.unregistered_packets,
+                    foreign_packets=self.registry.foreign_packets,
+                    unknown_sysids=dict(sorted(self.registry.unknown_sysids.items())),
+                    other_gcs=[dict(v) for v in self.registry.other_gcs.values()],
                     unmatched_acks=self.tracker.unmatched_acks,
-                    tlog_packets=self._tlog.packets_written if self._tlog is not None else 0)
+                    tlog_packets=self._tlog.packets_written if self._tlog is not None else 0,
+                    tlog_failed=self._tlog.failed if self._tlog is not None else "")
 
     @property
     def heartbeat_period_s(self) -> float:
@@ -221,34 +237,37 @@ class FleetLink:
 
     # -- threads -----------------------------------------------------------------------------------------
     def _receive_loop(self, conn: Connection) -> None:
-        connects = conn.connects
+        """Runs until close(); nothing that goes wrong in one pass (a packet, the tlog, a sink) ends it."""
+        connects = [conn.connects]
         while not self._stop.is_set():
-            if conn.connects > connects > 0:     # a tcp link came back: its vehicles need their streams again
-                for sysid in self.registry.sysids():
-                    if self.vehicle(sysid).source[:1] == (conn.index,):
-                        self._on_reconnect(sysid, "tcp_reconnect")
-            connects = conn.connects
             try:
-                items = conn.receive(0.1)
+                self._receive_once(conn, connects)
             except Exception as exc:
                 self._receiver_error(exc)
                 time.sleep(0.1)
-                continue
-            # the batch is in the tlog (one flush) before any of it is handled: a crash loses none of it
-            kept = []
-            for address, msg, wall_s in items:
-                try:
-                    if self._record(address, msg, wall_s):
-                        kept.append((address, msg, wall_s))
-                except Exception as exc:   # malformed input must never kill the receiver
-                    self._receiver_error(exc)
-            if kept and self._tlog is not None:
-                self._tlog.flush()
-            for address, msg, wall_s in kept:
-                try:
-                    self._handle(conn.index, address, msg, wall_s)
-                except Exception as exc:
-                    self._receiver_error(exc)
+
+    def _receive_once(self, conn: Connection, connects: list[int]) -> None:
+        if conn.connects > connects[0] > 0:     # a tcp link came back: its vehicles need their streams again
+            for sysid in self.registry.sysids():
+                if self.vehicle(sysid).source[:1] == (conn.index,):
+                    self._on_reconnect(sysid, "tcp_reconnect")
+        connects[0] = conn.connects
+        items = conn.receive(0.1)
+        # the batch is in the tlog (one flush) before any of it is handled: a crash loses none of it
+        kept = []
+        for address, msg, wall_s in items:
+            try:
+                if self._record(address, msg, wall_s):
+                    kept.append((address, msg, wall_s))
+            except Exception as exc:   # malformed input must never kill the receiver
+                self._receiver_error(exc)
+        if kept and self._tlog is not None:
+            self._tlog.flush()          # never raises (tlog.py: a failing disk stops the tlog, not the link)
+        for address, msg, wall_s in kept:
+            try:
+                self._handle(conn.index, address, msg, wall_s)
+            except Exception as exc:
+                self._receiver_error(exc)
 
     def _receiver_error(self, exc: Exception) -> None:
         self.receiver_errors += 1
@@ -281,8 +300,8 @@ class FleetLink:
         self.registry.handle(index, address, msg, wall_s)
 
     def _housekeeping_loop(self) -> None:
-        heartbeat = mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                      mav.MAV_STATE_ACTIVE, 3)
+        heartbeat = mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0,
+                                                      self.heartbeat_token, mav.MAV_STATE_ACTIVE, 3)
         last_heartbeat = -float("inf")
         next_check = 0.0
         while not self._stop.is_set():

@@ -88,11 +88,14 @@ class Encoder:
         return bytes(buf)
 
 
-def new_parser(signing_key: bytes | None = None):
+def new_parser(signing_key: bytes | None = None, guard=None):
     """A fresh MAVLink parser that reports bad CRC / garbage as MAVLink_bad_data instead of raising; with a
-    signing key, unsigned and badly signed packets too (reason 'Invalid signature', dscvf_gcs/protocol.py)."""
+    signing key, unsigned and badly signed packets too (reason 'Invalid signature', dscvf_gcs/protocol.py).
+    guard: the receiver's protocol.ReplayGuard, shared by all its parsers (replays across peers)."""
     parser = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
     parser.robust_parsing = True
     if signing_key is not None:
         apply_signing(parser, signing_key, sign_outgoing=False)
+        if guard is not None:
+            parser.check_signature = guard.check
     return parser

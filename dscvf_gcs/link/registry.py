@@ -1,9 +1,26 @@
-"""Vehicle registry by sysid, built from vehicle heartbeats; duplicate-sysid and reconnect/reboot detection.
+"""Vehicle registry by sysid, built from vehicle heartbeats; source binding, duplicate-sysid and reconnect/reboot
+detection.
 
 AUTOPILOT_MAVLINK.md (Identity): heartbeats of GCSs and other components (type GCS, autopilot INVALID, payloads)
-never register a vehicle. A sysid heard from two sources at once (another address, connection or autopilot
-component) or with inconsistent telemetry (time_boot_ms going back repeatedly, repeated position jumps) is
-marked duplicate: the link refuses to command it.
+never register a vehicle. With `allowed_sysids` (the mission's) other sysids are counted, never registered.
+
+Binding (AUTOPILOT_MAVLINK.md, Identity and hostile links): a vehicle is bound to the source - connection, peer
+address and autopilot component - of its first heartbeat. A packet claiming its sysid from any other source is
+counted and dropped (a `foreign_source` event, rate-limited), never taken as its telemetry, its mode or a reason to
+refuse commands. A vehicle heartbeat from elsewhere is remembered as a rival claim: the supervisor does not engage
+an aircraft whose sysid another source claimed within DUPLICATE_WINDOW_S (two aircraft with one sysid are refused
+at engagement, never mid-flight). The binding moves only to the same connection and host after the bound source
+has been silent for REBIND_AFTER_S (a tcpin client reconnecting from a new port, an autopilot restarted).
+Inconsistent telemetry from the bound source itself (time_boot_ms going back repeatedly, repeated position jumps:
+two aircraft behind one radio) marks the sysid duplicate: it is no longer steered, only handed back.
+Other ground stations: a GCS heartbeat that is not this GCS's own (sysid, compid and the session token it sends as
+custom_mode, fleet.py) is another GCS on the network - ArduPilot forwards a GCS's heartbeat to its other channels
+(MAVLink routing), so one heard from an aircraft's link means another GCS is connected to that aircraft. Each is
+reported once (`other_gcs`); the aircraft's track remembers it (`other_gcs_on_link`), and the supervisor does not
+engage an aircraft already in GUIDED while another GCS is on its link (it may be flying it).
+time_boot_ms may advance by at most MAX_CLOCK_RATE times the wall time since the last position (plus
+CLOCK_JUMP_MARGIN_MS): a packet beyond that is dropped as absurd, so no stamp moves the clock estimate further (and
+counts as an inconsistency: the clock going back and forth is two aircraft interleaving).
 """
 
 import copy
@@ -24,6 +41,13 @@ REBOOT_BACK_MS = 1000        # time_boot_ms going back by more than this: a rebo
 JUMP_MIN_M = 50.0            # position jumps shorter than this are never called inconsistent
 INCONSISTENCY_WINDOW_S = 10.0
 INCONSISTENCIES_FOR_DUPLICATE = 2
+REBIND_AFTER_S = LOST_AFTER_S  # the bound source silent this long: a new source on the same connection and host
+FOREIGN_EVENT_PERIOD_S = 10.0  # foreign_source events: one per new source, then at most one per sysid per period
+FOREIGN_SOURCES_KEPT = 16      # distinct foreign sources remembered per sysid (the rest are counted as "others")
+MAX_CLOCK_RATE = 100.0         # a vehicle clock never runs faster than this against the wall clock (SITL speed-up)
+CLOCK_JUMP_MARGIN_MS = 5000    # ... plus this much (a burst of queued packets, a sender's stamp jitter)
+OTHER_GCS_WINDOW_S = 5.0       # another GCS heard on an aircraft's link this recently is "on its link"
+OTHER_GCS_KEPT = 64            # distinct other GCS identities remembered (the rest counted)
 
 ARDUPLANE_MODES = {0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB",
                    7: "CRUISE", 8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF",
@@ -67,7 +91,7 @@ class VehicleTrack:
     base_mode: int = 0
     system_status: int = 0
     armed: bool = False
-    source: tuple = ()                     # (connection index, peer address) of the latest heartbeat
+    source: tuple = ()                     # (connection index, peer address) it is bound to (module docstring)
     first_seen_wall_s: float = 0.0
     last_heartbeat_wall_s: float = 0.0
     last_position_wall_s: float = 0.0
@@ -106,6 +130,22 @@ class VehicleTrack:
     last_bad_reason: str = ""              # why the latest dropped packet was dropped
     reconnects: int = 0
     reboots: int = 0
+    foreign_packets: int = 0               # packets claiming this sysid from another source: dropped
+    rival_heartbeat_wall_s: float = -math.inf   # latest vehicle heartbeat claiming this sysid from another source
+    rival_source: str = ""                 # ... and where it came from
+    clock_jumps: int = 0                   # positions dropped: time_boot_ms advanced faster than any clock runs
+    other_gcs_wall_s: float = -math.inf    # the latest heartbeat of another GCS that came over its link
+    other_gcs: str = ""                    # ... which one
+
+    def other_gcs_on_link(self, wall_now_s: float) -> str:
+        """The other ground station heard over this vehicle's link within OTHER_GCS_WINDOW_S ('' if none)."""
+        return self.other_gcs if wall_now_s - self.other_gcs_wall_s < OTHER_GCS_WINDOW_S else ""
+
+    def rival_claim(self, wall_now_s: float) -> str:
+        """Where another vehicle claiming this sysid was heard within DUPLICATE_WINDOW_S ('' if nowhere)."""
+        if wall_now_s - self.rival_heartbeat_wall_s < DUPLICATE_WINDOW_S:
+            return self.rival_source
+        return ""
 
     @property
     def has_position(self) -> bool:
@@ -120,8 +160,12 @@ class VehicleTrack:
 
 @dataclass
 class _Consistency:
-    """Per-sysid bookkeeping for duplicate detection (not part of the snapshot)."""
-    sources: dict = field(default_factory=dict)           # (connection, address, compid) -> last heartbeat wall s
+    """Per-sysid bookkeeping for binding and duplicate detection (not part of the snapshot)."""
+    bound: tuple = ()                                     # (connection, address, compid) the vehicle is bound to
+    bound_rx_wall_s: float = 0.0                          # the latest packet from the bound source
+    foreign: dict = field(default_factory=dict)           # foreign (connection, address, compid) -> packets
+    foreign_event_wall_s: float = -math.inf               # the latest foreign_source event
+    foreign_unreported: int = 0                           # foreign packets since that event
     back_jumps: deque = field(default_factory=deque)      # wall times of time_boot_ms going back
     pos_jumps: deque = field(default_factory=deque)       # wall times of impossible position jumps
 
@@ -130,7 +174,8 @@ class VehicleRegistry:
     """Thread-safe registry; the receiver thread feeds it, everybody else reads snapshots."""
 
     def __init__(self, on_event: Callable[[dict], None] | None = None,
-                 on_reconnect: Callable[[int, str], None] | None = None):
+                 on_reconnect: Callable[[int, str], None] | None = None, allowed_sysids: set[int] | None = None,
+                 own_gcs: tuple = (mav.GCS_SYSID, mav.GCS_COMPID, None)):
         self._lock = threading.RLock()
         self.changed = threading.Condition(self._lock)
         self.position_changed = threading.Condition(self._lock)   # only on a new position: a control loop
@@ -142,6 +187,11 @@ class VehicleRegistry:
         self.ignored_heartbeats = 0
         self.unregistered_packets = 0
         self.bad_packets = 0
+        self.allowed_sysids = None if allowed_sysids is None else frozenset(int(s) for s in allowed_sysids)
+        self.unknown_sysids: dict[int, int] = {}     # sysid not in allowed_sysids -> vehicle heartbeats (<= 255 keys)
+        self.foreign_packets = 0
+        self.own_gcs = tuple(own_gcs)                 # (sysid, compid, heartbeat token) of this GCS
+        self.other_gcs: dict[tuple, dict] = {}        # (sysid, compid, token) -> what was heard of it
 
     # -- reading -----------------------------------------------------------------------------------------
     def sysids(self) -> set[int]:
@@ -153,7 +203,8 @@ class VehicleRegistry:
             track = self._tracks.get(sysid)
             if track is None:
                 known = sorted(self._tracks) or "none yet"
-                raise KeyError(f"sysid {sysid} has sent no vehicle heartbeat (known sysids: {known})")
+                others = f"; heard but not in the mission: {sorted(self.unknown_sysids)}" if self.unknown_sysids else ""
+                raise KeyError(f"sysid {sysid} has sent no vehicle heartbeat (known sysids: {known}{others})")
             return copy.copy(track)     # params is replaced, never mutated (PARAM_VALUE): safe to share
 
     def wait_until(self, predicate: Callable[[], bool], timeout_s: float, positions_only: bool = False) -> bool:
@@ -178,7 +229,8 @@ class VehicleRegistry:
         with self._lock:
             self._tracks[sysid].duplicate = False
             self._tracks[sysid].duplicate_reason = ""
-            self._checks[sysid] = _Consistency()
+            bound = self._checks[sysid].bound
+            self._checks[sysid] = _Consistency(bound=bound, bound_rx_wall_s=time.time())
 
     # -- feeding -----------------------------------------------------------------------------------------
     def handle(self, connection: int, address: tuple, msg, wall_s: float | None = None) -> None:
@@ -225,9 +277,14 @@ class VehicleRegistry:
             self._heartbeat(connection, address, msg, sysid, compid, wall_s, events, reconnects)
             return
         track = self._tracks.get(sysid)
-        if track is None or compid != track.compid:
+        if track is None:
             self.unregistered_packets += 1
             return
+        checks = self._checks[sysid]
+        if (connection, tuple(address), compid) != checks.bound:
+            self._foreign(track, checks, (connection, tuple(address), compid), mtype, wall_s, events)
+            return
+        checks.bound_rx_wall_s = wall_s
         track.messages_rx += 1
         if mtype == "PARAM_VALUE":
             try:
@@ -262,23 +319,41 @@ class VehicleRegistry:
     def _heartbeat(self, connection, address, msg, sysid, compid, wall_s, events, reconnects) -> None:
         if msg.type in mav.NON_VEHICLE_TYPES or msg.autopilot == mav.MAV_AUTOPILOT_INVALID:
             self.ignored_heartbeats += 1
+            if msg.type == mav.MAV_TYPE_GCS:
+                self._gcs_heartbeat(connection, address, msg, sysid, compid, wall_s, events)
             return
+        key = (connection, tuple(address), compid)
         track = self._tracks.get(sysid)
         if track is None:
+            if self.allowed_sysids is not None and sysid not in self.allowed_sysids:
+                if sysid not in self.unknown_sysids:
+                    events.append(dict(event="unknown_vehicle", sysid=sysid, connection=connection,
+                                       address=list(address), hint="not in the mission: never registered nor "
+                                                                  "commanded; add it to the mission to fly it"))
+                self.unknown_sysids[sysid] = self.unknown_sysids.get(sysid, 0) + 1
+                return
             track = self._tracks[sysid] = VehicleTrack(sysid=sysid, compid=compid, first_seen_wall_s=wall_s)
-            self._checks[sysid] = _Consistency()
+            self._checks[sysid] = _Consistency(bound=key, bound_rx_wall_s=wall_s)
             events.append(dict(event="vehicle_seen", sysid=sysid, compid=compid, connection=connection,
                                address=list(address), autopilot=autopilot_flavour(msg.autopilot),
                                vehicle_type=int(msg.type)))
-        else:
-            gap_s = wall_s - track.last_heartbeat_wall_s
-            if gap_s > RECONNECT_GAP_S:
-                track.reconnects += 1
-                events.append(dict(event="vehicle_reconnected", sysid=sysid, gap_s=round(gap_s, 2)))
-                reconnects.append((sysid, "heartbeat_gap"))
-        self._check_sources(track, (connection, tuple(address), compid), wall_s, events)
-        if compid != track.compid:
-            return     # a second autopilot component of the same sysid: already flagged, keep the first
+        checks = self._checks[sysid]
+        if key != checks.bound:
+            if not self._may_rebind(checks, key, wall_s):
+                track.rival_heartbeat_wall_s = wall_s
+                track.rival_source = _describe(key)
+                self._foreign(track, checks, key, "HEARTBEAT", wall_s, events)
+                return
+            events.append(dict(event="vehicle_rebound", sysid=sysid, old=_describe(checks.bound), new=_describe(key),
+                               silent_s=round(wall_s - checks.bound_rx_wall_s, 2)))
+            checks.bound = key
+            track.compid = compid
+        checks.bound_rx_wall_s = wall_s
+        gap_s = wall_s - track.last_heartbeat_wall_s
+        if track.last_heartbeat_wall_s and gap_s > RECONNECT_GAP_S:
+            track.reconnects += 1
+            events.append(dict(event="vehicle_reconnected", sysid=sysid, gap_s=round(gap_s, 2)))
+            reconnects.append((sysid, "heartbeat_gap"))
         track.messages_rx += 1
         flavour = autopilot_flavour(msg.autopilot)
         new_mode = mode_name(flavour, int(msg.custom_mode))
@@ -295,14 +370,51 @@ class VehicleRegistry:
         track.source = (connection, tuple(address))
         track.last_heartbeat_wall_s = wall_s
 
-    def _check_sources(self, track, key, wall_s, events) -> None:
-        sources = self._checks[track.sysid].sources
-        sources[key] = wall_s
-        for old in [k for k, t in sources.items() if wall_s - t > DUPLICATE_WINDOW_S]:
-            del sources[old]
-        if len(sources) > 1:
-            described = [f"connection {c} {a[0]}:{a[1]} comp {p}" for c, a, p in sources]
-            self._mark_duplicate(track, "two sources claim this sysid: " + "; ".join(described), events)
+    def _gcs_heartbeat(self, connection, address, msg, sysid, compid, wall_s, events) -> None:
+        identity = (sysid, compid, int(msg.custom_mode))
+        if identity == self.own_gcs:
+            return                                   # our own, echoed back (a broadcast network)
+        where = (connection, tuple(address))
+        carriers = [t for t in self._tracks.values() if t.source == where]
+        for track in carriers:
+            track.other_gcs_wall_s = wall_s
+            track.other_gcs = f"sysid {sysid} comp {compid}"
+        known = self.other_gcs.get(identity)
+        if known is None and len(self.other_gcs) >= OTHER_GCS_KEPT:
+            return
+        if known is None:
+            known = self.other_gcs[identity] = dict(sysid=sysid, compid=compid, heartbeats=0, via=[])
+            events.append(dict(event="other_gcs", sysid=sysid, compid=compid, connection=connection,
+                               address=list(address), via_aircraft=sorted(t.sysid for t in carriers),
+                               hint="another ground station is on the network: if it commands these aircraft "
+                                    "too, two commanders fight; stop one of them"))
+        known["heartbeats"] += 1
+        known["last_wall_s"] = wall_s
+        known["via"] = sorted(set(known["via"]) | {t.sysid for t in carriers})
+
+    def _may_rebind(self, checks: _Consistency, key: tuple, wall_s: float) -> bool:
+        """The bound source went silent and the new one is on the same connection and host (module docstring)."""
+        (conn, addr, _), (old_conn, old_addr, _) = key, checks.bound
+        same_host = conn == old_conn and addr[:1] == old_addr[:1]
+        return same_host and wall_s - checks.bound_rx_wall_s > REBIND_AFTER_S
+
+    def _foreign(self, track, checks: _Consistency, key: tuple, mtype: str, wall_s: float, events) -> None:
+        """A packet claiming this sysid from a source it is not bound to: counted and dropped."""
+        self.foreign_packets += 1
+        track.foreign_packets += 1
+        new_source = key not in checks.foreign
+        if new_source and len(checks.foreign) >= FOREIGN_SOURCES_KEPT:
+            key, new_source = ("others",), False
+        checks.foreign[key] = checks.foreign.get(key, 0) + 1
+        checks.foreign_unreported += 1
+        if new_source or wall_s - checks.foreign_event_wall_s >= FOREIGN_EVENT_PERIOD_S:
+            events.append(dict(event="foreign_source", sysid=track.sysid, source=_describe(key), message=mtype,
+                               packets=checks.foreign_unreported, total=track.foreign_packets,
+                               bound=_describe(checks.bound),
+                               hint="dropped: not from the link this aircraft was first heard on (a spoofer, a "
+                                    "replay, or a second aircraft with the same sysid)"))
+            checks.foreign_event_wall_s = wall_s
+            checks.foreign_unreported = 0
 
     def _mark_duplicate(self, track: VehicleTrack, reason: str, events) -> None:
         if track.duplicate:
@@ -333,6 +445,13 @@ class VehicleRegistry:
             continuous = False
         elif continuous and t_ms < old_ms:
             return     # reordered (older) packet: keep the newer state
+        elif continuous and t_ms - old_ms > (MAX_CLOCK_RATE * max(0.0, wall_s - track.last_position_wall_s) * 1e3
+                                             + CLOCK_JUMP_MARGIN_MS):
+            track.clock_jumps += 1
+            what = f"time_boot_ms jumped {t_ms - old_ms} ms ahead in {wall_s - track.last_position_wall_s:.2f} s"
+            self._bad(track, what)
+            self._inconsistent(track, checks.back_jumps, wall_s, "time_boot_ms jumped", events)
+            return     # absurd (a spoof, a corrupt stamp): neither the position nor the clock estimate may use it
         if continuous and track.has_position:
             dist_m = _ground_distance_m(track.lat_deg, track.lon_deg, update["lat_deg"], update["lon_deg"])
             dt_s = (t_ms - old_ms) * 1e-3
@@ -349,6 +468,14 @@ class VehicleRegistry:
             track.course_rad_enu = math.pi / 2 - track.yaw_rad
         track.last_position_wall_s = wall_s
         self.position_changed.notify_all()           # (the registry lock is held: _handle_locked)
+
+
+def _describe(key: tuple) -> str:
+    if len(key) < 3:
+        return "other sources"
+    conn, addr, compid = key
+    where = f"{addr[0]}:{addr[1]}" if len(addr) >= 2 else str(addr)
+    return f"connection {conn} {where} comp {compid}"
 
 
 def _ground_distance_m(lat1_deg, lon1_deg, lat2_deg, lon2_deg) -> float:

@@ -73,6 +73,7 @@ def build_summary(setup, station, opts, wall_time_s: float) -> dict:
         "control_rate_hz": station.timing.summary(),
         "aircraft": aircraft_summaries(station),
         "fleet": fleet,
+        "link": station.link.stats() if hasattr(station.link, "stats") else {},
         "stop_reason": station.stop_reason,
         "fatal": station.fatal,
         "command": setup.command,

@@ -6,6 +6,9 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
+from dscvf_gcs.link.fleet import MIN_HEARTBEAT_PERIOD_S
+from dscvf_gcs.link.registry import MAX_CLOCK_RATE
+
 GCS_HEARTBEAT_VEHICLE_S = 0.5    # GCS heartbeat period in VEHICLE seconds on a sped-up clock (the GCS failsafe
                                  # counts FS_LONG_TIMEOUT in vehicle seconds); never slower than 1 Hz wall
 MAX_DT_PERIODS = 5.0             # a longer gap is integrated as this many control periods (R11: hold w on gaps)
@@ -18,12 +21,13 @@ TICK_WINDOW_PERIODS = 0.5        # a step may move this many periods toward fres
 def heartbeat_period_s(clock_rate: float) -> float:
     """Wall period of the GCS heartbeat for a vehicle clock running clock_rate times the wall clock: 1 s at real
     time; GCS_HEARTBEAT_VEHICLE_S vehicle seconds (2 per vehicle second) on a sped-up SITL."""
-    rate = max(float(clock_rate), 1e-3)
-    return 1.0 if rate <= 1.2 else min(1.0, GCS_HEARTBEAT_VEHICLE_S / rate)
+    rate = min(max(float(clock_rate), 1e-3), MAX_CLOCK_RATE)
+    return 1.0 if rate <= 1.2 else min(1.0, max(MIN_HEARTBEAT_PERIOD_S, GCS_HEARTBEAT_VEHICLE_S / rate))
 
 
 class ClockRate:
-    """Rate of a vehicle clock against the wall clock (≈ the SITL speed-up), from recent position samples."""
+    """Rate of a vehicle clock against the wall clock (≈ the SITL speed-up), from recent position samples; never
+    beyond MAX_CLOCK_RATE (the registry drops stamps that would need a faster clock)."""
 
     def __init__(self, initial: float = 1.0, window_wall_s: float = 3.0):
         self.rate = float(initial)
@@ -43,7 +47,7 @@ class ClockRate:
             self._samples.popleft()
         w0, t0 = self._samples[0]
         if wall_s - w0 > 0.5:
-            self.rate = max(1e-3, (time_boot_ms - t0) * 1e-3 / (wall_s - w0))
+            self.rate = min(MAX_CLOCK_RATE, max(1e-3, (time_boot_ms - t0) * 1e-3 / (wall_s - w0)))
         return self.rate
 
 

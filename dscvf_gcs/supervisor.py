@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Callable
 
+from dscvf_gcs.link.registry import OTHER_GCS_LISTEN_S
+
 GUIDED = "GUIDED"
 RELEASE_MODE = "LOITER"
 # Modes an aircraft is engaged from: autonomous flight the operator handed over (ArduPlane; PX4 names). Never from
@@ -101,6 +103,9 @@ def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits, wall_
     if other and track.mode in (GUIDED, "OFFBOARD"):
         return (f"already in {track.mode} with another ground station ({other}) on its link: it may be flying it; "
                 "stop that GCS (or put the aircraft in LOITER) before this one engages it")
+    if (wall_now_s is not None and track.mode in (GUIDED, "OFFBOARD")
+            and wall_now_s - getattr(track, "first_seen_wall_s", -math.inf) < OTHER_GCS_LISTEN_S):
+        return f"already in {track.mode}: listening {OTHER_GCS_LISTEN_S:g} s for another ground station first"
     if not track.armed:
         return "disarmed"
     if track.mode not in ENGAGE_FROM_MODES:

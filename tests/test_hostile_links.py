@@ -196,7 +196,7 @@ def test_another_gcs_heard_over_an_aircraft_link_is_reported_and_blocks_engaging
         plane.conn.write(other.pack(routed))
     assert wait_for(lambda: [e for e in link.events if e["event"] == "other_gcs"])
     seen = [e for e in link.events if e["event"] == "other_gcs"]
-    assert len(seen) == 1 and seen[0]["via_aircraft"] == [1]
+    assert len(seen) == 1 and seen[0]["via_aircraft"] == [1]                   # once, not per heartbeat
     track = link.vehicle(1)
     assert track.other_gcs_on_link(time.time()) and track.mode == "GUIDED"
     assert "another ground station" in eligibility(track, 10.0, SupervisionLimits(), time.time())
@@ -204,3 +204,16 @@ def test_another_gcs_heard_over_an_aircraft_link_is_reported_and_blocks_engaging
     assert wait_for(lambda: link.vehicle(1).mode == "LOITER")
     assert "another ground station" not in eligibility(link.vehicle(1), 10.0, SupervisionLimits(), time.time())
     assert link.stats()["other_gcs"][0]["via"] == [1]
+
+
+def test_an_aircraft_already_guided_is_engaged_only_after_listening_for_another_gcs():
+    from dscvf_gcs.link.registry import OTHER_GCS_LISTEN_S, VehicleTrack
+
+    now = 1000.0
+    track = VehicleTrack(sysid=1, mode="GUIDED", armed=True, time_boot_ms=5000, alt_rel_m=100.0, airspeed_mps=20.0,
+                         lat_deg=ORIGIN[0], first_seen_wall_s=now - 0.5 * OTHER_GCS_LISTEN_S)
+    assert "listening" in eligibility(track, 10.0, SupervisionLimits(), now)
+    track.first_seen_wall_s = now - 1.5 * OTHER_GCS_LISTEN_S
+    assert eligibility(track, 10.0, SupervisionLimits(), now) == ""
+    track.mode, track.first_seen_wall_s = "LOITER", now                 # nobody guides it: no need to wait
+    assert eligibility(track, 10.0, SupervisionLimits(), now) == ""

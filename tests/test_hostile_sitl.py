@@ -205,3 +205,49 @@ def test_ten_percent_loss_and_200_ms_latency_both_ways_fly_and_hand_back_safely(
     assert_handed_back_safely(summary, events, err)
     assert "takeover" not in [e["event"] for e in events]
     assert summary["sim_time_s"] >= 70.0 and summary["stop_reason"] == "duration"
+
+
+def commands_sent(tlog):
+    """(target, command) of every COMMAND_LONG / COMMAND_INT and SET_ATTITUDE_TARGET the GCS sent, from its tlog."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    sent = []
+    while (msg := log.recv_match(type=["COMMAND_LONG", "COMMAND_INT", "SET_ATTITUDE_TARGET"])) is not None:
+        if msg.get_srcSystem() == mav.GCS_SYSID:
+            sent.append((msg.target_system, getattr(msg, "command", "SET_ATTITUDE_TARGET")))
+    return sent
+
+
+def test_a_second_gcs_on_the_fleet_is_detected_and_never_engages_the_aircraft_the_first_flies(tmp_path):
+    from rig import tcp_rig
+
+    first_out, second_out = tmp_path / "first", tmp_path / "second"
+    first = second = None
+    try:
+        with tcp_rig(MISSION, SPEEDUP) as tcp:
+            connect = [arg for hp in tcp for arg in ("--connect", f"tcp:{hp}")]
+            first = start_gcs(first_out, *connect, "--duration", "120")
+            wait_events(first_out, first, all_engaged)
+            second = start_gcs(second_out, *connect)                      # the same fleet, the same ports
+            wait_events(second_out, second, lambda ev: {s for e in ev if e["event"] == "other_gcs"
+                                                        for s in e["via_aircraft"]} == set(SYSIDS))
+            time.sleep(25.0 / SPEEDUP)         # 25 vehicle s: it would have engaged them long before (< 2 s)
+            os.killpg(second.pid, signal.SIGINT)
+            rc2, _, err2 = finish(second)
+            rc1, _, err1 = finish(first)
+    finally:
+        for proc in (first, second):
+            if proc is not None and proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+    assert rc1 == 0 and rc2 == 0, (err1[-2000:], err2[-2000:])
+    events2 = read_events(second_out)
+    assert not [e for e in events2 if e["event"] in ("engage_requested", "engage", "release")]
+    steering = {43002, 43000, 43001, 176, 192, "SET_ATTITUDE_TARGET"}              # heading, speed, alt, mode, ...
+    assert not [c for c in commands_sent(second_out / "fleet.tlog") if c[1] in steering]   # it commanded nothing
+    events1 = read_events(first_out)
+    others = [e for e in events1 if e["event"] == "other_gcs"]
+    assert others and set(others[-1]["via_aircraft"]) == set(SYSIDS)         # the first one knows, too
+    assert len(others) <= 1 + len(SYSIDS)                                    # reported once per aircraft link
+    assert "takeover" not in [e["event"] for e in events1]
+    assert_handed_back_safely(load_summary(first_out), events1, err1)

@@ -16,8 +16,10 @@ two aircraft behind one radio) marks the sysid duplicate: it is no longer steere
 Other ground stations: a GCS heartbeat that is not this GCS's own (sysid, compid and the session token it sends as
 custom_mode, fleet.py) is another GCS on the network - ArduPilot forwards a GCS's heartbeat to its other channels
 (MAVLink routing), so one heard from an aircraft's link means another GCS is connected to that aircraft. Each is
-reported once (`other_gcs`); the aircraft's track remembers it (`other_gcs_on_link`), and the supervisor does not
-engage an aircraft already in GUIDED while another GCS is on its link (it may be flying it).
+reported once, and again each time it is heard over one more aircraft's link (`other_gcs`). Each source remembers
+the latest one heard through it, which a vehicle's snapshot carries (`other_gcs_on_link`); the supervisor does not
+engage an aircraft already in GUIDED while another GCS is on its link (it may be flying it), nor before it has
+listened OTHER_GCS_LISTEN_S for one.
 time_boot_ms may advance by at most MAX_CLOCK_RATE times the wall time since the last position (plus
 CLOCK_JUMP_MARGIN_MS): a packet beyond that is dropped as absurd, so no stamp moves the clock estimate further (and
 counts as an inconsistency: the clock going back and forth is two aircraft interleaving).
@@ -48,6 +50,8 @@ MAX_CLOCK_RATE = 100.0         # a vehicle clock never runs faster than this aga
 CLOCK_JUMP_MARGIN_MS = 5000    # ... plus this much (a burst of queued packets, a sender's stamp jitter)
 OTHER_GCS_WINDOW_S = 5.0       # another GCS heard on an aircraft's link this recently is "on its link"
 OTHER_GCS_KEPT = 64            # distinct other GCS identities remembered (the rest counted)
+OTHER_GCS_LISTEN_S = 2.5       # a vehicle heard for less than this (wall) may not have let us hear them yet: GCSs
+                               # send heartbeats at 1 Hz, so an aircraft already GUIDED waits this long (supervisor)
 
 ARDUPLANE_MODES = {0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB",
                    7: "CRUISE", 8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF",
@@ -192,6 +196,7 @@ class VehicleRegistry:
         self.foreign_packets = 0
         self.own_gcs = tuple(own_gcs)                 # (sysid, compid, heartbeat token) of this GCS
         self.other_gcs: dict[tuple, dict] = {}        # (sysid, compid, token) -> what was heard of it
+        self._gcs_by_source: dict[tuple, tuple] = {}  # (connection, address) -> (wall s, which) of the latest one
 
     # -- reading -----------------------------------------------------------------------------------------
     def sysids(self) -> set[int]:
@@ -205,7 +210,11 @@ class VehicleRegistry:
                 known = sorted(self._tracks) or "none yet"
                 others = f"; heard but not in the mission: {sorted(self.unknown_sysids)}" if self.unknown_sysids else ""
                 raise KeyError(f"sysid {sysid} has sent no vehicle heartbeat (known sysids: {known}{others})")
-            return copy.copy(track)     # params is replaced, never mutated (PARAM_VALUE): safe to share
+            snap = copy.copy(track)     # params is replaced, never mutated (PARAM_VALUE): safe to share
+            heard = self._gcs_by_source.get(track.source)
+            if heard is not None:       # another GCS heard over this vehicle's link (module docstring)
+                snap.other_gcs_wall_s, snap.other_gcs = heard
+            return snap
 
     def wait_until(self, predicate: Callable[[], bool], timeout_s: float, positions_only: bool = False) -> bool:
         """Wait (up to timeout_s) until predicate() holds; predicate runs with the registry locked. positions_only:
@@ -375,22 +384,23 @@ class VehicleRegistry:
         if identity == self.own_gcs:
             return                                   # our own, echoed back (a broadcast network)
         where = (connection, tuple(address))
+        if where in self._gcs_by_source or len(self._gcs_by_source) < OTHER_GCS_KEPT:
+            self._gcs_by_source[where] = (wall_s, f"sysid {sysid} comp {compid}")
         carriers = [t for t in self._tracks.values() if t.source == where]
-        for track in carriers:
-            track.other_gcs_wall_s = wall_s
-            track.other_gcs = f"sysid {sysid} comp {compid}"
         known = self.other_gcs.get(identity)
         if known is None and len(self.other_gcs) >= OTHER_GCS_KEPT:
             return
         if known is None:
             known = self.other_gcs[identity] = dict(sysid=sysid, compid=compid, heartbeats=0, via=[])
+        via = sorted(set(known["via"]) | {t.sysid for t in carriers})
+        if known["heartbeats"] == 0 or via != known["via"]:     # once, then once per aircraft link it is heard on
             events.append(dict(event="other_gcs", sysid=sysid, compid=compid, connection=connection,
-                               address=list(address), via_aircraft=sorted(t.sysid for t in carriers),
+                               address=list(address), via_aircraft=via,
                                hint="another ground station is on the network: if it commands these aircraft "
                                     "too, two commanders fight; stop one of them"))
         known["heartbeats"] += 1
         known["last_wall_s"] = wall_s
-        known["via"] = sorted(set(known["via"]) | {t.sysid for t in carriers})
+        known["via"] = via
 
     def _may_rebind(self, checks: _Consistency, key: tuple, wall_s: float) -> bool:
         """The bound source went silent and the new one is on the same connection and host (module docstring)."""

@@ -10,7 +10,8 @@ around the origin, sysids 1..N).
 
 Port scheme (like ArduPilot SITL instances; instance i = the i-th aircraft, 0-based, in mission order):
 - TCP (default): instance i serves MAVLink on tcp 127.0.0.1:(BASE_PORT + 10*i), BASE_PORT = --base-port (5760).
-  Connect with `tcp:127.0.0.1:5760`, `tcp:127.0.0.1:5770`, ... Any number of clients per aircraft.
+  Connect with `tcp:127.0.0.1:5760`, `tcp:127.0.0.1:5770`, ... Several clients per aircraft; a ground station's
+  HEARTBEAT from one client is forwarded to the others, as ArduPilot's MAVLink routing does.
   `--base-port 0` picks free ports (read them from the ready line).
 - `--single-port PORT`: the whole fleet behind ONE UDP socket that sends every aircraft's packets to
   GCS_HOST:PORT (default 127.0.0.1); the GCS listens with `udpin:0.0.0.0:PORT` and tells aircraft apart by source
@@ -360,7 +361,19 @@ class FleetWorker:
                 server.clients.remove(client)
             sock.close()
             return
-        self._dispatch(_parse(client.parser, data), only_sysid=sysid)
+        msgs = _parse(client.parser, data)
+        self._route_gcs_heartbeats(self.servers[sysid], client, msgs)
+        self._dispatch(msgs, only_sysid=sysid)
+
+    @staticmethod
+    def _route_gcs_heartbeats(server: "TcpServer", sender: TcpClient, msgs: list) -> None:
+        """ArduPilot's MAVLink routing forwards a broadcast message - a ground station's HEARTBEAT among them - to
+        its other channels: each GCS connected to an aircraft hears the others (AUTOPILOT_MAVLINK.md, Identity)."""
+        for msg in msgs:
+            if msg.get_type() == "HEARTBEAT" and msg.type == 6:      # MAV_TYPE_GCS
+                for other in server.clients:
+                    if other is not sender and len(other.out) < TCP_MAX_BUFFER_BYTES:
+                        other.out += bytes(msg.get_msgbuf())
 
     # ---- main loop
     def step(self) -> None:

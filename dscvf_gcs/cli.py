@@ -1,14 +1,16 @@
 """`dscvf-gcs` command line (ARCHITECTURE.md "Interfaces").
 
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
-              [--no-plots] [-v|-q]
+              [--set-failsafe] [--no-failsafe-ok] [--no-plots] [-v|-q]
     dscvf-gcs validate FILE
 
 No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
 Ctrl-C (SIGINT, SIGTERM, SIGHUP) or the end of --duration: every aircraft is released (LOITER, confirmed), the run
 folder is written, exit 0. A second Ctrl-C during startup stops waiting; once aircraft may be engaged further
 signals are recorded and ignored until the hand-back is done (it is bounded).
-Exit codes: 0 normal end, 1 fatal error during the flight (aircraft released), 2 bad input.
+Before engaging, each aircraft's failsafe and envelope parameters are audited (station/audit.py, audit.json).
+Exit codes: 0 normal end, 1 fatal error during the flight (aircraft released), 2 bad input (also: no aircraft
+passed the preflight audit).
 """
 from __future__ import annotations
 
@@ -38,6 +40,14 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing: sign every packet and accept only signed ones (RADIO_STATUS excepted); "
                         "FILE holds the passphrase set on the autopilots (key = its SHA-256, as MAVProxy's "
                         "'signing setup') or the key as 64 hex characters; the embedded SITL gets it too")
+    p.add_argument("--set-failsafe", action="store_true",
+                   help="preflight audit: on an aircraft whose GCS failsafe would let it fly on if this GCS died, "
+                        "set FS_GCS_ENABL 1 and FS_LONG_ACTN 1 (RTL) (PX4: NAV_DLL_ACT 2), read them back and "
+                        "record the old values (audit.json, events, summary.json); a set not read back refuses it")
+    p.add_argument("--no-failsafe-ok", action="store_true",
+                   help="preflight audit: engage aircraft whose failsafe would let them fly on if this GCS died "
+                        "(or whose parameters could not be read) anyway, with a warning in the log and "
+                        "summary.json")
     p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -112,7 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         opts = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
                              speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,
-                             status=not args.quiet and sys.stderr.isatty())
+                             status=not args.quiet and sys.stderr.isatty(), set_failsafe=args.set_failsafe,
+                             no_failsafe_ok=args.no_failsafe_ok,
+                             audit_print="none" if args.quiet else ("table" if args.connect else "brief"))
         code = run_mission(setup, recorder, opts, stop_event, teardown_event)
     finally:
         for s, h in old.items():

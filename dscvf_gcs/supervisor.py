@@ -236,6 +236,16 @@ class Supervisor:
                 a.state = State.WAITING
                 a.next_attempt_wall_s = wall_now_s + self.limits.engage_retry_wall_s
 
+    def refuse(self, sysid: int, reason: str) -> None:
+        """Never engage this aircraft (the preflight audit refused it, station/audit.py): FAILED, left alone."""
+        with self._lock:
+            a = self.aircraft[sysid]
+            if a.state not in (State.WAITING, State.ENGAGING):
+                return
+            a.state = State.FAILED
+            a.reason = f"preflight audit: {reason}"
+        self._on_event("engage_refused", sysid=sysid, reason=reason)
+
     # -- release -------------------------------------------------------------------------------------------------
     def begin_release(self, also: list[int] | tuple = ()) -> list[int]:
         """Mark every aircraft the GCS is responsible for as RELEASING (and the WAITING / FAILED ones in `also`:

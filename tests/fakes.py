@@ -58,8 +58,14 @@ class FakeCommander:
     def request_streams(self, rates_hz):
         pass
 
+    dialect = "ardupilot"
+    # the rig's defaults (sim/rig/autopilot.py default_params): they pass the preflight audit (station/audit.py)
+    params = {"ROLL_LIMIT_DEG": 35.0,            # stricter than the profile's 40°
+              "FS_GCS_ENABL": 1.0, "FS_LONG_ACTN": 1.0, "FS_LONG_TIMEOUT": 5.0, "MAV_GCS_SYSID": 255.0,
+              "MAV_OPTIONS": 0.0, "FENCE_ENABLE": 0.0, "AIRSPEED_MIN": 17.0, "AIRSPEED_MAX": 30.0}
+
     def read_params(self, names, timeout_s):
-        return {"ROLL_LIMIT_DEG": 35.0}          # stricter than the profile's 40°
+        return {n: v for n, v in self.params.items() if n in names}
 
     def set_mode(self, mode, timeout_s=5.0):
         self.modes.append(mode)

@@ -36,6 +36,7 @@ REBOOT_BACK_S = 1.0          # the vehicle clock going back by more than this is
 TIMEOUT_EVENT_PERIOD_S = 10.0   # lost ACKs of streamed setpoints: counted always, reported at most this often
 FALLBACK_CHAIN = ("heading", "bank", "reposition")
 RATE_CLOCKS = ("vehicle", "wall")
+PARAM_TYPE_REAL32 = 9            # MAV_PARAM_TYPE_REAL32
 
 
 class CommandRefused(RuntimeError):
@@ -207,6 +208,31 @@ class Commander:
         if len(got) < len(names):
             self._emit("params_missing", names=[n for n in names if n not in got])
         return got
+
+    def set_param(self, name: str, wire_value: float, timeout_s: float = 5.0,
+                  param_type: int = PARAM_TYPE_REAL32) -> float | None:
+        """PARAM_SET (re-sent every 0.5 s until a PARAM_VALUE answers), then the value read back with a fresh
+        PARAM_REQUEST_READ; returns the value read back (as PARAM_VALUE carries it), None when none came within
+        timeout_s. The caller compares it with what it set: a set not read back did not happen."""
+        name = str(name)
+        if not 0 < len(name) <= 16:
+            raise ValueError(f"parameter name {name!r} must have 1..16 characters")
+        value = _finite(f"PARAM_SET {name}", wire_value, "pass the parameter's value as a finite number")
+        if self._refused("PARAM_SET"):
+            return None
+        registry = self._link.registry
+        with registry.changed:
+            live = registry.track_locked(self.sysid)
+            live.params = {k: v for k, v in live.params.items() if k != name}     # copy-on-write (registry.py)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._send(mavlink.MAVLink_param_set_message(self.sysid, self.compid, name.encode(), value, param_type))
+            if registry.wait_until(lambda: name in registry.track_locked(self.sysid).params,
+                                   min(0.5, max(0.0, deadline - time.monotonic()))):
+                break
+        read = self.read_params([name], timeout_s=max(0.5, deadline - time.monotonic()))
+        self._emit("param_set", name=name, value=value, read_back=read.get(name))
+        return read.get(name)
 
     # -- modes -------------------------------------------------------------------------------------------
     def mode_request(self, mode: str) -> tuple[list[float], int]:

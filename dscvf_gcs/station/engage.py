@@ -13,10 +13,12 @@ import time
 import numpy as np
 
 from dscvf_gcs.field.paths import nearest_w
+from dscvf_gcs.station import audit
 from dscvf_gcs.station.laws import (
     ENGAGE_LEAD_S,
     G_MPS2,
     JOIN_COURSE_MAX_DEG,
+    SPEED_MARGIN_MPS,
     engage_clearance_m,
     turn_limit_rps,
     wrap_pi,
@@ -27,10 +29,23 @@ log = logging.getLogger("dscvf_gcs.station")
 
 FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIUS", "WP_LOITER_RAD"]
 RELEASE_WAIT_WALL_S = 20.0       # the hand-back waits at most this long (2 LOITER attempts + a DO_REPOSITION)
+PARAM_READ_WALL_S = 5.0          # parameters not read within this are missing: the aircraft is unaudited
+PX4_PARAM_TYPE_INT32 = 6         # MAV_PARAM_TYPE_INT32 (PX4's failsafe parameters)
 
 
 class EngagementMixin:
     """Preparation, engagement and hand-back of the mission's aircraft."""
+
+    # the preflight audit's options (set by station/flight.py before prepare) and results
+    set_failsafe = False         # --set-failsafe: set FS_GCS_ENABL 1 and an RTL long action where they fail
+    no_failsafe_ok = False       # --no-failsafe-ok: engage despite failsafe refusals, with a warning
+    audit_sink = None            # called with the station whenever the audit table changes (audit.json)
+
+    @property
+    def audits(self) -> dict:
+        if "_audits" not in self.__dict__:
+            self._audits = {}
+        return self._audits
 
     # -- vehicle preparation -------------------------------------------------------------------------------------
     def prepare(self, wait_wall_s: float = 60.0) -> set[int]:
@@ -55,26 +70,100 @@ class EngagementMixin:
                    if s in usable}
         for f in futures.values():
             f.result()
+        self._audit_written()
         return set(seen)
 
     def _read_limits(self, i: int, sysid: int) -> None:
         names = ["ROLL_LIMIT_DEG", "AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX"]
         cmd = self.link.commander(sysid)
-        if getattr(cmd, "dialect", "") == "ardupilot":
+        dialect = getattr(cmd, "dialect", "")
+        if dialect == "ardupilot":
             names += FAILSAFE_PARAMS          # what it does on its own if it stops hearing us (silent.py)
+        names += [n for n in audit.params_to_read(dialect) if n not in names]    # one read: one timeout at most
         try:
-            params = cmd.read_params(names, timeout_s=5.0)
-        except Exception as exc:  # a vehicle that does not answer keeps the profile's limits
+            params = cmd.read_params(names, timeout_s=PARAM_READ_WALL_S)
+        except Exception as exc:  # a vehicle that does not answer keeps the profile's limits (and is unaudited)
             params = {}
             log.warning("sysid %s: parameter read failed: %s", sysid, exc)
+        self._audit_one(i, sysid, cmd, dialect, params)
+        params = {**params, **{k: v for k, v in self.audits[sysid].params.items() if k in params}}
         self.live[i].failsafe_params = {k: float(params[k]) for k in FAILSAFE_PARAMS if k in params}
         profile_deg = self.setup.aircraft[i].roll_limit_deg
-        ap_deg = params.get("ROLL_LIMIT_DEG")
+        ap_deg = params.get("FW_R_LIM" if dialect == "px4" else "ROLL_LIMIT_DEG")
         roll_deg = min(profile_deg, float(ap_deg)) if ap_deg and ap_deg > 0 else profile_deg
         self.live[i].roll_limit_deg = roll_deg
         self.live[i].lateral_accel_mps2 = G_MPS2 * math.tan(math.radians(roll_deg))
         self.event("limits", sysid=sysid, roll_limit_deg=roll_deg, profile_roll_limit_deg=profile_deg,
                    autopilot_params={k: float(v) for k, v in params.items()})
+
+    # -- the preflight audit (station/audit.py; AUTOPILOT_MAVLINK.md "The preflight audit") --------------------
+    def _audit_inputs(self, i: int, sysid: int) -> audit.AuditInputs:
+        a = self.setup.aircraft[i]
+        track = self._snapshot(sysid)
+        kappa = float(self.setup.paths[a.path_index].max_curvature_1pm())
+        limits = self.supervisor.limits
+        return audit.AuditInputs(
+            roll_limit_deg=a.roll_limit_deg, airspeed_mps=a.airspeed_mps,
+            speed_law_min_mps=a.min_airspeed_mps + SPEED_MARGIN_MPS,
+            speed_law_max_mps=a.max_airspeed_mps - SPEED_MARGIN_MPS, wind_speed_mps=self.setup.wind_speed_mps,
+            path_radius_min_m=math.inf if kappa <= 0 else 1.0 / kappa,
+            alt_target_above_home_m=a.altitude_m + self._home_offset_m(track),
+            home_known=track is not None and track.home is not None, alt_floor_m=limits.min_alt_rel_m,
+            stale_release_s=limits.release_stale_after_s, max_airspeed_mps=a.max_airspeed_mps)
+
+    def _audit_one(self, i: int, sysid: int, cmd, dialect: str, raw: dict) -> audit.AircraftAudit:
+        """Audit one aircraft from the parameters read; with set_failsafe set what fails and audit again with the
+        values read back; refuse it in the supervisor when a refusal blocks (unless overridden)."""
+        inputs = self._audit_inputs(i, sysid)
+        row = audit.audit_aircraft(sysid, dialect, raw, inputs)
+        if self.set_failsafe and row.refusals():
+            changed = {}
+            for name, value in audit.failsafe_targets(row).items():
+                old = row.params.get(name)
+                wire = audit.px4_int_wire(value) if dialect == "px4" else value
+                try:
+                    back = cmd.set_param(name, wire, timeout_s=PARAM_READ_WALL_S,
+                                         **({"param_type": PX4_PARAM_TYPE_INT32} if dialect == "px4" else {}))
+                except Exception as exc:     # a link that cannot carry it: not set, and so a refusal
+                    log.warning("sysid %s: PARAM_SET %s failed: %s", sysid, name, exc)
+                    back = None
+                got = None if back is None else audit.decode_params(dialect, {name: back})[name]
+                ok = got is not None and abs(got - value) < 0.5
+                changed[name] = {"old": old, "new": value, "read_back": got, "ok": ok}
+                if got is not None:
+                    raw = {**raw, name: back}
+                self.event("failsafe_set", sysid=sysid, param=name, old=old, new=value, read_back=got, ok=ok)
+            row = audit.audit_aircraft(sysid, dialect, raw, inputs)
+            row.failsafe_set = changed
+        blocking = row.blocking(self.no_failsafe_ok)
+        row.overridden = bool(row.refusals()) and not blocking
+        self.audits[sysid] = row
+        self.event("audit", sysid=sysid, verdict=row.verdict(self.no_failsafe_ok),
+                   checks={k: [c.value, c.verdict] for k, c in row.checks.items()},
+                   messages=[c.message for c in row.refusals() + row.warnings() if c.message])
+        if blocking:
+            text = "; ".join(c.message for c in blocking)
+            log.error("sysid %s not engaged (preflight audit): %s", sysid, text)
+            self.supervisor.refuse(sysid, text)
+        elif row.overridden:
+            text = "; ".join(c.message for c in row.refusals())
+            log.warning("sysid %s: engaged despite the preflight audit (--no-failsafe-ok): %s", sysid, text)
+            self.event("failsafe_override", sysid=sysid, messages=[c.message for c in row.refusals()])
+        return row
+
+    def _audit_written(self) -> None:
+        if self.audit_sink is not None:
+            try:
+                self.audit_sink(self)
+            except Exception as exc:     # the audit's record must not stop the flight: the events have it too
+                log.error("audit not recorded: %s: %s", type(exc).__name__, exc)
+
+    def audit_report(self) -> dict:
+        """audit.json: the options, the columns and one row per aircraft audited (mission order)."""
+        return {"gcs_sysid": audit.GCS_SYSID, "set_failsafe": bool(self.set_failsafe),
+                "no_failsafe_ok": bool(self.no_failsafe_ok), "columns": list(audit.COLUMNS),
+                "aircraft": [self.audits[s].as_dict(self.no_failsafe_ok) for s in self.sysids if s in self.audits],
+                "not_audited": [s for s in self.sysids if s not in self.audits]}
 
     def _engage_holds(self, known, pos, course, speed, airspeed, tracks, states_before) -> list[str]:
         """Engage gate: an aircraft is taken over only while one of its limit circles (section 2) still clears
@@ -121,6 +210,15 @@ class EngagementMixin:
         if self._released.is_set():     # queued before the release began: never engage after it
             self.supervisor.engage_result(sysid, False, "not sent: the release has begun", time.monotonic())
             return
+        if sysid not in self.audits:      # heard after the preparation: audited before its first engagement
+            try:
+                self._read_limits(i, sysid)
+            except Exception as exc:
+                self.audits[sysid] = audit.unheard_audit(sysid)
+                self.supervisor.refuse(sysid, f"audit failed: {type(exc).__name__}: {exc}")
+            self._audit_written()
+            if self.audits[sysid].blocking(self.no_failsafe_ok):
+                return
         guided_mode = heartbeat_wall_s = None
         try:
             cmd = self.link.commander(sysid)

@@ -30,6 +30,9 @@ class FlightOptions:
     watchdog_wall_s: float = 3.0
     sitl_args: list[str] = field(default_factory=list)
     signing_key_path: str | None = None   # MAVLink 2 signing key file (protocol.py); the embedded SITL gets it too
+    set_failsafe: bool = False            # the preflight audit (station/audit.py): set the failsafe where it fails
+    no_failsafe_ok: bool = False          # engage despite failsafe refusals, with a warning
+    audit_print: str = "table"            # the audit on stdout: "table", "brief" (embedded rig) or "none" (-q)
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
@@ -93,7 +96,15 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             raise RuntimeError(f"no vehicle of the mission (sysids {setup.sysids}) was heard within "
                                f"{opts.wait_vehicles_wall_s:.0f} s on {urls}. Fix: check --connect and the "
                                "vehicles' SYSID_THISMAV")
+        station.set_failsafe, station.no_failsafe_ok = opts.set_failsafe, opts.no_failsafe_ok
+        station.audit_sink = lambda st: _write_json(recorder.run_dir / "audit.json", st.audit_report())
         station.prepare(wait_wall_s=1.0)
+        _print_audit(station, opts)
+        if station.audits and not any(not a.blocking(opts.no_failsafe_ok) for a in station.audits.values()) \
+                and len(station.audits) == len(setup.sysids):
+            raise SetupError("no aircraft passed the preflight audit (audit.json): "
+                             + "; ".join(f"sysid {a.sysid}: {a.blocking(opts.no_failsafe_ok)[0].message}"
+                                         for a in station.audits.values()))
         watcher = threading.Thread(target=_forward_stop, args=(stop_event, station), daemon=True)
         watcher.start()
         station.wall_start_s = time.monotonic()
@@ -160,6 +171,8 @@ def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorde
                                    or ("fatal" if fatal else "interrupted")),
                    "fatal": fatal or (station.fatal if station is not None else None), "command": setup.command,
                    "connect": list(opts.connect) or "embedded"}
+    if station is not None:
+        _add_audit(summary, station)
     recorder.write_summary(summary)
     if station is None or station.history is None:
         return
@@ -172,6 +185,52 @@ def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorde
                         setup.options.k_s * setup.obstacle_radius_m + max(a.safety_radius_m for a in setup.aircraft))
     except Exception as exc:   # history and plots are a convenience: the summary is already written
         recorder.event("plots_failed", error=f"{type(exc).__name__}: {exc}")
+
+
+def _write_json(path, data: dict) -> None:
+    """Written whole, then renamed over the old one: a reader never sees half a file."""
+    import json
+    import os
+
+    from dscvf_gcs.recorder import json_safe
+    tmp = path.with_suffix(".json.tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(json_safe(data), fh, indent=2)
+    os.replace(tmp, path)
+
+
+def _print_audit(station: GroundStation, opts: FlightOptions) -> None:
+    """The audit on the console: the table with --connect, a brief form for the embedded rig, nothing with -q (the
+    refusals are logged as errors either way)."""
+    from dscvf_gcs.station import audit
+    rows = [station.audits[s] for s in station.sysids if s in station.audits]
+    if opts.audit_print == "none" or not rows:
+        return
+    text = (audit.format_table(rows, opts.no_failsafe_ok) if opts.audit_print == "table"
+            else audit.brief(rows, opts.no_failsafe_ok))
+    print(text, flush=True)
+
+
+def _add_audit(summary: dict, station) -> None:
+    """summary.json's `audit` (the options, what was refused, overridden, set and warned) and each aircraft's
+    `audit` verdict."""
+    audits = getattr(station, "audits", {})
+    if not audits:
+        return
+    ok = station.no_failsafe_ok
+    summary["audit"] = {
+        "file": "audit.json", "set_failsafe": bool(station.set_failsafe), "no_failsafe_ok": bool(ok),
+        "verdicts": {str(s): audits[s].verdict(ok) for s in sorted(audits)},
+        "refused": sorted(s for s, a in audits.items() if a.blocking(ok)),
+        "overridden": sorted(s for s, a in audits.items() if a.overridden),
+        "failsafe_set": {str(s): audits[s].failsafe_set for s in sorted(audits) if audits[s].failsafe_set},
+        "warnings": [f"sysid {a.sysid}: {'engaged despite: ' if c.verdict == 'refuse' else ''}{c.message}"
+                     for a in audits.values() for c in (a.refusals() if a.overridden else []) + a.warnings()
+                     if c.message and c.message != "not heard"],
+    }
+    for entry in summary.get("aircraft", []):
+        a = audits.get(entry.get("sysid"))
+        entry["audit"] = a.verdict(ok) if a is not None else "not audited"
 
 
 def _wait_vehicles(link, sysids, timeout_wall_s: float, stop_event: threading.Event) -> set[int]:

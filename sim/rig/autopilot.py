@@ -75,7 +75,8 @@ def default_params(profile: dict, sysid: int) -> dict[str, float]:
     loiter_radius_m = float(profile.get("loiter_radius_m", 80.0))
     return {
         "SYSID_THISMAV": float(sysid), "MAV_SYSID": float(sysid), "MAV_GCS_SYSID": 255.0,
-        "SYSID_MYGCS": 255.0,
+        "SYSID_MYGCS": 255.0, "SYSID_ENFORCE": 0.0, "MAV_OPTIONS": 0.0,   # GCS sysid not enforced (defaults)
+        "FENCE_ENABLE": 0.0, "FENCE_ACTION": 1.0,                        # no fence (ArduPlane's defaults)
         "ROLL_LIMIT_DEG": float(profile["roll_limit_deg"]),
         "PTCH_LIM_MAX_DEG": 20.0, "PTCH_LIM_MIN_DEG": -25.0,
         "AIRSPEED_CRUISE": float(profile["cruise_airspeed_mps"]),

@@ -3,6 +3,7 @@
 Usage:
     dscvf-sitl --mission missions/loiter.yaml [--speedup X] [--wind SPEED FROM_DEG] [--turbulence]
     dscvf-sitl --count N [--type aerosonde] ...
+    ... [--param [SYSID:]NAME=VALUE]   (repeatable: an autopilot parameter at start, e.g. 2:FS_GCS_ENABL=0)
 
 Every aircraft is spawned airborne, armed, in LOITER around its start point at its start altitude (mission:
 `vehicles[].start`, altitude `start.alt_m` / `altitude_m` / `control.altitude_m`; --count: N aircraft on a circle
@@ -95,6 +96,7 @@ class FleetSpec:
     wind_from_deg: float = 0.0
     turbulence: str = "none"
     profiles: dict = field(default_factory=dict)
+    params: dict = field(default_factory=dict)   # --param: sysid (None: every aircraft) -> {name: value}
 
 
 def load_profile(type_name: str, aircraft_root: Path = AIRCRAFT_ROOT) -> dict:
@@ -267,6 +269,9 @@ class FleetWorker:
             server = TcpServer(self.opts.tcp_host, port, f"aircraft sysid {spec.sysid} (instance {spec.instance})")
             self.selector.register(server.sock, selectors.EVENT_READ, ("accept", spec.sysid))
             self.servers[spec.sysid] = server
+        # --param: as a PARAM_SET before the first packet (the autopilot's own table, sim/rig/autopilot.py)
+        for name, value in {**fleet.params.get(None, {}), **fleet.params.get(spec.sysid, {})}.items():
+            vehicle.autopilot.params[name] = value
         endpoint = MavlinkEndpoint(vehicle, spec.sysid, self._sender(server),
                                    slew_commands_long=self.opts.slew_commands_long)
         if self.opts.signing_key is not None:
@@ -582,10 +587,52 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--signing-key", metavar="FILE",
                         help="MAVLink 2 signing, as an autopilot with a key set: sign every packet, drop unsigned "
                              "ones; FILE holds the passphrase (key = its SHA-256) or 64 hex characters")
+    parser.add_argument("--param", action="append", default=[], metavar="[SYSID:]NAME=VALUE",
+                        help="start with this autopilot parameter (repeatable), every aircraft or only SYSID's; "
+                             "e.g. --param 2:FS_GCS_ENABL=0 (ArduPlane's default, for the preflight audit)")
     parser.add_argument("--slew-commands-long", action="store_true",
                         help="accept GUIDED_CHANGE_* and DO_REPOSITION as COMMAND_LONG (firmware >= 4.5); "
                              "default: COMMAND_INT only, COMMAND_LONG -> UNSUPPORTED")
     return parser
+
+
+def parse_param(text: str) -> tuple[int | None, str, float]:
+    """--param [SYSID:]NAME=VALUE -> (sysid or None for every aircraft, NAME, VALUE)."""
+    fix = "fix: e.g. --param FS_GCS_ENABL=0 (every aircraft) or --param 2:FS_GCS_ENABL=0 (sysid 2)"
+    target, sep, value_text = text.partition("=")
+    if not sep:
+        raise SitlError(f"--param {text!r}: expected [SYSID:]NAME=VALUE; {fix}")
+    sysid_text, colon, name = target.rpartition(":")
+    sysid = None
+    if colon:
+        try:
+            sysid = int(sysid_text)
+        except ValueError:
+            raise SitlError(f"--param {text!r}: SYSID {sysid_text!r} is not an integer; {fix}") from None
+    try:
+        value = float(value_text)
+    except ValueError:
+        raise SitlError(f"--param {text!r}: VALUE {value_text!r} is not a number; {fix}") from None
+    if not math.isfinite(value):
+        raise SitlError(f"--param {text!r}: VALUE must be finite; {fix}")
+    return sysid, name.strip().upper(), value
+
+
+def apply_params(fleet: FleetSpec, texts: list[str]) -> None:
+    """Check each --param against the rig's parameter table and the fleet's sysids; store it in fleet.params."""
+    from sim.rig.autopilot import default_params
+    sysids = {a.sysid for a in fleet.aircraft}
+    spec = fleet.aircraft[0]
+    known = default_params(fleet.profiles[spec.type], spec.sysid)
+    for text in texts:
+        sysid, name, value = parse_param(text)
+        if name not in known:
+            raise SitlError(f"--param {text!r}: {name} is not a parameter of the rig; fix: one of "
+                            f"{', '.join(sorted(known))}")
+        if sysid is not None and sysid not in sysids:
+            raise SitlError(f"--param {text!r}: no aircraft with sysid {sysid}; fix: one of "
+                            f"{', '.join(str(s) for s in sorted(sysids))}")
+        fleet.params.setdefault(sysid, {})[name] = value
 
 
 def _check_port(name: str, port: int | None, allow_zero: bool) -> None:
@@ -621,6 +668,7 @@ def main(argv: list[str] | None = None) -> int:
         for spec in fleet.aircraft:
             if spec.type not in fleet.profiles:
                 fleet.profiles[spec.type] = load_profile(spec.type)
+        apply_params(fleet, args.param)
         if args.workers is not None and args.workers < 1:
             raise SitlError(f"--workers {args.workers}: must be >= 1")
         key = None if args.signing_key is None else load_signing_key(args.signing_key)

@@ -43,8 +43,10 @@ def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout
 
 
 @contextlib.contextmanager
-def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0):
-    """The mission's fleet, one TCP endpoint per aircraft on free ports; yields the host:port list, sysid order."""
+def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0, extra: tuple[str, ...] = ()):
+    """The mission's fleet, one TCP endpoint per aircraft on free ports; yields the host:port list, sysid order.
+    extra: more dscvf-sitl arguments (e.g. "--param", "2:FS_GCS_ENABL=0")."""
     from dscvf_gcs.protocol import parse_ready_line
-    with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0"], ready_timeout_s) as (_, line):
+    with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0", *extra],
+              ready_timeout_s) as (_, line):
         yield parse_ready_line(line)["tcp"]

@@ -247,3 +247,35 @@ def test_no_failsafe_ok_engages_it_with_the_warning_in_the_summary(tmp_path):
     assert summary["audit"]["no_failsafe_ok"] is True and summary["audit"]["overridden"] == [2]
     assert any(w.startswith("sysid 2: engaged despite: FS_GCS_ENABL 0") for w in summary["audit"]["warnings"])
     assert summary["aircraft"][1]["audit"] == audit_file["aircraft"][1]["verdict"] == "engage_override"
+
+
+# ------------------------------------------------------------------------------ the station's hooks (stand-in link)
+def test_an_aircraft_heard_after_the_preparation_is_audited_before_its_first_engagement(station):
+    from dscvf_gcs.supervisor import State
+    st, link, events = station
+    assert set(st.audits) == set(SYSIDS) and all(a.verdict(False) == "engage" for a in st.audits.values())
+    cmd = link.commanders[4]
+    cmd.params = {**cmd.params, "FS_GCS_ENABL": 0.0}       # as ArduPlane ships
+    del st.audits[4]                                       # not heard when the station prepared
+    st.supervisor.aircraft[4].state = State.ENGAGING       # the supervisor asked for its engagement
+    st._engage(3, 4)
+    assert "GUIDED" not in cmd.modes                       # never switched
+    assert st.supervisor.state(4) is State.FAILED and "FS_GCS_ENABL 0" in st.supervisor.aircraft[4].reason
+    assert [f["sysid"] for k, f in events if k == "engage_refused"] == [4]
+    assert st.audit_report()["aircraft"][3]["verdict"] == "refused"
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_no_aircraft_passing_the_audit_is_a_clear_exit_2(tmp_path):
+    out = tmp_path / "run"
+    with tcp_rig(MISSION, SPEEDUP, extra=("--param", "FS_GCS_ENABL=0")) as addresses:
+        connect = [a for address in addresses for a in ("--connect", f"tcp:{address}")]
+        code, _, err = finish(start_gcs(out, *connect, speedup=SPEEDUP))
+    assert code == 2 and "no aircraft passed the preflight audit" in err and "Traceback" not in err
+    events = read_events(out)
+    assert not [e for e in events if e["event"] in ("engage", "engage_requested")]
+    assert sorted(e["sysid"] for e in events if e["event"] == "engage_refused") == SYSIDS
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["audit"]["refused"] == SYSIDS and summary["stop_reason"] == "fatal"

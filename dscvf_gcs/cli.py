@@ -41,9 +41,9 @@ def _run_parser() -> argparse.ArgumentParser:
                         "FILE holds the passphrase set on the autopilots (key = its SHA-256, as MAVProxy's "
                         "'signing setup') or the key as 64 hex characters; the embedded SITL gets it too")
     p.add_argument("--set-failsafe", action="store_true",
-                   help="preflight audit: on an aircraft whose GCS failsafe would let it fly on if this GCS died, "
-                        "set FS_GCS_ENABL 1 and FS_LONG_ACTN 1 (RTL) (PX4: NAV_DLL_ACT 2), read them back and "
-                        "record the old values (audit.json, events, summary.json); a set not read back refuses it")
+                   help="preflight audit: where the GCS failsafe is not on with RTL, set FS_GCS_ENABL 1 and "
+                        "FS_LONG_ACTN 1 (RTL) (PX4: NAV_DLL_ACT 2), read them back and record the old values "
+                        "(audit.json, events, summary.json); a set not read back refuses the aircraft")
     p.add_argument("--no-failsafe-ok", action="store_true",
                    help="preflight audit: engage aircraft whose failsafe would let them fly on if this GCS died "
                         "(or whose parameters could not be read) anyway, with a warning in the log and "

@@ -142,7 +142,20 @@ def engage_all(st, link):
 ORIGIN = (-35.3632621, 149.1652374, 584.0)
 GUIDED, LOITER, FBWA = 15, 12, 5
 PARAMS = {"ROLL_LIMIT_DEG": 45.0, "AIRSPEED_CRUISE": 20.0, "AIRSPEED_MIN": 14.0, "AIRSPEED_MAX": 28.0,
-          "WP_LOITER_RAD": 80.0}
+          "WP_LOITER_RAD": 80.0,
+          # a failsafe that passes the preflight audit (station/audit.py): on, RTL, 5 s, this GCS's sysid
+          "FS_GCS_ENABL": 1.0, "FS_LONG_ACTN": 1.0, "FS_LONG_TIMEOUT": 5.0, "MAV_GCS_SYSID": 255.0}
+
+
+def _px4_int(value: int) -> float:
+    """A PX4 INT32 parameter as PARAM_VALUE carries it (its bytes in the float)."""
+    import struct
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+# a PX4 peer's names (its INT32 ones bytewise): the data-link failsafe on (Return) after 10 s
+PX4_PARAMS = {"FW_R_LIM": 45.0, "FW_AIRSPD_MIN": 14.0, "FW_AIRSPD_MAX": 28.0, "NAV_DLL_ACT": _px4_int(2),
+              "COM_DL_LOSS_T": _px4_int(10), "GF_ACTION": _px4_int(1)}
 
 
 class FakePlane:
@@ -247,8 +260,9 @@ class FakePlane:
         mtype = msg.get_type()
         if mtype == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            if name in PARAMS:
-                self.conn.mav.param_value_send(name.encode(), PARAMS[name], 9, len(PARAMS), 0)
+            table = PX4_PARAMS if self.autopilot == mav.MAV_AUTOPILOT_PX4 else PARAMS
+            if name in table:
+                self.conn.mav.param_value_send(name.encode(), table[name], 9, len(table), 0)
         elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.target_system == self.sysid:
             result = self._ack(msg.command)
             if result != 0 and result is not None:

@@ -117,6 +117,7 @@ def test_set_failsafe_targets_only_what_fails():
     assert audit.failsafe_targets(run(rig_params(FS_GCS_ENABL=0, FS_LONG_ACTN=0))) == {"FS_GCS_ENABL": 1.0,
                                                                                         "FS_LONG_ACTN": 1.0}
     assert audit.failsafe_targets(run(rig_params(FS_GCS_ENABL=2))) == {}
+    assert audit.failsafe_targets(run(rig_params(FS_LONG_ACTN=2))) == {"FS_LONG_ACTN": 1.0}     # glide -> RTL
     assert audit.failsafe_targets(run(rig_params(FS_GCS_ENABL=3, FS_LONG_ACTN=2))) == {"FS_GCS_ENABL": 1.0,
                                                                                         "FS_LONG_ACTN": 1.0}
 

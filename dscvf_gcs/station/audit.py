@@ -304,7 +304,8 @@ def audit_aircraft(sysid: int, dialect: str, raw_params: dict, inputs: AuditInpu
 
 
 def failsafe_targets(audit: AircraftAudit) -> dict[str, float]:
-    """What --set-failsafe sets on this aircraft: the failsafe parameters not already at an accepted value."""
+    """What --set-failsafe sets on this aircraft: the failsafe parameters not already at an accepted value (the
+    GCS failsafe on in every mode, the long action RTL; a glide or parachute long action becomes RTL too)."""
     targets = SET_FAILSAFE.get(audit.dialect if audit.dialect == "px4" else "ardupilot", {})
     out = {}
     for name, value in targets.items():

@@ -86,7 +86,7 @@ class EngagementMixin:
             params = {}
             log.warning("sysid %s: parameter read failed: %s", sysid, exc)
         self._audit_one(i, sysid, cmd, dialect, params)
-        params = {**params, **{k: v for k, v in self.audits[sysid].params.items() if k in params}}
+        params = {**params, **self.audits[sysid].params}     # decoded, and what --set-failsafe read back
         self.live[i].failsafe_params = {k: float(params[k]) for k in FAILSAFE_PARAMS if k in params}
         profile_deg = self.setup.aircraft[i].roll_limit_deg
         ap_deg = params.get("FW_R_LIM" if dialect == "px4" else "ROLL_LIMIT_DEG")
@@ -112,13 +112,14 @@ class EngagementMixin:
             stale_release_s=limits.release_stale_after_s, max_airspeed_mps=a.max_airspeed_mps)
 
     def _audit_one(self, i: int, sysid: int, cmd, dialect: str, raw: dict) -> audit.AircraftAudit:
-        """Audit one aircraft from the parameters read; with set_failsafe set what fails and audit again with the
-        values read back; refuse it in the supervisor when a refusal blocks (unless overridden)."""
+        """Audit one aircraft from the parameters read; with set_failsafe set the failsafe parameters that are not
+        on with RTL and audit again on the values read back; refuse it in the supervisor when a refusal blocks."""
         inputs = self._audit_inputs(i, sysid)
         row = audit.audit_aircraft(sysid, dialect, raw, inputs)
-        if self.set_failsafe and row.refusals():
+        targets = audit.failsafe_targets(row) if self.set_failsafe else {}
+        if targets:
             changed = {}
-            for name, value in audit.failsafe_targets(row).items():
+            for name, value in targets.items():
                 old = row.params.get(name)
                 wire = audit.px4_int_wire(value) if dialect == "px4" else value
                 try:

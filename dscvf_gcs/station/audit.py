@@ -57,6 +57,7 @@ class AuditInputs:
     alt_floor_m: float               # the airborne floor (supervisor.py SupervisionLimits.min_alt_rel_m)
     stale_release_s: float           # the station's own blind hand-back of a silent aircraft (SupervisionLimits)
     max_airspeed_mps: float          # the profile's, for the distance flown before the failsafe
+    alt_rel_now_m: float = math.nan  # where it flies now, above home (reported; the supervisor waits for > floor)
 
 
 @dataclass
@@ -264,7 +265,9 @@ def check_altitude(inputs: AuditInputs) -> Check:
     if not v > inputs.alt_floor_m:
         return Check("altitude above home", v, REFUSE, f"the mission altitude is {v:g} m {where}, at or below the "
                      f"{inputs.alt_floor_m:g} m floor. Fix: raise control.altitude_m (or the vehicle's altitude_m)")
-    return Check("altitude above home", v, OK, "" if inputs.home_known else "home not known yet: above the origin")
+    now = (f"; now {inputs.alt_rel_now_m:.0f} m above home" if math.isfinite(inputs.alt_rel_now_m) else "")
+    return Check("altitude above home", v, OK,
+                 ("" if inputs.home_known else "home not known yet: the target is above the origin") + now)
 
 
 def audit_aircraft(sysid: int, dialect: str, raw_params: dict, inputs: AuditInputs,

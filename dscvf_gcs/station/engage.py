@@ -109,7 +109,8 @@ class EngagementMixin:
             path_radius_min_m=math.inf if kappa <= 0 else 1.0 / kappa,
             alt_target_above_home_m=a.altitude_m + self._home_offset_m(track),
             home_known=track is not None and track.home is not None, alt_floor_m=limits.min_alt_rel_m,
-            stale_release_s=limits.release_stale_after_s, max_airspeed_mps=a.max_airspeed_mps)
+            stale_release_s=limits.release_stale_after_s, max_airspeed_mps=a.max_airspeed_mps,
+            alt_rel_now_m=float(getattr(track, "alt_rel_m", math.nan)) if track is not None else math.nan)
 
     def _audit_one(self, i: int, sysid: int, cmd, dialect: str, raw: dict) -> audit.AircraftAudit:
         """Audit one aircraft from the parameters read; with set_failsafe set the failsafe parameters that are not

@@ -217,3 +217,12 @@ def test_an_aircraft_already_guided_is_engaged_only_after_listening_for_another_
     assert eligibility(track, 10.0, SupervisionLimits(), now) == ""
     track.mode, track.first_seen_wall_s = "LOITER", now                 # nobody guides it: no need to wait
     assert eligibility(track, 10.0, SupervisionLimits(), now) == ""
+
+
+def test_an_ack_to_another_ground_station_reports_a_second_commander(link, plane):
+    for _ in range(5):      # the aircraft answers a command from QGroundControl-like sysid 254 on its other channel
+        plane.conn.mav.command_ack_send(mav.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0, 0, 254, 190)
+    plane.conn.mav.command_ack_send(mav.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0, 0, mav.GCS_SYSID, mav.GCS_COMPID)
+    assert wait_for(lambda: link.stats()["foreign_acks"] == 5)
+    reported = [e for e in link.events if e["event"] == "foreign_command"]
+    assert len(reported) == 1 and reported[0]["sysid"] == 1 and reported[0]["commander"] == "sysid 254 comp 190"

@@ -32,6 +32,7 @@ mavlink = mav.mavlink
 HEARTBEAT_PERIOD_S = 1.0
 HOUSEKEEPING_PERIOD_S = 0.05       # also the shortest heartbeat period the housekeeping thread can keep
 MIN_HEARTBEAT_PERIOD_S = 0.01
+FOREIGN_ACK_EVENT_PERIOD_S = 10.0   # foreign_command events: at most one per vehicle per this many wall seconds
 DIALECTS = {"ardupilot": ArduPlaneCommander, "px4": PX4Commander}
 
 
@@ -77,6 +78,8 @@ class FleetLink:
         self.packets_rx = 0
         self.packets_tx = 0
         self.receiver_errors = 0
+        self.foreign_acks = 0                       # COMMAND_ACKs our vehicles sent to another ground station
+        self._foreign_ack_event_s: dict[int, float] = {}
         self.started = False
 
     # -- lifecycle ---------------------------------------------------------------------------------------
@@ -138,7 +141,7 @@ class FleetLink:
                     foreign_packets=self.registry.foreign_packets,
                     unknown_sysids=dict(sorted(self.registry.unknown_sysids.items())),
                     other_gcs=[dict(v) for v in self.registry.other_gcs.values()],
-                    unmatched_acks=self.tracker.unmatched_acks,
+                    unmatched_acks=self.tracker.unmatched_acks, foreign_acks=self.foreign_acks,
                     tlog_packets=self._tlog.packets_written if self._tlog is not None else 0,
                     tlog_failed=self._tlog.failed if self._tlog is not None else "")
 
@@ -296,8 +299,31 @@ class FleetLink:
     def _handle(self, index: int, address: tuple, msg, wall_s: float) -> None:
         """wall_s: when the packet reached this host (connection.py), the registry's clock for it."""
         if msg.get_type() == "COMMAND_ACK":
+            self._foreign_ack(index, address, msg, wall_s)
             self.tracker.handle_ack(msg.get_srcSystem(), msg)
         self.registry.handle(index, address, msg, wall_s)
+
+    def _foreign_ack(self, index: int, address: tuple, msg, wall_s: float) -> None:
+        """A vehicle acknowledging a command of another ground station (COMMAND_ACK's target is not us): someone else
+        commands it. Reported per vehicle, at most once per FOREIGN_ACK_EVENT_PERIOD_S."""
+        target = (int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0)))
+        if target[0] == 0 or target == (mav.GCS_SYSID, mav.GCS_COMPID) or (target[0] == mav.GCS_SYSID
+                                                                            and target[1] == 0):
+            return
+        sysid = msg.get_srcSystem()
+        try:
+            track = self.registry.snapshot(sysid)
+        except KeyError:
+            return
+        if track.source != (index, tuple(address)):
+            return                       # not from the vehicle's own link (registry.py, Binding)
+        self.foreign_acks += 1
+        last = self._foreign_ack_event_s.get(sysid, -float("inf"))
+        if wall_s - last >= FOREIGN_ACK_EVENT_PERIOD_S:
+            self._foreign_ack_event_s[sysid] = wall_s
+            self.emit(dict(event="foreign_command", sysid=sysid, command=int(msg.command), result=int(msg.result),
+                           commander=f"sysid {target[0]} comp {target[1]}", count=self.foreign_acks,
+                           hint="another ground station commands this aircraft: stop it, or this GCS and it fight"))
 
     def _housekeeping_loop(self) -> None:
         heartbeat = mavlink.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0,

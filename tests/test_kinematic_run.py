@@ -101,3 +101,21 @@ def test_plotted_reactive_boundaries_are_the_latched_levels(adaptive):
         assert j == 0
         assert gamma > 0                                          # adaptive: the robot was outside Q at the trigger
         assert np.any(np.isclose(result.gamma[:, i], gamma))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family, params", [("S1", {"offset_rho": 0.0, "mixed_rho": False}),
+                                            ("S2", {"angle_deg": 90})])
+def test_the_relative_trigger_sees_the_others_motion_in_the_kinematic_model(family, params):
+    """The simulator gives the field each other aircraft's ground velocity and course rate, as the GCS does: with
+    `trigger: relative` a head-on meeting and a 90° crossing at UAV scale keep 2 r_c (without them the trigger saw
+    standing discs: clearance -14.0 m and -17.8 m, the rig kept both)."""
+    import dataclasses
+
+    from sim.bench import scenarios
+
+    built = scenarios.build(scenarios.ScenarioSpec(family, "uav", params, 1, False), 0)
+    sc = built.scenario
+    sc.options = dataclasses.replace(sc.options, trigger="relative")
+    summary = kinematic.summarize(kinematic.run(sc))
+    assert summary["fleet"]["separation_violations"] == 0, summary["fleet"]

@@ -176,8 +176,11 @@ def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False, con
     pos = np.array(rb.pos_m, dtype=float)
     course = np.array(rb.course_rad, dtype=float)
     robots = dataclasses.replace(rb, pos_m=pos, course_rad=course)
+    # the others as the GCS senses the aircraft it commands (station/loop.py): position and ground velocity, no
+    # course rate (`trigger: relative` judges them by their motion; without it the model lost separations the rig
+    # keeps)
     sensed = Sensed(pos_m=pos, radius_m=np.asarray(rb.safety_radius_m, dtype=float),
-                    priority=np.asarray(rb.priority), cooperative=np.ones(n, dtype=bool))
+                    priority=np.asarray(rb.priority), cooperative=np.ones(n, dtype=bool), vel_mps=np.zeros((n, 2)))
     memory = FieldMemory.initial(np.asarray(sc.w0, dtype=float))
     monitor = metrics.ContinuousMonitor(rb.safety_radius_m, sc.obstacles.center_m, sc.obstacles.radius_m,
                                         float(sc.options.k_s), dt)
@@ -200,6 +203,7 @@ def run(scenario: Scenario, record_hz: float = 50.0, progress: bool = False, con
         robots.pos_m = pos
         robots.course_rad = course
         sensed.pos_m = pos
+        sensed.vel_mps = np.stack([speed * np.cos(course), speed * np.sin(course)], axis=-1)
         t0 = time.perf_counter()
         cmd, memory_next = step(sc.paths, robots, memory, sc.obstacles, sensed, sc.coordination,
                                       sc.options, dt)

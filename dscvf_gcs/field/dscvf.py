@@ -35,6 +35,7 @@ from .compose import composite, degenerate_turn_sign, unit_rows
 from .cooperative import consensus_term, cooperative_field, path_points
 from .encounter import clearance_bound, relative_clearance
 from .guard import guard_turn
+from .separation import guard_separation
 from .heading import feedforward_law, paper_law, wrap_angle
 from .limit_circles import limit_circle_clearance
 from .options import FieldOptions
@@ -102,6 +103,13 @@ def robot_velocities(robots: RobotStates) -> np.ndarray:
     speed = np.asarray(robots.speed_mps, float)
     course = np.asarray(robots.course_rad, float)
     return np.stack([speed * np.cos(course), speed * np.sin(course)], axis=-1)
+
+
+def _cooperative_robots(robots: RobotStates, sensed: Sensed) -> np.ndarray:
+    """(N,) bool: the robots that are sensed as cooperative (commanded by the field: they apply its rules)."""
+    prio = np.asarray(robots.priority).astype(np.int64)
+    coop_prio = np.asarray(sensed.priority)[np.asarray(sensed.cooperative, bool)]
+    return np.isin(prio, coop_prio)
 
 
 def with_robot_velocities(sensed: Sensed, robots: RobotStates) -> Sensed:
@@ -385,7 +393,13 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         sign = degenerate_turn_sign(n, r[act], dplus[act], dminus[act])
         u = np.where(degenerate, sign * robots.turn_limit_rps, u)
         saturated = saturated | degenerate
-    if options.guard == "towers":
+    if options.guard in ("aircraft", "towers+aircraft"):
+        u, changed = guard_separation(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, rc_n,
+                                      _cooperative_robots(robots, sensed), dt_s, options.separation_lag_s,
+                                      options.sensing_range_m / scale)
+        saturated = saturated | (changed & (np.abs(u) >= robots.turn_limit_rps))
+        avoiding = avoiding | changed
+    if options.guard in ("towers", "towers+aircraft"):
         towers = np.flatnonzero(pairs.kind != KIND_SENSED)      # every tower within reach (candidate_pairs)
         if len(towers):
             u, changed = guard_turn(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, r[towers],

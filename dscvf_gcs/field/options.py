@@ -23,7 +23,7 @@ LAW_MODES = ("paper", "feedforward")
 AVOIDANCE_MODES = ("paper", "symmetric", "off")
 TRIGGER_MODES = ("static", "relative")
 W_EPISODE_MODES = ("paper", "abreast")
-GUARD_MODES = ("off", "towers")
+GUARD_MODES = ("off", "towers", "aircraft", "towers+aircraft")
 
 
 def _check_choice(name: str, value, choices) -> None:
@@ -66,6 +66,9 @@ class FieldOptions:
     w_episode: str = "paper"             # ẇ during an episode: "paper" (R10: the reactive field's w-component is 0)
                                          # | "abreast" (w follows the robot's progress along its path, step 8)
     guard: str = "off"                   # "off" | "towers" (u keeps a full turn clear of the towers in reach, guard.py)
+                                         # | "aircraft" (pairs of commanded robots keep a certificate, separation.py)
+                                         # | "towers+aircraft" (both)
+    separation_lag_s: float = 0.0        # `aircraft` guard: sensing latency + roll-in lag in its margin (separation.py)
     w_substep_s: float = float("inf")    # step 10: a longer dt integrates w in sub-steps of at most this (seconds)
 
     def __post_init__(self):
@@ -73,7 +76,7 @@ class FieldOptions:
                      "w_substep_s"):
             _check_positive(name, getattr(self, name))
         for name in ("k1", "k2", "k_c", "k_r", "k_s", "bump_a", "bump_b", "exit_margin",
-                     "gamma_margin_m"):
+                     "gamma_margin_m", "separation_lag_s"):
             _check_positive(name, getattr(self, name), allow_zero=True)
         if isinstance(self.gamma, str):
             if self.gamma not in GAMMA_MODES:

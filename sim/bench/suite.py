@@ -77,6 +77,9 @@ METHODS = {
     # alone on the paper's field, and with the options above (what missions/loiter.yaml flies)
     "dscvf-guard": dscvf_variant(guard="towers"),
     "dscvf-rel-reach-guard": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast", guard="towers"),
+    # and pairs of commanded aircraft keep a right-turn certificate (docs/design/decisions/separation-guard.md)
+    "dscvf-rel-reach-guard-sep": dscvf_variant(trigger="relative", gamma="reachable", w_episode="abreast",
+                                               guard="towers+aircraft"),
     "gvf-only": gvf_only_step,
     "composite": composite_gvf_step,
     "cbf": cbf_filter_step,

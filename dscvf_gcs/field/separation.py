@@ -1,0 +1,97 @@
+"""Separation guard between the robots the field commands (option `guard: aircraft` / `towers+aircraft`; not in
+DSCVF.md; docs/design/decisions/separation-guard.md).
+
+The avoidance field (R4-R10) certifies a disc only while it holds still; another aircraft moves, so two aircraft can
+still meet, e.g. one coming back to its path from a detour across another's. This guard keeps a certificate per pair
+of commanded robots that does not depend on where their paths are.
+
+Backup: both robots turning right at full rate (u = −ū: the rules of the air) fly their right limit circles. Their
+centres c = p + ρ·(sin θ, −cos θ) then stand still, and every point of one circle stays at least
+‖c_i − c_j‖ − ρ_i − ρ_j from every point of the other. So
+
+    h_ij = ‖c_i − c_j‖ − ρ_i − ρ_j − (r_ci + r_cj) − m_ij ≥ 0
+
+certifies that the pair can keep its two safety radii apart for ever (m_ij: the margin below).
+
+Keeping h ≥ 0. A centre moves along its robot's heading: ċ = (v + ρu)·(cos θ, sin θ), so each robot moves only its
+own. With n̂ the unit vector from c_j to c_i, ḣ = n̂·ċ_i − n̂·ċ_j. Each robot keeps its own share at least −(λ/2)·h
+(λ = DECAY_TURN_RATES·ū_i), so that ḣ ≥ −λ·h and h stays positive when both apply the rule. Robot i's share is (v_i + ρ_i u_i)·k,
+with k = n̂·(cos θ_i, sin θ_i):
+- k ≥ 0: any u satisfies it;
+- k < 0: it bounds u from above, u_i ≤ ū_i·(λ·h / (2·v_i·|k|) − 1). The robot must turn right at least this much.
+  The bound is ≥ −ū whenever h ≥ 0, so the full right turn always satisfies it.
+
+The guard applies the smallest bound over the robot's certified pairs (h ≥ 0); u above it is lowered to it.
+
+Not guarded:
+- A pair that is not certified (h < 0: already within ~2(ρ_i + ρ_j) when first sensed, or at engagement). Forcing
+  it would make both circle for ever. The field's episodes handle it, as before.
+- A pair with a robot that is not cooperative (taken over, silent: Sensed.cooperative false). It follows no rule,
+  so no certificate between the two exists; it is avoided by the field and its disc (silent.py).
+
+The guarantee assumes:
+- both robots apply this rule;
+- each knows the other's position, course, speed and turn limit, with sensing range ≥ 2(ρ_i + ρ_j) + r_ci + r_cj +
+  m, so that a pair is certified when it comes into range;
+- the latency of that knowledge plus the roll-in lag within lag_s;
+- constant speed (ρ fixed).
+
+m_ij = (v_i + v_j)·(dt + lag_s): how far the two centres can move (each at most 2v) before the backup takes hold.
+In discrete time the bound is evaluated at the measured state and held for one step (O(dt²) inside the margin). The
+tower guard runs after this one and takes precedence: towers do not move.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+DECAY_TURN_RATES = 4.0   # λ = this · ū: h may decay at most that fast (a larger λ binds later, nearer h = 0)
+
+
+def right_centres(pos, course, rho):
+    """(N, 2) centres of the right (clockwise) limit circles."""
+    return pos + rho[:, None] * np.stack([np.sin(course), -np.cos(course)], axis=-1)
+
+
+def separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range):
+    """Per robot the largest turn rate the guard allows (+inf: unconstrained) and its smallest certified h (+inf
+    when it has no certified pair). One unit system throughout; cooperative (N,) bool: robots that apply the rule."""
+    n = len(pos)
+    bound, h_min = np.full(n, np.inf), np.full(n, np.inf)
+    coop = np.flatnonzero(cooperative)
+    if len(coop) < 2:
+        return bound, h_min
+    rho = speed / turn_limit
+    centre = right_centres(pos, course, rho)
+    margin_step = speed * (dt_s + lag_s)
+    # the bound is below +ū only while λh < 4·v·|k|, i.e. h < 4ρ/DECAY_TURN_RATES: farther pairs never bind
+    reach = (2.0 + 4.0 / DECAY_TURN_RATES) * rho.max() + 2.0 * safety_radius.max() + 2.0 * margin_step.max()
+    pairs = cKDTree(centre[coop]).query_pairs(min(reach, sensing_range + 2.0 * rho.max()), output_type="ndarray")
+    if len(pairs) == 0:
+        return bound, h_min
+    i, j = coop[pairs[:, 0]], coop[pairs[:, 1]]
+    gap = centre[i] - centre[j]
+    dist = np.hypot(gap[:, 0], gap[:, 1])
+    in_range = np.hypot(*(pos[i] - pos[j]).T) <= sensing_range
+    h = dist - rho[i] - rho[j] - safety_radius[i] - safety_radius[j] - margin_step[i] - margin_step[j]
+    ok = in_range & (h >= 0.0) & (dist > 0.0)
+    if not np.any(ok):
+        return bound, h_min
+    i, j, h = i[ok], j[ok], h[ok]
+    n_hat = gap[ok] / dist[ok][:, None]
+    for a, b, sign in ((i, j, 1.0), (j, i, -1.0)):          # each robot of the pair, its own share
+        k = sign * (n_hat[:, 0] * np.cos(course[a]) + n_hat[:, 1] * np.sin(course[a]))
+        lam = DECAY_TURN_RATES * turn_limit[a]
+        limit = np.where(k < 0.0, turn_limit[a] * (lam * h / (2.0 * speed[a] * np.maximum(-k, 1e-12)) - 1.0),
+                         np.inf)
+        np.minimum.at(bound, a, limit)
+        np.minimum.at(h_min, a, h)
+    return bound, h_min
+
+
+def guard_separation(u, pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range):
+    """u (N,) lowered to the separation bound; returns (u, changed (N,) bool)."""
+    bound, _ = separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s,
+                                sensing_range)
+    new_u = np.maximum(np.minimum(u, bound), -turn_limit)
+    return new_u, new_u < u - 1e-12

@@ -48,3 +48,19 @@ def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0):
     from dscvf_gcs.protocol import parse_ready_line
     with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0"], ready_timeout_s) as (_, line):
         yield parse_ready_line(line)["tcp"]
+
+
+@contextlib.contextmanager
+def count_rig(count: int, *args: str, speedup: float = 5.0, ready_timeout_s: float = 90.0):
+    """`--count N` aircraft on free TCP ports (plus ARGS); yields (process, parsed ready line). The rig's stderr is
+    in process.stdout, readable after the block."""
+    from dscvf_gcs.protocol import parse_ready_line
+    with _rig(["--count", str(count), "--speedup", str(speedup), "--base-port", "0", *args],
+              ready_timeout_s) as (rig, line):
+        yield rig, parse_ready_line(line)
+
+
+def worker_pids(rig) -> list[int]:
+    """The rig's worker processes (Linux /proc)."""
+    children = Path(f"/proc/{rig.pid}/task/{rig.pid}/children").read_text().split()
+    return [int(pid) for pid in children]

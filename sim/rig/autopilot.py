@@ -89,6 +89,37 @@ def default_params(profile: dict, sysid: int) -> dict[str, float]:
     }
 
 
+# Every parameter's accepted range for PARAM_SET (SITL_JSBSIM.md "Parameters"): ArduPlane's documented @Range (or
+# the span of its @Values) where the firmware documents one; the rig's own bound, marked (rig), where it does not.
+# Non-finite values are never taken. THR_MIN 1e30 once drove the throttle to 1e28 and the aircraft into the ground.
+PARAM_RANGES: dict[str, tuple[float, float]] = {
+    "SYSID_THISMAV": (1.0, 255.0), "MAV_SYSID": (1.0, 255.0), "MAV_GCS_SYSID": (1.0, 255.0),
+    "SYSID_MYGCS": (1.0, 255.0),
+    "ROLL_LIMIT_DEG": (0.0, 90.0), "PTCH_LIM_MAX_DEG": (0.0, 90.0), "PTCH_LIM_MIN_DEG": (-90.0, 0.0),
+    "AIRSPEED_CRUISE": (5.0, 100.0),                   # (rig) none documented; AIRSPEED_MIN/MAX's range
+    "AIRSPEED_MIN": (5.0, 100.0), "AIRSPEED_MAX": (5.0, 100.0),
+    "WP_LOITER_RAD": (-32767.0, 32767.0), "RTL_RADIUS": (-32767.0, 32767.0),
+    "RTL_ALTITUDE": (-1.0, 32767.0),                   # (rig) none documented; -1 keeps the current altitude
+    "TKOFF_ALT": (0.0, 200.0),
+    "THR_MAX": (0.0, 100.0), "THR_MIN": (-100.0, 100.0),
+    "NAVL1_PERIOD": (1.0, 60.0), "NAVL1_DAMPING": (0.6, 1.0), "NAVL1_LIM_BANK": (0.0, 89.0),
+    "FS_GCS_ENABL": (0.0, 3.0), "FS_LONG_TIMEOUT": (1.0, 300.0), "FS_LONG_ACTN": (0.0, 5.0),
+    "FS_SHORT_TIMEOUT": (1.0, 100.0), "FS_SHORT_ACTN": (0.0, 4.0), "GUIDED_TIMEOUT": (0.0, 10.0),
+}
+# the parameters the rig reports as integers (mavlink_endpoint.PARAM_TYPES): a PARAM_SET value is rounded first
+INTEGER_PARAMS = ("SYSID_THISMAV", "MAV_SYSID", "MAV_GCS_SYSID", "SYSID_MYGCS", "FS_GCS_ENABL", "FS_LONG_ACTN",
+                  "FS_SHORT_ACTN", "WP_LOITER_RAD")
+
+
+def param_refusal(name: str, value: float) -> str | None:
+    """Why a PARAM_SET of `name` to `value` is refused (a short text naming the parameter and its range, as the
+    STATUSTEXT the rig sends), or None when it is taken. `name` must be a known parameter."""
+    lo, hi = PARAM_RANGES[name]
+    if not math.isfinite(value) or not lo <= value <= hi:
+        return f"{name} {value:.6g} refused: range {lo:g}..{hi:g}"
+    return None
+
+
 @dataclass
 class NavOutput:
     """What NAV_CONTROLLER_OUTPUT and POSITION_TARGET_GLOBAL_INT report (degrees, metres, m/s)."""
@@ -271,6 +302,16 @@ class Autopilot:
         if self.failsafe_active:
             self.failsafe_active = False
             self.failsafe_events.append((self._last_gcs_hb_s, "gcs_cleared", self.mode))
+
+    def set_param(self, name: str, value: float) -> str | None:
+        """A PARAM_SET of a known parameter: taken (rounded for the integer ones) when within PARAM_RANGES, else
+        refused with the reason (param_refusal) and the old value kept."""
+        if name in INTEGER_PARAMS and math.isfinite(value):
+            value = float(round(value))
+        refusal = param_refusal(name, value)
+        if refusal is None:
+            self.params[name] = float(value)
+        return refusal
 
     # ------------------------------------------------------------------ state
     @property

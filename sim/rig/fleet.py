@@ -67,6 +67,22 @@ CATCH_UP_MAX_WALL_S = 0.05           # behind the speed-up by more than this (wa
 RELAY_RCVBUF_BYTES = 4 << 20         # the GCS relay's receive buffer (Launcher.start), capped at rmem_max
 IO_POLL_WALL_S = 0.002               # at 'max' speed, poll sockets at most this often (wall clock)
 TCP_MAX_BUFFER_BYTES = 1 << 20       # per client; a client that stops reading loses whole packets beyond this
+TCP_MAX_CLIENTS = 4                  # per aircraft port (SITL_JSBSIM.md "Hostile input"): ArduPilot SITL serves one
+                                     # client per SERIAL port and MAVProxy plus a GCS is the realistic most; two more
+                                     # for a logger and a reconnect whose old socket is not closed yet. Further
+                                     # connections are closed at once, so clients can never exhaust descriptors
+TCP_ACCEPTS_PER_POLL = 64            # a connection flood is drained in slices between simulation steps
+ACCEPT_RETRY_WALL_S = 0.5            # accept() failed (descriptors exhausted elsewhere): retry this much later
+WARN_INTERVAL_WALL_S = 5.0           # repeated warnings of one kind and aircraft: at most one per interval
+SEVERITY_CRITICAL = 2
+# Input budgets per vehicle step (1/60 s), as a link's bandwidth (SITL_JSBSIM.md "Hostile input"): what arrives
+# beyond them waits in the kernel, and a full queue drops datagrams at the relay. dscvf-gcs sends ~3 datagrams a
+# step to 16 aircraft (one command each at 10 Hz, heartbeats); a 57600-baud radio carries ~100 bytes a step.
+RELAY_DATAGRAMS_PER_STEP = 8         # per worker, from the --single-port relay (480 per vehicle second)
+TCP_BYTES_PER_STEP = 512             # per TCP client (30 kB per vehicle second)
+RELAY_QUEUE_BYTES = 128 << 10        # per worker; ~340 datagrams (a few vehicle steps' worth of GCS bursts; under a
+                                     # flood, ~40 steps of budget: the latency a flood adds stays well below 1 s)
+MAVLINK_MAGIC = (0xFD, 0xFE)         # a datagram that does not start with one is no MAVLink: dropped at the relay
 DEFAULT_ORIGIN = (-35.3632621, 149.1652374, 584.0)   # lat, lon, alt AMSL (ArduPilot's SITL default site)
 AIRCRAFT_ROOT = Path(__file__).resolve().parents[2] / "aircraft"
 
@@ -155,6 +171,7 @@ class TcpClient:
         self.sock = sock
         self.parser = _parser(signing_key)
         self.out = bytearray()
+        self.budget_bytes = TCP_BYTES_PER_STEP     # input left in this step
 
     def flush(self) -> bool:
         """Send what the kernel takes; False when the peer is gone."""
@@ -181,21 +198,46 @@ class TcpServer:
             self.sock.close()
             raise SitlError(f"{label}: cannot listen on tcp {host}:{port} ({exc.strerror}); fix: choose another "
                             "--base-port (or 0 for free ports), or stop the program using it") from None
-        self.sock.listen(4)
+        self.sock.listen(16)
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.clients: list[TcpClient] = []
+
+    def accept_pending(self, signing_key: bytes | None) -> tuple[list[TcpClient], int]:
+        """Accept what is waiting (up to TCP_ACCEPTS_PER_POLL): (new clients, connections refused). Beyond
+        TCP_MAX_CLIENTS a connection is closed as soon as it is accepted; the existing clients are not touched.
+        OSError other than 'nothing waiting' (e.g. EMFILE) is the caller's."""
+        new, refused = [], 0
+        for _ in range(TCP_ACCEPTS_PER_POLL):
+            try:
+                sock, _ = self.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionAbortedError:
+                continue
+            if len(self.clients) >= TCP_MAX_CLIENTS:
+                sock.close()
+                refused += 1
+                continue
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = TcpClient(sock, signing_key)
+            self.clients.append(client)
+            new.append(client)
+        return new, refused
 
     def send(self, data: bytes) -> None:
         for client in self.clients:
             if len(client.out) < TCP_MAX_BUFFER_BYTES:
                 client.out += data
 
-    def flush(self) -> None:
+    def flush(self) -> list[TcpClient]:
+        """Send what each client takes; the clients whose peer is gone are dropped and returned (the caller
+        unregisters and closes them: a closed socket left in the selector would clash with the next one on its fd)."""
         alive = [c for c in self.clients if c.flush()]
-        for gone in set(self.clients) - set(alive):
-            gone.sock.close()
+        gone = [c for c in self.clients if c not in alive]
         self.clients = alive
+        return gone
 
     def close(self) -> None:
         for client in self.clients:
@@ -238,7 +280,7 @@ class FleetWorker:
     """Steps a share of the fleet and serves its endpoints; driven by `run()`."""
 
     def __init__(self, index: int, fleet: FleetSpec, specs: list[AircraftSpec], opts: WorkerOptions,
-                 conn, udp_sock: socket.socket | None, clocks):
+                 conn, udp_sock: socket.socket | None, clocks, relay_in: socket.socket | None = None):
         self.index = index
         self.opts = opts
         self.conn = conn
@@ -248,10 +290,20 @@ class FleetWorker:
         self.selector = selectors.DefaultSelector()
         self.udp_parser = _parser(opts.signing_key)
         self.vehicles, self.endpoints, self.servers = [], {}, {}
+        self.failed: dict[int, str] = {}        # sysid -> why: that aircraft is out of the simulation, silent
+        self._accept_paused: dict[int, float] = {}   # sysid -> wall time its listener is watched again
+        self._last_warning: dict[tuple, float] = {}
         self.sim_time_s = 0.0
         for spec in specs:
             self._add_aircraft(fleet, spec)
         self.selector.register(conn.fileno(), selectors.EVENT_READ, ("relay", None))
+        # the --single-port datagrams: a packet socket the relay writes without blocking (a full queue drops)
+        self.relay_data = relay_in
+        self._relay_budget = RELAY_DATAGRAMS_PER_STEP
+        self._paused: list = []                    # (socket, data) of inputs whose budget for this step is spent
+        if relay_in is not None:
+            relay_in.setblocking(False)
+            self.selector.register(relay_in, selectors.EVENT_READ, ("datagrams", None))
 
     def _add_aircraft(self, fleet: FleetSpec, spec: AircraftSpec) -> None:
         from sim.rig.vehicle import SimVehicle
@@ -283,7 +335,7 @@ class FleetWorker:
             if udp is not None:
                 try:
                     udp.sendto(data, addr)
-                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                except OSError:
                     pass              # UDP: a busy or absent GCS loses packets, like a radio link
         return send
 
@@ -302,20 +354,59 @@ class FleetWorker:
             elif target in self.endpoints:
                 self._handle(self.endpoints[target], msg)
 
-    @staticmethod
-    def _handle(endpoint: MavlinkEndpoint, msg) -> None:
+    def _warn(self, key: tuple, text: str) -> None:
+        """A warning on stderr, at most one per WARN_INTERVAL_WALL_S for each key (a flood must not flood the log)."""
+        now = time.monotonic()
+        if now - self._last_warning.get(key, -math.inf) < WARN_INTERVAL_WALL_S:
+            return
+        self._last_warning[key] = now
+        print(f"{PROG}: warning: {text}", file=sys.stderr, flush=True)
+
+    def _handle(self, endpoint: MavlinkEndpoint, msg) -> None:
         """One bad packet must not take the aircraft down: report it and keep flying."""
+        if endpoint.sysid in self.failed:
+            return
         try:
             endpoint.handle_message(msg)
         except Exception as exc:  # noqa: BLE001 - logged, the rig keeps serving
-            print(f"{PROG}: warning: sysid {endpoint.sysid}: could not handle {msg.get_type()} "
-                  f"({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
+            self._warn(("handle", endpoint.sysid), f"sysid {endpoint.sysid}: could not handle {msg.get_type()} "
+                       f"({type(exc).__name__}: {exc})")
+
+    def _fail(self, sysid: int, part: str, exc: Exception) -> None:
+        """Take one aircraft out (SITL_JSBSIM.md "Hostile input"): reported on stderr and, while its link works, in
+        a CRITICAL STATUSTEXT; then it goes silent (no telemetry, input ignored, its TCP port closed), as an
+        ArduPilot SITL instance that died. The others fly on."""
+        why = f"{part}: {type(exc).__name__}: {exc}"
+        self.failed[sysid] = why
+        print(f"{PROG}: error: sysid {sysid} failed ({why}); it is silent from now on, the other aircraft fly on",
+              file=sys.stderr, flush=True)
+        try:
+            self.endpoints[sysid].statustext(f"Simulation failed ({part}): aircraft lost", SEVERITY_CRITICAL)
+        except Exception:  # noqa: BLE001 - its link may be what failed
+            pass
+        server = self.servers.pop(sysid, None)
+        if server is not None:
+            for client in server.flush() + server.clients:
+                self._drop_client(client)
+            server.clients = []
+            if sysid not in self._accept_paused:
+                self.selector.unregister(server.sock)
+            self._accept_paused.pop(sysid, None)
+            server.close()
 
     def poll_io(self, timeout_s: float) -> None:
+        if self._accept_paused:
+            now = time.monotonic()
+            for sysid, until in list(self._accept_paused.items()):
+                if now >= until:
+                    del self._accept_paused[sysid]
+                    self.selector.register(self.servers[sysid].sock, selectors.EVENT_READ, ("accept", sysid))
         for key, _ in self.selector.select(timeout_s):
             kind, sysid = key.data
             if kind == "relay":
                 self._relay_in()
+            elif kind == "datagrams":
+                self._datagrams_in()
             elif kind == "accept":
                 self._accept(sysid)
             else:
@@ -334,42 +425,105 @@ class FleetWorker:
             self._dispatch(_parse(self.udp_parser, data))
 
     def _accept(self, sysid: int) -> None:
-        server = self.servers[sysid]
-        try:
-            sock, _ = server.sock.accept()
-        except (BlockingIOError, InterruptedError):
+        server = self.servers.get(sysid)
+        if server is None:
             return
-        sock.setblocking(False)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        client = TcpClient(sock, self.opts.signing_key)
-        server.clients.append(client)
-        self.selector.register(sock, selectors.EVENT_READ, ("tcp", (sysid, client)))
+        try:
+            new, refused = server.accept_pending(self.opts.signing_key)
+        except OSError as exc:               # EMFILE/ENFILE: stop watching the listener for a while, keep flying
+            self.selector.unregister(server.sock)
+            self._accept_paused[sysid] = time.monotonic() + ACCEPT_RETRY_WALL_S
+            self._warn(("accept", sysid), f"sysid {sysid}: cannot accept TCP connections ({exc.strerror}); "
+                       f"retrying in {ACCEPT_RETRY_WALL_S:g} s")
+            return
+        for client in new:
+            self.selector.register(client.sock, selectors.EVENT_READ, ("tcp", (sysid, client)))
+        if refused:
+            self._warn(("refused", sysid), f"sysid {sysid}: TCP connection(s) refused: at most {TCP_MAX_CLIENTS} "
+                       "clients per aircraft")
+
+    def _datagrams_in(self) -> None:
+        while self._relay_budget > 0:
+            try:
+                data = self.relay_data.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if not data:                           # the launcher's end is closed: nothing more will come
+                self.selector.unregister(self.relay_data)
+                return
+            self._relay_budget -= 1
+            self._dispatch(_parse(self.udp_parser, data))
+        self._pause(self.relay_data, ("datagrams", None))
+
+    def _pause(self, sock, data) -> None:
+        """This input's budget for the step is spent: stop watching it until the next step (resume_inputs)."""
+        self.selector.unregister(sock)
+        self._paused.append((sock, data))
+
+    def _resume_inputs(self) -> None:
+        self._relay_budget = RELAY_DATAGRAMS_PER_STEP
+        for server in self.servers.values():
+            for client in server.clients:
+                client.budget_bytes = TCP_BYTES_PER_STEP
+        if not self._paused:
+            return
+        live = {id(c) for server in self.servers.values() for c in server.clients}
+        for sock, data in self._paused:
+            if data[0] == "tcp" and id(data[1][1]) not in live:
+                continue                           # dropped meanwhile
+            self.selector.register(sock, selectors.EVENT_READ, data)
+        self._paused = []
+
+    def _drop_client(self, client: TcpClient) -> None:
+        try:
+            self.selector.unregister(client.sock)
+        except (KeyError, ValueError):
+            pass
+        client.sock.close()
 
     def _tcp_in(self, key_data, sock) -> None:
         sysid, client = key_data
         try:
-            data = sock.recv(65536)
+            data = sock.recv(client.budget_bytes)
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
             data = b""
         if not data:
-            self.selector.unregister(sock)
-            server = self.servers[sysid]
-            if client in server.clients:
+            server = self.servers.get(sysid)
+            if server is not None and client in server.clients:
                 server.clients.remove(client)
-            sock.close()
+            self._drop_client(client)
             return
+        client.budget_bytes -= len(data)
+        if client.budget_bytes <= 0:
+            self._pause(sock, ("tcp", key_data))
         self._dispatch(_parse(client.parser, data), only_sysid=sysid)
 
     # ---- main loop
     def step(self) -> None:
+        """One step of every aircraft still flying; a failure in one aircraft's model, autopilot or telemetry
+        takes that aircraft out (_fail), never the worker."""
         for vehicle in self.vehicles:
-            vehicle.step(STEP_S)
-        for endpoint in self.endpoints.values():
-            endpoint.update()
+            if vehicle.sysid in self.failed:
+                continue
+            try:
+                vehicle.step(STEP_S)
+            except Exception as exc:  # noqa: BLE001 - isolated to this aircraft
+                self._fail(vehicle.sysid, "model", exc)
+        for sysid, endpoint in self.endpoints.items():
+            if sysid in self.failed:
+                continue
+            try:
+                endpoint.update()
+            except Exception as exc:  # noqa: BLE001 - isolated to this aircraft
+                self._fail(sysid, "telemetry", exc)
         for server in self.servers.values():
-            server.flush()
+            for client in server.flush():
+                self._drop_client(client)
+        self._resume_inputs()
         self.sim_time_s += STEP_S
         self.clocks[self.index] = self.sim_time_s
 
@@ -411,7 +565,7 @@ class FleetWorker:
         self.selector.close()
 
 
-def _worker_main(index, fleet, specs, opts, conn, udp_sock, clocks) -> None:
+def _worker_main(index, fleet, specs, opts, conn, udp_sock, clocks, relay_in=None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)          # the parent turns Ctrl-C into an orderly stop
     worker = None
 
@@ -422,7 +576,7 @@ def _worker_main(index, fleet, specs, opts, conn, udp_sock, clocks) -> None:
             os._exit(0)
     signal.signal(signal.SIGTERM, on_term)
     try:
-        worker = FleetWorker(index, fleet, specs, opts, conn, udp_sock, clocks)
+        worker = FleetWorker(index, fleet, specs, opts, conn, udp_sock, clocks, relay_in)
     except Exception as exc:  # report any start-up failure (bad model, port in use) to the parent
         conn.send(("error", str(exc) if isinstance(exc, SitlError) else f"{type(exc).__name__}: {exc}"))
         return
@@ -446,6 +600,9 @@ class Launcher:
         self.opts = opts
         self.n_workers = max(1, min(workers, len(fleet.aircraft)))
         self.procs, self.conns = [], []
+        self.relay_out: list[socket.socket] = []      # per worker: the datagram socket the relay writes to
+        self.shares: list[list[AircraftSpec]] = []
+        self.clocks = None
         self.udp_sock = None
         self.stopping = False
 
@@ -458,15 +615,25 @@ class Launcher:
             self.udp_sock.bind((self.opts.tcp_host, 0))
             self.udp_sock.setblocking(False)
         ctx = multiprocessing.get_context("fork")
-        clocks = ctx.Array("d", self.n_workers, lock=False)
-        shares = [self.fleet.aircraft[i::self.n_workers] for i in range(self.n_workers)]
+        clocks = self.clocks = ctx.Array("d", self.n_workers, lock=False)
+        shares = self.shares = [self.fleet.aircraft[i::self.n_workers] for i in range(self.n_workers)]
         for index, specs in enumerate(shares):
             parent_conn, child_conn = ctx.Pipe()
+            relay_out = relay_in = None
+            if self.udp_sock is not None:
+                # SEQPACKET: datagrams whose queue is bounded by the send buffer (a DGRAM pair queues only
+                # net.unix.max_dgram_qlen, 10 by default, which a 16-aircraft command burst overflows)
+                relay_out, relay_in = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+                relay_out.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, RELAY_QUEUE_BYTES)
+                relay_out.setblocking(False)
+                self.relay_out.append(relay_out)
             proc = ctx.Process(target=_worker_main, name=f"{PROG}-worker-{index}",
-                               args=(index, self.fleet, specs, self.opts, child_conn, self.udp_sock, clocks))
+                               args=(index, self.fleet, specs, self.opts, child_conn, self.udp_sock, clocks, relay_in))
             proc.daemon = True
             proc.start()
             child_conn.close()
+            if relay_in is not None:
+                relay_in.close()
             self.procs.append(proc)
             self.conns.append(parent_conn)
         ports: dict[int, int] = {}
@@ -490,30 +657,48 @@ class Launcher:
         selector = selectors.DefaultSelector()
         if self.udp_sock is not None:
             selector.register(self.udp_sock, selectors.EVENT_READ, "udp")
-        for proc in self.procs:
-            selector.register(proc.sentinel, selectors.EVENT_READ, "proc")
-        status = 0
+        for index, proc in enumerate(self.procs):
+            selector.register(proc.sentinel, selectors.EVENT_READ, index)
+        status, alive = 0, set(range(len(self.procs)))
         while not self.stopping:
             for key, _ in selector.select(0.5):
                 if key.data == "udp":
                     self._relay_datagrams()
                 elif not self.stopping:
-                    print(f"{PROG}: error: a worker process stopped unexpectedly; shutting down", file=sys.stderr)
-                    self.stopping, status = True, 2
+                    self._worker_lost(key.data)
+                    selector.unregister(key.fileobj)
+                    alive.discard(key.data)
+                    if not alive:
+                        print(f"{PROG}: error: no worker process left; shutting down", file=sys.stderr, flush=True)
+                        self.stopping, status = True, 2
         selector.close()
         return status
 
+    def _worker_lost(self, index: int) -> None:
+        """A worker process died (SITL_JSBSIM.md "Hostile input"): its aircraft are lost, the others fly on; its
+        clock no longer holds the other workers back."""
+        self.clocks[index] = math.inf
+        sysids = ",".join(str(spec.sysid) for spec in self.shares[index])
+        print(f"{PROG}: error: worker process {index} (sysids {sysids}) stopped unexpectedly "
+              f"(exit code {self.procs[index].exitcode}); those aircraft are lost, the others fly on",
+              file=sys.stderr, flush=True)
+
     def _relay_datagrams(self) -> None:
+        """Forward what the GCS sent to every worker. Never blocks: a worker whose queue is full (its input budget
+        is spent, e.g. under a flood) loses the datagram, as a congested radio link does; a datagram that is not
+        MAVLink is dropped here, before any worker parses it."""
         for _ in range(256):
             try:
                 data = self.udp_sock.recv(65536)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
                 return
-            for conn in self.conns:
+            if not data or data[0] not in MAVLINK_MAGIC:
+                continue
+            for out in self.relay_out:
                 try:
-                    conn.send_bytes(data)
+                    out.send(data)
                 except OSError:
-                    pass
+                    pass                  # full (BlockingIOError) or the worker is gone
 
     def stop(self, timeout_s: float = 5.0) -> None:
         for conn in self.conns:
@@ -533,6 +718,8 @@ class Launcher:
                 proc.join(1.0)
         for conn in self.conns:
             conn.close()
+        for out in self.relay_out:
+            out.close()
         if self.udp_sock is not None:
             self.udp_sock.close()
 

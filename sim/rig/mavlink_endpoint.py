@@ -55,6 +55,8 @@ DEFAULT_RATES_HZ = {HEARTBEAT: 1.0, SYS_STATUS: 1.0, SYSTEM_TIME: 0.2, GPS_RAW_I
                     POSITION_TARGET_GLOBAL_INT: 2.0, WIND: 1.0, HOME_POSITION: 0.2}
 ONE_SHOT_ONLY = (AUTOPILOT_VERSION,)
 MAX_RATE_HZ = 60.0                   # the fleet worker steps every 1/60 s of vehicle time
+PARAMS_PER_UPDATE = 5                # PARAM_REQUEST_LIST is answered as a stream, this many a step (300 per vehicle
+                                     # s); a new request restarts it, as in ArduPilot, so requests cannot pile up
 
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM ids) -> message ids, as ArduPilot maps them.
 DATA_STREAM_GROUPS = {1: (), 2: (SYS_STATUS, GPS_RAW_INT, NAV_CONTROLLER_OUTPUT, POSITION_TARGET_GLOBAL_INT),
@@ -149,6 +151,7 @@ class MavlinkEndpoint:
         self._sender_map = self._senders()
         self._after_ack: list[int] = []
         self._earliest_due_ms = 0.0
+        self._param_stream: list[str] = []    # names still to send for the last PARAM_REQUEST_LIST
         self.packets_sent = 0
         self.commands_handled = 0
 
@@ -171,6 +174,11 @@ class MavlinkEndpoint:
     def update(self) -> None:
         """Send every stream that is due on the vehicle clock; report new failsafe events."""
         now_ms = self._now_ms()
+        if self._param_stream:
+            names = self._param_names()
+            for name in self._param_stream[:PARAMS_PER_UPDATE]:
+                self._send_param(name, names.index(name), len(names))
+            del self._param_stream[:PARAMS_PER_UPDATE]
         if len(self.autopilot.failsafe_events) > self._failsafe_seen:
             events = self.autopilot.failsafe_events
             while self._failsafe_seen < len(events):
@@ -569,9 +577,7 @@ class MavlinkEndpoint:
         self.mav.param_value_send(name.encode("ascii"), value, PARAM_TYPES.get(name, PARAM_TYPE_REAL32), count, index)
 
     def _param_request_list(self, msg) -> None:
-        names = self._param_names()
-        for index, name in enumerate(names):
-            self._send_param(name, index, len(names))
+        self._param_stream = self._param_names()      # sent by update(), PARAMS_PER_UPDATE a step
 
     def _param_request_read(self, msg) -> None:
         names = self._param_names()
@@ -584,17 +590,15 @@ class MavlinkEndpoint:
             self._send_param(name, names.index(name), len(names))
 
     def _param_set(self, msg) -> None:
+        """Taken within the parameter's range (autopilot.PARAM_RANGES); refused otherwise and always for NaN/inf:
+        the answer is then the unchanged value, as ArduPilot answers a set it does not take, and a STATUSTEXT
+        naming the parameter and its range. Unknown names get no answer, as from the firmware."""
         name = _param_id(msg.param_id)
-        if name not in self.autopilot.params or not math.isfinite(msg.param_value):
-            return                          # the firmware stays silent for unknown names
-        value = float(msg.param_value)
-        if PARAM_TYPES.get(name, PARAM_TYPE_REAL32) != PARAM_TYPE_REAL32:
-            value = float(round(value))
-        setter = getattr(self.autopilot, "set_param", None)
-        if setter is not None:
-            setter(name, value)
-        else:
-            self.autopilot.params[name] = value
+        if name not in self.autopilot.params:
+            return
+        refusal = self.autopilot.set_param(name, float(msg.param_value))
+        if refusal is not None:
+            self.statustext(refusal)
         names = self._param_names()
         self._send_param(name, names.index(name), len(names))
 

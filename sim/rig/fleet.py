@@ -10,7 +10,8 @@ around the origin, sysids 1..N).
 
 Port scheme (like ArduPilot SITL instances; instance i = the i-th aircraft, 0-based, in mission order):
 - TCP (default): instance i serves MAVLink on tcp 127.0.0.1:(BASE_PORT + 10*i), BASE_PORT = --base-port (5760).
-  Connect with `tcp:127.0.0.1:5760`, `tcp:127.0.0.1:5770`, ... Any number of clients per aircraft.
+  Connect with `tcp:127.0.0.1:5760`, `tcp:127.0.0.1:5770`, ... At most TCP_MAX_CLIENTS (4) clients per aircraft;
+  further connections are closed at once.
   `--base-port 0` picks free ports (read them from the ready line).
 - `--single-port PORT`: the whole fleet behind ONE UDP socket that sends every aircraft's packets to
   GCS_HOST:PORT (default 127.0.0.1); the GCS listens with `udpin:0.0.0.0:PORT` and tells aircraft apart by source
@@ -37,6 +38,10 @@ ahead of the failsafe (a GCS should measure the rate from time_boot_ms, as dscvf
 
 Shutdown: SIGINT or SIGTERM stops the workers, joins them and exits 0. Workers ignore SIGINT (Ctrl-C reaches the
 whole process group; the parent coordinates) and exit by themselves if the parent disappears.
+
+Hostile input (SITL_JSBSIM.md): one aircraft's failure takes only that aircraft out (it goes silent), a dead worker
+only its own aircraft; TCP clients per port are bounded; input is budgeted per vehicle step, and the --single-port
+relay never blocks on a busy worker.
 """
 from __future__ import annotations
 

@@ -19,11 +19,10 @@ import yaml
 os.environ.setdefault("MAVLINK20", "1")
 from rig import ROOT, count_rig, worker_pids  # noqa: E402
 from sim.rig import fleet as rig_fleet  # noqa: E402
+from sim.rig.autopilot import INTEGER_PARAMS, PARAM_RANGES, Autopilot, EquirectangularFrame, param_refusal  # noqa: E402
 from sim.rig.mavlink_endpoint import DEFAULT_RATES_HZ, GLOBAL_POSITION_INT  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(300)]
 
 PROFILE = yaml.safe_load((ROOT / "aircraft" / "aerosonde.yaml").read_text())
 SPEEDUP = 5.0
@@ -88,6 +87,38 @@ class Link:
         return answer, [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
 
 
+def _autopilot() -> Autopilot:
+    return Autopilot(PROFILE, 1, EquirectangularFrame(0.0, 0.0, 0.0))
+
+
+def test_every_parameter_has_a_range_that_holds_its_default():
+    params = _autopilot().params
+    assert set(params) == set(PARAM_RANGES)
+    for name, value in params.items():
+        assert param_refusal(name, value) is None, (name, value)
+
+
+@pytest.mark.parametrize("name", sorted(PARAM_RANGES))
+def test_a_set_outside_the_range_or_not_finite_is_refused_and_changes_nothing(name):
+    ap = _autopilot()
+    old = ap.params[name]
+    lo, hi = PARAM_RANGES[name]
+    span = hi - lo
+    for value in (math.nan, math.inf, -math.inf, 1e30, -1e30, hi + 0.01 * span + 1.0, lo - 0.01 * span - 1.0):
+        refusal = ap.set_param(name, value)
+        assert refusal is not None and name in refusal and f"{lo:g}..{hi:g}" in refusal, (name, value, refusal)
+        assert ap.params[name] == old
+    assert ap.set_param(name, hi) is None and ap.params[name] == hi       # the bounds themselves are taken
+    assert ap.set_param(name, lo) is None and ap.params[name] == lo
+
+
+def test_integer_parameters_are_rounded_before_the_range_check():
+    ap = _autopilot()
+    assert ap.set_param("FS_GCS_ENABL", 3.4) is None and ap.params["FS_GCS_ENABL"] == 3.0
+    assert ap.set_param("FS_GCS_ENABL", 3.6) is not None and ap.params["FS_GCS_ENABL"] == 3.0   # rounds to 4
+    assert all(name in PARAM_RANGES for name in INTEGER_PARAMS)
+
+
 def assert_flying(msgs: list, sim_s: float, sysid: int) -> None:
     """Telemetry at the configured rate over sim_s of vehicle time, armed, airborne (a crash freezes the aircraft
     on the ground, disarmed), at a flying speed."""
@@ -101,6 +132,9 @@ def assert_flying(msgs: list, sim_s: float, sysid: int) -> None:
     assert min(speeds) > PROFILE["min_airspeed_mps"] - 2.0, f"sysid {sysid} at {min(speeds):.1f} m/s"
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_absurd_parameters_are_refused_and_every_aircraft_flies_on():
     with count_rig(2, speedup=SPEEDUP) as (rig, ready):
         one, two = Link(f"tcp:{ready['tcp'][0]}"), Link(f"tcp:{ready['tcp'][1]}")
@@ -113,8 +147,10 @@ def test_absurd_parameters_are_refused_and_every_aircraft_flies_on():
         answer, texts = one.set_param(1, "THR_MIN", 10.0)            # in range: taken, no warning
         assert answer.param_value == 10.0 and not texts
         assert one.set_param(1, "THR_MIN", 0.0)[0].param_value == 0.0
-        answer, _ = one.set_param(2, "THR_MIN", 50.0)                 # for another system: ignored
-        assert answer is None and two.param(2, "THR_MIN").param_value == 0.0
+        one.drain()
+        one.conn.mav.param_set_send(2, 1, b"THR_MIN", 50.0, 9)         # for another system on this link: ignored
+        assert not [m for m in one.watch(1, 3.0) if m.get_type() == "PARAM_VALUE"]
+        assert two.param(2, "THR_MIN").param_value == 0.0
         assert one.set_param(1, "NO_SUCH_PARAM", 1.0) == (None, [])    # unknown: no answer, as the firmware
         for link, sysid in ((one, 1), (two, 2)):
             link.drain()
@@ -140,6 +176,9 @@ def _served_and_closed(socks: list) -> tuple[int, int]:
     return served, closed
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_a_connection_flood_is_bounded_and_the_served_client_keeps_its_telemetry():
     with count_rig(2, speedup=SPEEDUP) as (rig, ready):
         host, port = ready["tcp"][0].split(":")
@@ -164,8 +203,15 @@ def test_a_connection_flood_is_bounded_and_the_served_client_keeps_its_telemetry
         assert closed >= 1                              # the extra ones were closed, not left hanging
         assert fds_during <= fds_before + rig_fleet.TCP_MAX_CLIENTS - 1, (fds_before, fds_during)
         assert_flying(msgs, 15.0, 1)                    # the existing client: telemetry at the configured rate
-        late = Link(f"tcp:{ready['tcp'][0]}")           # the flood gone, its slots are free again
-        assert_flying(late.watch(1, 3.0), 3.0, 1)
+        # the flood gone, its slots are free again: a new client is served once the rig has drained the flood's
+        # connections still queued in the kernel (each taken and closed in turn)
+        for _ in range(10):
+            late = Link(f"tcp:{ready['tcp'][0]}")
+            msgs = late.watch(1, 3.0, wall_s=5.0)
+            if msgs:
+                break
+            late.conn.close()
+        assert_flying(msgs, 3.0, 1)
         assert Link(f"tcp:{ready['tcp'][1]}").param(2, "THR_MIN") is not None
         assert rig.poll() is None
 
@@ -180,6 +226,9 @@ def _flood_packets() -> list[bytes]:
         mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))]
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_a_udp_flood_does_not_stall_the_other_aircraft():
     gcs = Link("udpin:127.0.0.1:0")
     gcs_port = gcs.conn.port.getsockname()[1]
@@ -218,6 +267,39 @@ def test_a_udp_flood_does_not_stall_the_other_aircraft():
         assert rig.poll() is None
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_tcp_client_flooding_requests_does_not_stall_the_other_aircraft():
+    with count_rig(2, speedup=SPEEDUP) as (rig, ready):
+        host, port = ready["tcp"][0].split(":")
+        other = Link(f"tcp:{ready['tcp'][1]}")
+        attacker = socket.create_connection((host, int(port)))
+        attacker.setblocking(False)
+        burst = b"".join(_flood_packets()) * 64
+        sent = [0]
+
+        def flood() -> None:                            # as much as the connection takes; never reads
+            with contextlib.suppress(BlockingIOError):
+                sent[0] += attacker.send(burst)
+
+        def rate(sim_s: float, each=None) -> float:
+            start = time.monotonic()
+            gpis = [m for m in other.watch(2, sim_s, each=each) if m.get_type() == "GLOBAL_POSITION_INT"]
+            return len(gpis) / (time.monotonic() - start)
+
+        baseline = rate(5.0)
+        flooded = rate(10.0, each=flood)
+        attacker.close()
+        # the attacker pushed more than its input budget for those 10 s (TCP_BYTES_PER_STEP a vehicle step)
+        assert sent[0] > 10 * 60 * rig_fleet.TCP_BYTES_PER_STEP, f"the test sent only {sent[0]} bytes"
+        assert flooded >= 0.7 * baseline and flooded >= 0.5 * GPI_RATE_HZ * SPEEDUP, (baseline, flooded)
+        one = Link(f"tcp:{ready['tcp'][0]}")
+        assert_flying(one.watch(1, 5.0), 5.0, 1)        # the flooded aircraft flies on, THR_MIN untouched
+        assert one.param(1, "THR_MIN").param_value == 0.0
+        assert rig.poll() is None
+
+
 @contextlib.contextmanager
 def _in_process_rig(count: int, workers: int = 1):
     """The rig's own Launcher in this process (its workers forked from it), TCP ports free: for fault injection
@@ -241,6 +323,9 @@ def _in_process_rig(count: int, workers: int = 1):
         launcher.stop()
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_one_aircraft_failing_leaves_the_others_flying(monkeypatch, capfd):
     from sim.rig.vehicle import SimVehicle
     original_step = SimVehicle.step
@@ -268,6 +353,9 @@ def test_one_aircraft_failing_leaves_the_others_flying(monkeypatch, capfd):
     assert "sysid 2 failed (model: FloatingPointError: injected: the model diverged)" in capfd.readouterr().err
 
 
+@pytest.mark.sitl
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_a_worker_process_dying_leaves_the_other_workers_aircraft_flying():
     with count_rig(2, "--workers", "2", speedup=SPEEDUP) as (rig, ready):
         links = [Link(f"tcp:{hostport}") for hostport in ready["tcp"]]

@@ -71,8 +71,45 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     _check_args(p, args)
 
+    stop_event = threading.Event()
+    teardown_event = threading.Event()      # set by run_mission once aircraft may be engaged
+    run: dict = {}                          # the run's recorder (once its folder exists), setup and options
+
+    def on_signal(signum, _frame):
+        name = signal.Signals(signum).name
+        recorder = run.get("recorder")
+        if stop_event.is_set():
+            if not teardown_event.is_set():  # a second Ctrl-C during startup: stop waiting (e.g. for the SITL)
+                raise KeyboardInterrupt
+            # during the flight or the hand-back: never cut the release short (it is bounded; SIGKILL still works)
+            if recorder is not None:
+                recorder.event("signal_ignored", signal=name, reason="releasing the aircraft")
+            print("dscvf-gcs: handing the aircraft back (LOITER), please wait", file=sys.stderr)
+            return
+        if recorder is not None:
+            recorder.event("signal", signal=name)
+        stop_event.set()
+
+    # from the start (Ctrl-C in the first second is a clean stop, not a traceback); SIGHUP too: a closed terminal
+    # must release the aircraft like Ctrl-C, not kill the GCS mid-flight
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        return _fly(args, argv, stop_event, teardown_event, run)
+    except KeyboardInterrupt:       # only before any aircraft can be engaged (teardown_event)
+        if "recorder" in run:
+            _startup_interrupted(run)
+        print("dscvf-gcs: interrupted before the flight started; no aircraft was engaged", file=sys.stderr)
+        return 0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: threading.Event,
+         run: dict) -> int:
+    """Load the mission, make the run folder (one clear error if it cannot be used), fly."""
     from dscvf_gcs.mission import MissionError, load_plan
-    from dscvf_gcs.recorder import RunRecorder, default_run_dir
+    from dscvf_gcs.recorder import RunFolderError, RunRecorder, check_new_run_dir, default_run_dir
     from dscvf_gcs.station.flight import FlightOptions, run_mission
     from dscvf_gcs.station.setup import setup_from_plan
 
@@ -86,45 +123,49 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.mission}: {exc}", file=sys.stderr)
         return 2
     duration_s = args.duration if args.duration is not None else setup.duration_s
-    run_dir = args.out or default_run_dir(setup.name)
-    recorder = RunRecorder(run_dir)
-    recorder.write_resolved_mission(_resolved(plan, setup))
+    if stop_event.is_set():
+        raise KeyboardInterrupt
+    try:
+        run_dir = check_new_run_dir(args.out) if args.out else default_run_dir(setup.name)
+        recorder = run["recorder"] = RunRecorder(run_dir)
+        recorder.write_resolved_mission(_resolved(plan, setup))
+    except RunFolderError as exc:
+        print(f"dscvf-gcs: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:          # a name too long, a read-only disk: nothing is engaged yet
+        print(f"dscvf-gcs: --out {args.out or run_dir}: cannot write there ({exc.strerror or exc}). Fix: give a "
+              "folder you can write to, with a shorter name, on a disk with free space", file=sys.stderr)
+        return 2
     recorder.event("start", mission=setup.name, argv=argv, duration_s=duration_s, speedup=args.speedup,
                    connect=args.connect or "embedded")
-
-    stop_event = threading.Event()
-    teardown_event = threading.Event()      # set by run_mission once aircraft may be engaged
-
-    def on_signal(signum, _frame):
-        name = signal.Signals(signum).name
-        if stop_event.is_set():
-            if not teardown_event.is_set():  # a second Ctrl-C during startup: stop waiting (e.g. for the SITL)
-                raise KeyboardInterrupt
-            # during the flight or the hand-back: never cut the release short (it is bounded; SIGKILL still works)
-            recorder.event("signal_ignored", signal=name, reason="releasing the aircraft")
-            print("dscvf-gcs: handing the aircraft back (LOITER), please wait", file=sys.stderr)
-            return
-        recorder.event("signal", signal=name)
-        stop_event.set()
-
-    # SIGHUP too: a closed terminal must release the aircraft like Ctrl-C, not kill the GCS mid-flight
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    run["setup"] = setup
+    run["opts"] = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
+                                speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,
+                                status=not args.quiet and sys.stderr.isatty())
     try:
-        opts = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
-                             speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,
-                             status=not args.quiet and sys.stderr.isatty())
-        code = run_mission(setup, recorder, opts, stop_event, teardown_event)
+        code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         recorder.event("exit", run_dir=str(recorder.run_dir))
         recorder.close()
     late = late_loop_warning(recorder.run_dir / "summary.json")
     if late:
         print(late, file=sys.stderr)
     failed = "" if code == 0 else " - FAILED, see events.jsonl"
-    print(f"dscvf-gcs: run folder {recorder.run_dir} (summary.json){failed}")
+    lost = "" if not recorder.failures else (" - recording incomplete: "
+                                              + ", ".join(f["file"] for f in recorder.failures))
+    print(f"dscvf-gcs: run folder {recorder.run_dir} (summary.json){failed}{lost}")
     return code
+
+
+def _startup_interrupted(run: dict) -> None:
+    """A second Ctrl-C before run_mission took over: the short summary (nothing was engaged), if none is there."""
+    from dscvf_gcs.station.flight import write_short_summary
+
+    recorder = run["recorder"]
+    if not recorder.summary_path.exists() and "opts" in run:
+        recorder.event("interrupted", phase="startup")
+        write_short_summary(run["setup"], run["opts"], recorder, 0.0, None)
+    recorder.close()
 
 
 def late_loop_warning(summary_path) -> str | None:

@@ -60,6 +60,7 @@ class EmbeddedSitl:
         self._ready = threading.Event()
         self._reader: threading.Thread | None = None
         self._log = None
+        self.log_failed: str | None = None      # why sitl.log stopped being written (disk full), or None
 
     # -- lifecycle -----------------------------------------------------------------------------------------------
     def start(self) -> list[str]:
@@ -106,6 +107,13 @@ class EmbeddedSitl:
                     self._log.flush()
                 except ValueError:  # log closed during shutdown
                     pass
+                except OSError as exc:  # disk full: stop logging, keep draining the pipe (a full pipe stalls the rig)
+                    self.log_failed = f"{type(exc).__name__}: {exc}"
+                    try:
+                        self._log.close()
+                    except OSError:
+                        pass
+                    self._log = None
             ready = None if self._ready.is_set() else parse_ready_line(line)
             if ready is not None:
                 self.ready_line, self.ready = line, ready

@@ -1,18 +1,45 @@
-"""The run folder (ARCHITECTURE.md "Interfaces"): mission.resolved.yaml, fleet.tlog (written by the link),
-events.jsonl (flushed per event), summary.json and plots/*.png.
+"""The run folder (ARCHITECTURE.md "Run folder"): mission.resolved.yaml, fleet.tlog (written by the link),
+events.jsonl (flushed per event, rate-limited per kind and aircraft), summary.json and history.npz (replaced
+atomically, partial ones during the flight), plots/*.png.
+
+A write that fails (disk full, file too large, I/O error) never reaches the caller: that file stops being written,
+the failure is kept in memory (`recording_status`, summary.json `recording_failed`) and one warning goes to stderr.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
+import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 import yaml
+
+# the longest default run folder name part taken from the mission name, in UTF-8 bytes (file names are limited to
+# 255 bytes; the stamp and a numeric suffix are added)
+MISSION_NAME_MAX_BYTES = 120
+
+# events of one (kind, sysid): a burst of EVENT_BURST back to back, then EVENT_REFILL_PER_S a second sustained (a
+# token bucket); the ones over are counted and reported in an `events_suppressed` event at most every
+# SUPPRESSED_REPORT_WALL_S, and in summary.json. A 5,000 packet/s position flood writes at most 20 + 1/s
+# `position_jump` lines instead of one per packet.
+EVENT_BURST = 20
+EVENT_REFILL_PER_S = 1.0
+SUPPRESSED_REPORT_WALL_S = 5.0
+# never limited: the flight's life cycle, one of each per run or per aircraft
+UNLIMITED_EVENTS = frozenset({"start", "exit", "fatal", "signal", "interrupted", "engage", "engage_failed",
+                              "release_all", "release", "watchdog", "sitl_started", "sitl_stopped", "link_started",
+                              "recording_failed", "events_suppressed", "summary_failed"})
+
+
+class RunFolderError(Exception):
+    """The run folder cannot be used (exists and is not empty, read-only, name too long): one line naming the folder
+    and the fix."""
 
 
 def utc_stamp(now: datetime | None = None) -> str:
@@ -22,14 +49,28 @@ def utc_stamp(now: datetime | None = None) -> str:
 
 
 def default_run_dir(mission_name: str, root: str | os.PathLike = "runs", now: datetime | None = None) -> Path:
-    """runs/<mission>-<UTC stamp>/, with a numeric suffix if that folder already exists."""
+    """runs/<mission>-<UTC stamp>/, the mission part cut to MISSION_NAME_MAX_BYTES, with a numeric suffix if that
+    folder already exists."""
     safe = "".join(ch if (ch.isalnum() or ch in "-_.") else "_" for ch in str(mission_name)) or "mission"
+    safe = safe.encode("utf-8")[:MISSION_NAME_MAX_BYTES].decode("utf-8", errors="ignore")
     base = Path(root) / f"{safe}-{utc_stamp(now)}"
     candidate, k = base, 1
     while candidate.exists():
         candidate = Path(f"{base}-{k}")
         k += 1
     return candidate
+
+
+def check_new_run_dir(run_dir: str | os.PathLike) -> Path:
+    """A run folder must be new or empty: a second flight never mixes into the files of a first (the tlog would
+    carry both). RunFolderError names the folder and the fix."""
+    path = Path(run_dir)
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"--out {path}: exists and is not a folder. Fix: give a new folder name")
+    if path.is_dir() and any(path.iterdir()):
+        raise RunFolderError(f"--out {path}: the folder exists and is not empty (a run folder holds one flight). "
+                             "Fix: give a new folder name, or delete that folder")
+    return path
 
 
 def json_safe(value):
@@ -52,17 +93,93 @@ def json_safe(value):
     return value
 
 
-class RunRecorder:
-    """Owns the run folder. `event` is thread-safe and flushes every line (a crash keeps what happened)."""
+def write_atomic(path: str | os.PathLike, write) -> Path:
+    """Replace `path` as a whole: write(fh) into a temporary file beside it, fsync, rename over (a reader, or a kill
+    at any moment, sees the old file or the new one, never half of one). OSError is the caller's."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    try:                         # the rename itself durable too (a power cut); not every file system allows it
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+    return path
 
-    def __init__(self, run_dir: str | os.PathLike):
+
+class EventLimiter:
+    """A token bucket per key: `burst` at once, `refill_per_s` sustained; what it refuses is counted."""
+
+    def __init__(self, burst: int = EVENT_BURST, refill_per_s: float = EVENT_REFILL_PER_S, clock=time.monotonic):
+        if burst < 1 or not refill_per_s > 0:
+            raise ValueError(f"burst must be >= 1 and refill_per_s > 0 (got {burst}, {refill_per_s})")
+        self.burst, self.refill_per_s, self._clock = int(burst), float(refill_per_s), clock
+        self._tokens: dict = {}          # key -> (tokens, clock at the last update)
+        self.pending: dict = {}          # key -> refused since the last report
+        self.total: dict = {}            # key -> refused in all
+
+    def allow(self, key) -> bool:
+        now = self._clock()
+        tokens, then = self._tokens.get(key, (float(self.burst), now))
+        tokens = min(float(self.burst), tokens + (now - then) * self.refill_per_s)
+        if tokens >= 1.0:
+            self._tokens[key] = (tokens - 1.0, now)
+            return True
+        self._tokens[key] = (tokens, now)
+        self.pending[key] = self.pending.get(key, 0) + 1
+        self.total[key] = self.total.get(key, 0) + 1
+        return False
+
+    def take_pending(self) -> dict:
+        pending, self.pending = self.pending, {}
+        return pending
+
+
+def suppressed_by_kind(counts: dict) -> dict:
+    """{(kind, sysid): n} -> {kind: {sysid or "-": n}} (JSON keys)."""
+    out: dict = {}
+    for (kind, sysid), n in sorted(counts.items(), key=lambda kv: (kv[0][0], str(kv[0][1]))):
+        out.setdefault(kind, {})["-" if sysid is None else str(sysid)] = int(n)
+    return out
+
+
+class RunRecorder:
+    """Owns the run folder. `event` is thread-safe and flushes every line (a crash keeps what happened); no method
+    raises on a failing write (`record_failure`)."""
+
+    def __init__(self, run_dir: str | os.PathLike, limiter: EventLimiter | None = None, warn=None):
         self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.plots_dir = self.run_dir / "plots"
         self._lock = threading.RLock()    # re-entrant: a signal handler (cli.py) may record an event while the
                                           # main thread it interrupted is inside event()
-        self._events = open(self.run_dir / "events.jsonl", "a", encoding="utf-8")
         self.event_counts: dict[str, int] = {}
+        self.limiter = limiter or EventLimiter()
+        self._last_report_wall_s = time.monotonic()
+        self.failures: list[dict] = []    # recording_failed: {file, reason, wall_time_utc}
+        self._failed_files: set[str] = set()
+        self._warn = warn if warn is not None else _warn_stderr
+        self._warned = False
+        self._final_summary = False
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self._events = open(self.run_dir / "events.jsonl", "a", encoding="utf-8")
+        except OSError as exc:
+            raise RunFolderError(f"--out {self.run_dir}: cannot write there ({exc.strerror or exc}). Fix: give a "
+                                 "folder you can write to, on a disk with free space") from None
 
     @property
     def tlog_path(self) -> Path:
@@ -72,35 +189,128 @@ class RunRecorder:
     def summary_path(self) -> Path:
         return self.run_dir / "summary.json"
 
+    @property
+    def history_path(self) -> Path:
+        return self.run_dir / "history.npz"
+
+    # -- failures ------------------------------------------------------------------------------------------------
+    def record_failure(self, file: str, reason) -> None:
+        """A file of the run folder could not be written: kept (summary.json `recording_failed`), an event if
+        events.jsonl still works, one warning on stderr for the whole run. Once per file."""
+        reason = f"{type(reason).__name__}: {reason}" if isinstance(reason, BaseException) else str(reason)
+        with self._lock:
+            if file in self._failed_files:
+                return
+            self._failed_files.add(file)
+            entry = {"file": file, "reason": reason,
+                     "wall_time_utc": datetime.now(timezone.utc).isoformat(timespec="milliseconds")}
+            self.failures.append(entry)
+            warn = not self._warned
+            self._warned = True
+        if warn:
+            self._warn(f"dscvf-gcs: WARNING: recording degraded, {file} can no longer be written ({reason}); the "
+                       "flight and the hand-back go on, summary.json lists what was lost (recording_failed)")
+        self.event("recording_failed", file=file, reason=reason)
+
+    def file_failed(self, file: str) -> bool:
+        return file in self._failed_files
+
+    # -- writing -------------------------------------------------------------------------------------------------
     def write_resolved_mission(self, resolved: dict) -> Path:
+        """mission.resolved.yaml; at the start of a run, so an OSError here is the caller's (a folder that cannot
+        be written is one clear error before any aircraft is engaged)."""
         path = self.run_dir / "mission.resolved.yaml"
         with open(path, "w", encoding="utf-8") as fh:
             yaml.safe_dump(json_safe(resolved), fh, sort_keys=False)
         return path
 
     def event(self, kind: str, **fields) -> dict:
-        """Append {"event": kind, "wall_time_utc": ..., **fields} to events.jsonl and flush."""
+        """Append {"event": kind, "wall_time_utc": ..., **fields} to events.jsonl and flush; rate-limited per
+        (kind, sysid) unless in UNLIMITED_EVENTS (what is held back is counted: `events_suppressed`)."""
         record = {"event": str(kind), "wall_time_utc": datetime.now(timezone.utc).isoformat(timespec="milliseconds")}
         record.update(json_safe(fields))
-        line = json.dumps(record, sort_keys=False)
         with self._lock:
             self.event_counts[kind] = self.event_counts.get(kind, 0) + 1
-            if not self._events.closed:
-                self._events.write(line + "\n")
-                self._events.flush()
+            if kind in UNLIMITED_EVENTS or self.limiter.allow((str(kind), _sysid_key(fields.get("sysid")))):
+                self._write_line(record)
+            if time.monotonic() - self._last_report_wall_s >= SUPPRESSED_REPORT_WALL_S:
+                self.report_suppressed()
         return record
 
-    def write_summary(self, summary: dict) -> Path:
-        tmp = self.summary_path.with_suffix(".json.tmp")
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(json_safe(summary), fh, indent=2)
-        os.replace(tmp, self.summary_path)
+    def _write_line(self, record: dict) -> None:
+        if self._events.closed:
+            return
+        try:
+            self._events.write(json.dumps(record, sort_keys=False) + "\n")
+            self._events.flush()
+        except (OSError, ValueError) as exc:
+            try:
+                self._events.close()
+            except (OSError, ValueError):
+                pass
+            self.record_failure("events.jsonl", exc)
+
+    def report_suppressed(self) -> None:
+        """The events held back since the last report, as one `events_suppressed` event (none: nothing written)."""
+        with self._lock:
+            self._last_report_wall_s = time.monotonic()
+            pending = self.limiter.take_pending()
+            if pending:
+                self.event("events_suppressed", counts=suppressed_by_kind(pending),
+                           limit={"burst": self.limiter.burst, "per_s": self.limiter.refill_per_s})
+
+    def recording_status(self) -> dict:
+        """summary.json's `recording_failed` and `events_suppressed` (every event held back, by kind and sysid)."""
+        with self._lock:
+            return {"recording_failed": [dict(f) for f in self.failures],
+                    "events_suppressed": suppressed_by_kind(self.limiter.total)}
+
+    def write_summary(self, summary: dict, final: bool = True) -> Path | None:
+        """summary.json, replaced atomically. A partial one (final=False) never replaces the final one. None when
+        it could not be written (recorded as a failure; a later write is tried again)."""
+        data = json.dumps(json_safe(summary), indent=2).encode("utf-8")
+        with self._lock:
+            if self._final_summary and not final:
+                return None
+            try:
+                write_atomic(self.summary_path, lambda fh: fh.write(data))
+            except OSError as exc:
+                self.record_failure("summary.json", exc)
+                return None
+            self._final_summary = self._final_summary or final
         return self.summary_path
+
+    def write_history(self, history: History) -> Path | None:
+        """history.npz, replaced atomically; None when it could not be written (recorded)."""
+        arrays = history.snapshot()
+        try:
+            return write_atomic(self.history_path, lambda fh: np.savez_compressed(fh, **arrays))
+        except OSError as exc:
+            self.record_failure("history.npz", exc)
+            return None
 
     def close(self) -> None:
         with self._lock:
+            self.report_suppressed()
             if not self._events.closed:
-                self._events.close()
+                try:
+                    self._events.close()
+                except (OSError, ValueError) as exc:
+                    self.record_failure("events.jsonl", exc)
+
+
+def _sysid_key(sysid):
+    try:
+        return int(sysid)
+    except (TypeError, ValueError):
+        return None if sysid is None else str(sysid)
+
+
+def _warn_stderr(text: str) -> None:
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
 
 
 @dataclass
@@ -130,14 +340,22 @@ class History:
         self.bank_cmd_deg.append(np.array(bank_cmd_deg, dtype=float))
         self.w.append(np.full(len(self.sysids), np.nan) if w is None else np.array(w, dtype=float))
 
+    SERIES = ("t_s", "pos_m", "controlled", "path_error_m", "coordination_error", "gamma", "roll_deg",
+              "bank_cmd_deg", "w")
+
     def arrays(self, name: str) -> np.ndarray:
         return np.asarray(getattr(self, name))
 
+    def snapshot(self) -> dict:
+        """Every series cut to the steps all of them have (another thread may be appending one step), as arrays,
+        with `sysids`."""
+        series = {n: list(getattr(self, n)) for n in self.SERIES}
+        steps = min(len(v) for v in series.values())
+        return {"sysids": np.asarray(self.sysids), **{n: np.asarray(v[:steps]) for n, v in series.items()}}
+
     def save(self, path: str | os.PathLike) -> Path:
         """history.npz: the per-step series (vehicle time) for later analysis."""
-        names = ("t_s", "pos_m", "controlled", "path_error_m", "coordination_error", "gamma", "roll_deg",
-                 "bank_cmd_deg", "w")
-        np.savez_compressed(path, sysids=np.asarray(self.sysids), **{n: self.arrays(n) for n in names})
+        np.savez_compressed(path, **self.snapshot())
         return Path(path)
 
 

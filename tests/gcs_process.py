@@ -33,10 +33,12 @@ def gcs_command(out_dir, *extra, mission=MISSION, speedup=SPEEDUP):
             "--out", str(out_dir), "-q", *extra]
 
 
-def start_gcs(out_dir, *extra, mission=MISSION, speedup=SPEEDUP):
+def start_gcs(out_dir, *extra, mission=MISSION, speedup=SPEEDUP, preexec_fn=None):
+    """preexec_fn: run in the child before the GCS starts (e.g. a file size limit: test_run_folder.py)."""
     env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0")
     return subprocess.Popen(gcs_command(out_dir, *extra, mission=mission, speedup=speedup), cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=preexec_fn)
 
 
 def read_events(out_dir):

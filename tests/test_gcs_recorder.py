@@ -64,3 +64,146 @@ def test_plots_written(tmp_path):
     for p in files:
         assert p.stat().st_size > 1000
     assert write_plots(tmp_path / "none", History(sysids=[1]), [], np.zeros((0, 2)), np.zeros(0)) == []
+
+
+# ------------------------------------------------------------------------------------------------ no data lost
+class FakeClock:
+    """Seconds that move only when told (the limiter's clock)."""
+
+    def __init__(self):
+        self.now_s = 100.0
+
+    def __call__(self):
+        return self.now_s
+
+
+def test_the_event_limiter_lets_a_burst_through_then_its_refill_rate_and_counts_the_rest():
+    from dscvf_gcs.recorder import EventLimiter
+
+    clock = FakeClock()
+    lim = EventLimiter(burst=5, refill_per_s=2.0, clock=clock)
+    assert [lim.allow(("position_jump", 3)) for _ in range(8)] == [True] * 5 + [False] * 3
+    assert lim.allow(("position_jump", 4))                  # another aircraft has its own bucket
+    assert lim.allow(("mode_changed", 3))                   # and another kind
+    clock.now_s += 1.0                                      # 2 tokens back
+    assert [lim.allow(("position_jump", 3)) for _ in range(3)] == [True, True, False]
+    clock.now_s += 60.0                                     # a long quiet time refills to the burst, no more
+    assert sum(lim.allow(("position_jump", 3)) for _ in range(10)) == 5
+    assert lim.total == {("position_jump", 3): 3 + 1 + 5}
+    assert lim.take_pending() == {("position_jump", 3): 9} and lim.take_pending() == {}
+
+
+def test_a_flood_of_events_is_bounded_and_every_held_back_one_is_counted(tmp_path):
+    from dscvf_gcs.recorder import EVENT_BURST, EventLimiter
+
+    clock = FakeClock()
+    rec = RunRecorder(tmp_path / "run", limiter=EventLimiter(clock=clock))
+    flood = 5000
+    for k in range(flood):                                  # 5,000 packets/s for 1 s of the limiter's clock
+        clock.now_s += 1.0 / flood
+        rec.event("position_jump", sysid=3, distance_m=200.0 + k)
+    rec.event("engage", sysid=3, result="ok")              # the flight's own events are never held back
+    rec.close()                                             # reports what is pending
+    lines = [json.loads(x) for x in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    written = sum(e["event"] == "position_jump" for e in lines)
+    assert written <= EVENT_BURST + 1                       # the burst and 1 s of refill
+    reported = sum(e["counts"]["position_jump"]["3"] for e in lines if e["event"] == "events_suppressed")
+    assert written + reported == flood                      # nothing silently dropped
+    assert rec.recording_status()["events_suppressed"] == {"position_jump": {"3": flood - written}}
+    assert [e["event"] for e in lines].count("engage") == 1
+
+
+def test_summary_is_replaced_atomically_and_a_partial_one_never_replaces_the_final(tmp_path):
+    from dscvf_gcs.recorder import write_atomic
+
+    rec = RunRecorder(tmp_path / "run")
+    rec.write_summary({"complete": False, "sim_time_s": 1.0}, final=False)
+    assert json.loads(rec.summary_path.read_text())["sim_time_s"] == 1.0
+    rec.write_summary({"complete": True, "sim_time_s": 2.0})
+    assert rec.write_summary({"complete": False, "sim_time_s": 3.0}, final=False) is None
+    assert json.loads(rec.summary_path.read_text()) == {"complete": True, "sim_time_s": 2.0}
+
+    def half_then_fail(fh):
+        fh.write(b'{"complete": tr')
+        raise OSError(28, "No space left on device")
+    try:
+        write_atomic(rec.summary_path, half_then_fail)
+    except OSError:
+        pass
+    assert json.loads(rec.summary_path.read_text())["sim_time_s"] == 2.0   # the old file whole, no temp left
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["events.jsonl", "summary.json"]
+    rec.close()
+
+
+def test_history_snapshot_is_cut_to_the_steps_every_series_has(tmp_path):
+    hist = History(sysids=[1, 2])
+    for k in range(3):
+        hist.append(k * 0.1, [[0, 0], [1, 1]], [True, True], [1, 2], [0, 0], [0, 0], [0, 0], [0, 0], [k, k])
+    hist.t_s.append(0.3)                                    # another thread is half way through append
+    snap = hist.snapshot()
+    assert {k: v.shape[0] for k, v in snap.items() if k != "sysids"} == dict.fromkeys(History.SERIES, 3)
+    rec = RunRecorder(tmp_path / "run")
+    data = np.load(rec.write_history(hist))
+    assert data["t_s"].tolist() == [0.0, 0.1, 0.2] and data["w"].shape == (3, 2)
+    rec.close()
+
+
+def test_a_disk_that_refuses_writes_degrades_the_recording_once_and_never_raises(tmp_path):
+    """events.jsonl and summary.json on /dev/full (every write ENOSPC, as a full disk): no call raises, the
+    failure is kept for summary.json and warned about once."""
+    import os
+
+    run = tmp_path / "run"
+    run.mkdir()
+    os.symlink("/dev/full", run / "events.jsonl")
+    warnings = []
+    rec = RunRecorder(run, warn=warnings.append)
+    for _ in range(3):
+        rec.event("mode_changed", sysid=1, new="GUIDED")
+    assert rec.failures[0]["file"] == "events.jsonl" and "No space left" in rec.failures[0]["reason"]
+    os.symlink("/dev/full", run / ".summary.json.tmp")     # the summary's temporary file is on it too
+    assert rec.write_summary({"complete": False}, final=False) is None
+    assert [f["file"] for f in rec.recording_status()["recording_failed"]] == ["events.jsonl", "summary.json"]
+    assert len(warnings) == 1 and "events.jsonl" in warnings[0] and "No space left" in warnings[0]
+    assert not os.path.lexists(run / ".summary.json.tmp")   # the failed temporary file is gone; with space
+    assert rec.write_summary({"complete": True}) is not None            # again the final summary is written
+    assert json.loads(rec.summary_path.read_text()) == {"complete": True}
+    rec.close()
+
+
+def test_the_tlog_stops_at_a_full_disk_without_raising_and_reports_once(tmp_path):
+    from dscvf_gcs.link.tlog import TlogWriter
+
+    reasons = []
+    tlog = TlogWriter("/dev/full", on_failure=reasons.append)
+    tlog.write(b"\xfd" + bytes(20), flush=False)
+    tlog.flush()                                            # ENOSPC here: a receiver thread must not see it
+    tlog.write(b"\xfd" + bytes(20))
+    tlog.close()
+    assert tlog.failed and "No space left" in tlog.failed and reasons == [tlog.failed]
+
+
+def test_the_tlog_is_cut_back_to_its_last_whole_record_when_a_write_fails(tmp_path):
+    """A write that stops part way (the file size limit): the file ends at the last record that was flushed
+    whole, so pymavlink reads every record in it."""
+    from dscvf_gcs.link.tlog import TlogWriter
+
+    path = tmp_path / "fleet.tlog"
+    tlog = TlogWriter(str(path))
+    tlog.write(b"A" * 30)
+    size = path.stat().st_size
+    assert size == 38                                       # 8-byte stamp + packet
+
+    class HalfWritten:                                      # the buffered file after a short write and EFBIG
+        closed = False
+
+        def write(self, data):
+            with open(path, "ab") as fh:
+                fh.write(data[: len(data) // 2])
+            raise OSError(27, "File too large")
+
+        def close(self):
+            self.closed = True
+    tlog._file = HalfWritten()
+    tlog.write(b"B" * 30)
+    assert path.stat().st_size == size and "File too large" in tlog.failed

@@ -75,7 +75,8 @@ class FleetLink:
         if self.started:
             return
         if self.tlog_path is not None:
-            self._tlog = TlogWriter(self.tlog_path)
+            self._tlog = TlogWriter(self.tlog_path, on_failure=lambda reason: self.emit(dict(
+                event="recording_failed", file="fleet.tlog", reason=reason)))   # the link flies on (tlog.py)
         for conn in self.connections:
             try:
                 conn.open()

@@ -1,17 +1,22 @@
 """Telemetry log writer: each record is an 8-byte big-endian µs wall timestamp followed by the raw packet
 (the .tlog format pymavlink's mavlogdump reads; ARCHITECTURE.md, run folder). Records are in time order: a packet
-stamped at receipt by one thread and written after a later one from another gets the later stamp (µs apart)."""
+stamped at receipt by one thread and written after a later one from another gets the later stamp (µs apart).
+
+A write or flush that fails (disk full, file too large, I/O error) never reaches the caller - a receiver thread or
+a command send: the log stops there, cut back to the last whole record it flushed (pymavlink reads it to the end),
+`failed` holds the reason and on_failure (once) is told."""
 
 import os
 import struct
 import threading
 import time
+from typing import Callable
 
 _STAMP = struct.Struct(">Q")
 
 
 class TlogWriter:
-    def __init__(self, path: str):
+    def __init__(self, path: str, on_failure: Callable[[str], None] | None = None):
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise ValueError(f"tlog_path {path!r}: folder {folder!r} does not exist; create it or pass tlog_path=None")
@@ -19,7 +24,10 @@ class TlogWriter:
         self._lock = threading.Lock()
         self.path = path
         self.packets_written = 0
+        self.failed: str | None = None
+        self._on_failure = on_failure
         self._last_us = 0
+        self._flushed_bytes = self._file.tell()       # the file's size after the last flush that succeeded
 
     def write(self, packet: bytes, wall_s: float | None = None, flush: bool = True) -> None:
         """flush=False: the caller flushes (once per batch of received packets, before it handles them)."""
@@ -28,17 +36,46 @@ class TlogWriter:
             if self._file.closed:
                 return
             stamp_us = self._last_us = max(stamp_us, self._last_us)
-            self._file.write(_STAMP.pack(stamp_us) + bytes(packet))
-            if flush:
-                self._file.flush()
+            try:
+                self._file.write(_STAMP.pack(stamp_us) + bytes(packet))
+                if flush:
+                    self._file.flush()
+                    self._flushed_bytes = self._file.tell()
+            except OSError as exc:
+                self._fail(exc)
+                return
             self.packets_written += 1
 
     def flush(self) -> None:
         with self._lock:
             if not self._file.closed:
-                self._file.flush()
+                try:
+                    self._file.flush()
+                    self._flushed_bytes = self._file.tell()
+                except OSError as exc:
+                    self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop logging (the lock is held): close the file without retrying its buffer."""
+        self.failed = f"{type(exc).__name__}: {exc}"
+        try:
+            self._file.close()
+        except OSError:
+            pass                       # the buffer it could not write is dropped with the file object
+        try:                           # a record cut in the middle (a short write at the size limit) would read
+            os.truncate(self.path, self._flushed_bytes)   # as garbage: back to the last whole flush
+        except OSError:
+            pass
+        if self._on_failure is not None:
+            try:
+                self._on_failure(self.failed)
+            except Exception:          # the caller's sink must never stop the link
+                pass
 
     def close(self) -> None:
         with self._lock:
             if not self._file.closed:
-                self._file.close()
+                try:
+                    self._file.close()
+                except OSError as exc:
+                    self._fail(exc)

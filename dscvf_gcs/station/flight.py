@@ -16,6 +16,11 @@ from dscvf_gcs.station.timing import heartbeat_period_s
 
 log = logging.getLogger("dscvf_gcs.station")
 
+# the run folder during the flight (ARCHITECTURE.md "Run folder"): a partial summary.json every CHECKPOINT_WALL_S,
+# history.npz as often but never more than HISTORY_COST_FRACTION of the wall time (its size grows with the flight)
+CHECKPOINT_WALL_S = 2.0
+HISTORY_COST_FRACTION = 0.02
+
 
 @dataclass
 class FlightOptions:
@@ -46,13 +51,16 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
 
     wall0 = time.monotonic()
     teardown = teardown_event if teardown_event is not None else threading.Event()
-    sitl = link = station = None
+    sitl = link = station = checkpoint = None
     exit_code = 0
     fatal = None
 
     def link_event(ev: dict) -> None:
         ev = dict(ev)
         kind = ev.pop("event", "link")
+        if kind == "recording_failed":        # the tlog stopped (disk full): kept with the run's other failures
+            recorder.record_failure(str(ev.get("file")), ev.get("reason"))
+            return
         recorder.event(kind, **ev)
 
     try:
@@ -86,6 +94,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                                 clock_rate_hint=opts.speedup,
                                 watchdog_wall_s=opts.watchdog_wall_s,
                                 engage_timeout_wall_s=opts.engage_timeout_wall_s, history=History(setup.sysids))
+        checkpoint = Checkpoint(setup, station, opts, recorder, wall0)
         if stop_event.is_set():
             raise KeyboardInterrupt
         seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
@@ -120,6 +129,10 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             if station is not None:
                 station.release_all("fatal" if fatal else "exit")   # once: a no-op after the loop's own release
                 station.wait_released()
+            if checkpoint is not None:
+                checkpoint.stop()
+            if sitl is not None and sitl.log_failed:
+                recorder.record_failure("sitl.log", sitl.log_failed)
             _write_run_folder(setup, station, opts, recorder, time.monotonic() - wall0, fatal)
         finally:
             try:
@@ -130,6 +143,51 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                     code = sitl.stop()
                     recorder.event("sitl_stopped", exit_code=code)
     return exit_code
+
+
+class Checkpoint:
+    """The run folder kept usable during the flight, on a thread of its own (off the control loop): summary.json
+    (`"complete": false`) every CHECKPOINT_WALL_S and history.npz, both replaced atomically, and the count of the
+    events the recorder held back. A SIGKILL leaves the last few seconds; a checkpoint that fails is skipped."""
+
+    def __init__(self, setup: ControlSetup, station, opts: FlightOptions, recorder, wall0_s: float):
+        self.setup, self.station, self.opts, self.recorder, self.wall0_s = setup, station, opts, recorder, wall0_s
+        self.written = 0
+        self.history_s = 0.0          # wall seconds spent writing history.npz, the last time
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="run-folder", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_history_s = time.monotonic()
+        while not self._stop.wait(CHECKPOINT_WALL_S):
+            try:
+                self.recorder.report_suppressed()
+                summary = partial_summary(self.setup, self.station, self.opts, self.recorder,
+                                          time.monotonic() - self.wall0_s)
+                if self.recorder.write_summary(summary, final=False) is not None:
+                    self.written += 1
+                history = self.station.history
+                if history is not None and history.t_s and time.monotonic() >= next_history_s \
+                        and not self.recorder.file_failed("history.npz"):
+                    t0 = time.monotonic()
+                    self.recorder.write_history(history)
+                    self.history_s = time.monotonic() - t0
+                    next_history_s = time.monotonic() + self.history_s / HISTORY_COST_FRACTION
+            except Exception as exc:   # a summary built while the loop changes what it reads: the next one
+                self.recorder.event("checkpoint_failed", error=f"{type(exc).__name__}: {exc}")
+
+    def stop(self, timeout_wall_s: float = 10.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout=timeout_wall_s)
+
+
+def partial_summary(setup: ControlSetup, station, opts: FlightOptions, recorder, wall_time_s: float) -> dict:
+    """summary.json during the flight: the full keys so far, `"complete": false`."""
+    summary = build_summary(setup, station, opts, wall_time_s)
+    summary.update(recorder.recording_status())
+    summary.update(complete=False, written_wall_s=round(wall_time_s, 3))
+    return summary
 
 
 class SetupError(Exception):
@@ -152,26 +210,40 @@ def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorde
             log.exception("summary failed")
             recorder.event("summary_failed", error=f"{type(exc).__name__}: {exc}")
             fatal = fatal or f"summary failed: {type(exc).__name__}: {exc}"
+    if station is not None and station.history is not None and station.history.t_s:
+        recorder.write_history(station.history)        # before the summary: it reports a failure of this too
     if summary is None:
-        summary = {"mission": setup.name, "sim_time_s": station.t_ctrl_s if station is not None else 0.0,
-                   "wall_time_s": wall_time_s, "speedup": opts.speedup,
-                   "control_rate_hz": {"target": setup.rate_hz, "achieved": 0.0}, "aircraft": [], "fleet": {},
-                   "stop_reason": ((station.stop_reason if station is not None else None)
-                                   or ("fatal" if fatal else "interrupted")),
-                   "fatal": fatal or (station.fatal if station is not None else None), "command": setup.command,
-                   "connect": list(opts.connect) or "embedded"}
-    recorder.write_summary(summary)
+        write_short_summary(setup, opts, recorder, wall_time_s, fatal, station)
+    else:
+        summary.update(recorder.recording_status())
+        summary.update(complete=True, written_wall_s=round(wall_time_s, 3))
+        recorder.write_summary(summary)
     if station is None or station.history is None:
         return
     try:
-        if station.history.t_s:
-            station.history.save(recorder.run_dir / "history.npz")
         if opts.plots:
             write_plots(recorder.plots_dir, station.history, _path_points(setup), setup.obstacle_center_m,
                         setup.obstacle_radius_m,
                         setup.options.k_s * setup.obstacle_radius_m + max(a.safety_radius_m for a in setup.aircraft))
-    except Exception as exc:   # history and plots are a convenience: the summary is already written
+    except Exception as exc:   # the plots are a convenience: the summary is already written
         recorder.event("plots_failed", error=f"{type(exc).__name__}: {exc}")
+        if isinstance(exc, OSError):
+            recorder.record_failure("plots", exc)
+
+
+def write_short_summary(setup: ControlSetup, opts: FlightOptions, recorder, wall_time_s: float, fatal: str | None,
+                        station=None) -> None:
+    """summary.json's short form: a flight that never started, or whose full summary cannot be built."""
+    summary = {"mission": setup.name, "sim_time_s": station.t_ctrl_s if station is not None else 0.0,
+               "wall_time_s": wall_time_s, "speedup": opts.speedup,
+               "control_rate_hz": {"target": setup.rate_hz, "achieved": 0.0}, "aircraft": [], "fleet": {},
+               "stop_reason": ((station.stop_reason if station is not None else None)
+                               or ("fatal" if fatal else "interrupted")),
+               "fatal": fatal or (station.fatal if station is not None else None), "command": setup.command,
+               "connect": list(opts.connect) or "embedded"}
+    summary.update(recorder.recording_status())
+    summary.update(complete=True, written_wall_s=round(wall_time_s, 3))
+    recorder.write_summary(summary)
 
 
 def _wait_vehicles(link, sysids, timeout_wall_s: float, stop_event: threading.Event) -> set[int]:

@@ -78,12 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     def on_signal(signum, _frame):
         name = signal.Signals(signum).name
         recorder = run.get("recorder")
+        if stop_event.is_set() and recorder is None:
+            return                           # still loading the mission (bounded): it stops before the run folder
+        if stop_event.is_set() and not teardown_event.is_set():
+            raise KeyboardInterrupt          # a second Ctrl-C during startup: stop waiting (e.g. for the SITL)
         if stop_event.is_set():
-            if not teardown_event.is_set():  # a second Ctrl-C during startup: stop waiting (e.g. for the SITL)
-                raise KeyboardInterrupt
             # during the flight or the hand-back: never cut the release short (it is bounded; SIGKILL still works)
-            if recorder is not None:
-                recorder.event("signal_ignored", signal=name, reason="releasing the aircraft")
+            recorder.event("signal_ignored", signal=name, reason="releasing the aircraft")
             print("dscvf-gcs: handing the aircraft back (LOITER), please wait", file=sys.stderr)
             return
         if recorder is not None:

@@ -48,3 +48,58 @@ def tcp_rig(mission, speedup: float = 10.0, ready_timeout_s: float = 90.0):
     from dscvf_gcs.protocol import parse_ready_line
     with _rig(["--mission", str(mission), "--speedup", str(speedup), "--base-port", "0"], ready_timeout_s) as (_, line):
         yield parse_ready_line(line)["tcp"]
+
+
+class FleetWatch:
+    """A separate pymavlink client on each aircraft's TCP endpoint (the rig sends every packet to every client),
+    sending nothing: each aircraft's latest vehicle time (time_boot_ms of any message) and the changes of its
+    HEARTBEAT's mode and system_status as (vehicle s, mode name, system_status; the rig's is CRITICAL while a
+    failsafe is active). Start with `start()`, always `close()`."""
+
+    def __init__(self, addresses: list[str], sysids: list[int]):
+        import threading
+
+        from pymavlink import mavutil
+        self.sysids = list(sysids)
+        self._conns = [mavutil.mavlink_connection(f"tcp:{a}", dialect="ardupilotmega", source_system=251,
+                                                  autoreconnect=False) for a in addresses]
+        self.vehicle_s = {s: None for s in self.sysids}
+        self.modes = {s: [] for s in self.sysids}          # [(vehicle s, mode, system_status)] on every change
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._threads = [threading.Thread(target=self._run, args=(c, s), daemon=True)
+                         for c, s in zip(self._conns, self.sysids)]
+
+    def start(self) -> "FleetWatch":
+        for t in self._threads:
+            t.start()
+        return self
+
+    def _run(self, conn, sysid: int) -> None:
+        from sim.rig.mavlink_endpoint import MODE_NAMES
+        while not self._stop.is_set():
+            msg = conn.recv_match(blocking=True, timeout=0.1)
+            if msg is None or msg.get_srcSystem() != sysid:
+                continue
+            with self._lock:
+                if getattr(msg, "time_boot_ms", None) is not None:
+                    self.vehicle_s[sysid] = msg.time_boot_ms * 1e-3
+                if msg.get_type() == "HEARTBEAT" and self.vehicle_s[sysid] is not None:
+                    now = (MODE_NAMES.get(msg.custom_mode, str(msg.custom_mode)), int(msg.system_status))
+                    if not self.modes[sysid] or self.modes[sysid][-1][1:] != now:
+                        self.modes[sysid].append((self.vehicle_s[sysid], *now))
+
+    def mode(self, sysid: int) -> str | None:
+        with self._lock:
+            return self.modes[sysid][-1][1] if self.modes[sysid] else None
+
+    def now_s(self) -> dict:
+        with self._lock:
+            return dict(self.vehicle_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        for c in self._conns:
+            c.close()

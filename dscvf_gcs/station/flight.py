@@ -206,6 +206,7 @@ def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorde
             summary = build_summary(setup, station, opts, wall_time_s)
             if fatal and not summary.get("fatal"):
                 summary["fatal"], summary["stop_reason"] = fatal, summary.get("stop_reason") or "fatal"
+            summary["stop_reason"] = summary.get("stop_reason") or "interrupted"   # stopped before it flew
         except Exception as exc:
             log.exception("summary failed")
             recorder.event("summary_failed", error=f"{type(exc).__name__}: {exc}")

@@ -294,3 +294,95 @@ def test_a_disk_that_fills_up_mid_flight_degrades_the_recording_and_the_flight_g
     assert 0.5 * limit_bytes < size <= limit_bytes
     tlog = read_tlog(out / "fleet.tlog")
     assert tlog["bad"] == 0 and set(gcs.SYSIDS) <= tlog["sysids"]
+
+
+# ------------------------------------------------------------------------------------------------ a flood
+@pytest.mark.timeout(60)
+def test_a_position_flood_on_the_link_writes_a_bounded_number_of_events_and_counts_the_rest(tmp_path):
+    """5,000 GLOBAL_POSITION_INT of one sysid, each 300 m from the last 1 ms later (a position_jump each), over
+    real loopback UDP into FleetLink, its events into the run folder as a flight records them: at most the token
+    bucket's burst plus its refill over the flood's wall time are written per (kind, sysid), and every one held
+    back is counted in events_suppressed - written + counted = what the link emitted."""
+    from collections import Counter
+
+    from dscvf_gcs.link import FleetLink
+    from dscvf_gcs.recorder import EVENT_BURST, EVENT_REFILL_PER_S, UNLIMITED_EVENTS
+    from pymavlink import mavutil
+
+    rec = RunRecorder(tmp_path / "run")
+    emitted = Counter()
+
+    def on_event(ev):
+        ev = dict(ev)
+        kind = ev.pop("event")
+        emitted[(kind, ev.get("sysid"))] += 1
+        rec.event(kind, **ev)
+    link = FleetLink(["udpin:127.0.0.1:0"], str(rec.tlog_path), on_event=on_event)
+    link.start()
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.local_ports()[0]}", source_system=3,
+                                        source_component=1, dialect="ardupilotmega")
+    flood = 5000
+    try:
+        sender.mav.heartbeat_send(1, 3, 0, 12, 4)                              # fixed wing, ArduPilot, LOITER
+        t0 = time.monotonic()
+        for k in range(flood):
+            lat = int((-35.3632621 + (0.0027 if k % 2 else 0.0)) * 1e7)       # 300 m north and back
+            sender.mav.global_position_int_send(100_000 + k, lat, int(149.1652374e7), 684_000, 100_000,
+                                                0, 0, 0, 0)
+            if k % 200 == 199:
+                time.sleep(0.01)                                               # the receive buffer keeps up
+        deadline = time.monotonic() + 10.0
+        while link.packets_rx < flood + 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        elapsed_s = time.monotonic() - t0
+    finally:
+        sender.close()
+        link.close()
+        rec.close()
+    assert link.packets_rx == flood + 1
+    assert emitted[("position_jump", 3)] >= flood // 2                          # the flood is one of jumps
+    lines = [json.loads(x) for x in (rec.run_dir / "events.jsonl").read_text().splitlines()]
+    written = Counter((e["event"], e.get("sysid")) for e in lines if e["event"] != "events_suppressed")
+    counted = Counter()
+    for e in lines:
+        if e["event"] == "events_suppressed":
+            for kind, by_sysid in e["counts"].items():
+                for sysid, n in by_sysid.items():
+                    counted[(kind, None if sysid == "-" else int(sysid))] += n
+    for key, n in emitted.items():
+        assert written[key] + counted[key] == n, (key, written[key], counted[key], n)
+        if key[0] not in UNLIMITED_EVENTS:
+            assert written[key] <= EVENT_BURST + EVENT_REFILL_PER_S * elapsed_s + 1, (key, written[key])
+    status = rec.recording_status()["events_suppressed"]
+    assert status["position_jump"]["3"] == counted[("position_jump", 3)] > 0
+
+
+@pytest.mark.timeout(60)
+def test_a_link_whose_tlog_is_on_a_full_disk_keeps_receiving_and_says_so_once():
+    """FleetLink logging to /dev/full (every write ENOSPC) over real loopback UDP: the receiver thread lives on,
+    the vehicle and every position reach the registry, one recording_failed event, no receiver error."""
+    from dscvf_gcs.link import FleetLink
+    from pymavlink import mavutil
+
+    events = []
+    link = FleetLink(["udpin:127.0.0.1:0"], "/dev/full", on_event=events.append)
+    link.start()
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.local_ports()[0]}", source_system=3,
+                                        source_component=1, dialect="ardupilotmega")
+    try:
+        sender.mav.heartbeat_send(1, 3, 0, 12, 4)
+        for k in range(200):
+            sender.mav.global_position_int_send(100_000 + 100 * k, int(-35.3632621e7) + 10 * k, int(149.1652374e7),
+                                                684_000, 100_000, 0, 0, 0, 0)
+            time.sleep(0.001)
+        deadline = time.monotonic() + 10.0
+        while link.packets_rx < 201 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        track = link.vehicle(3)
+    finally:
+        sender.close()
+        link.close()
+    assert link.packets_rx == 201 and track.time_boot_ms == 100_000 + 100 * 199     # the last position too
+    failed = [e for e in events if e["event"] == "recording_failed"]
+    assert len(failed) == 1 and failed[0]["file"] == "fleet.tlog" and "No space left" in failed[0]["reason"]
+    assert link.receiver_errors == 0

@@ -166,6 +166,8 @@ class RunRecorder:
         self.plots_dir = self.run_dir / "plots"
         self._lock = threading.RLock()    # re-entrant: a signal handler (cli.py) may record an event while the
                                           # main thread it interrupted is inside event()
+        self._files_lock = threading.Lock()   # summary.json and history.npz: one writer at a time, never holding
+                                              # _lock (an fsync on a slow disk must not block event())
         self.event_counts: dict[str, int] = {}
         self.limiter = limiter or EventLimiter()
         self._last_report_wall_s = time.monotonic()
@@ -269,7 +271,7 @@ class RunRecorder:
         """summary.json, replaced atomically. A partial one (final=False) never replaces the final one. None when
         it could not be written (recorded as a failure; a later write is tried again)."""
         data = json.dumps(json_safe(summary), indent=2).encode("utf-8")
-        with self._lock:
+        with self._files_lock:
             if self._final_summary and not final:
                 return None
             try:
@@ -283,11 +285,12 @@ class RunRecorder:
     def write_history(self, history: History) -> Path | None:
         """history.npz, replaced atomically; None when it could not be written (recorded)."""
         arrays = history.snapshot()
-        try:
-            return write_atomic(self.history_path, lambda fh: np.savez_compressed(fh, **arrays))
-        except OSError as exc:
-            self.record_failure("history.npz", exc)
-            return None
+        with self._files_lock:
+            try:
+                return write_atomic(self.history_path, lambda fh: np.savez_compressed(fh, **arrays))
+            except OSError as exc:
+                self.record_failure("history.npz", exc)
+                return None
 
     def close(self) -> None:
         with self._lock:

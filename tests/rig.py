@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+SAMPLE_WINDOW_WALL_S = 5.0     # FleetWatch: the arrival samples kept per aircraft
 
 
 @contextlib.contextmanager
@@ -54,7 +55,9 @@ class FleetWatch:
     """A separate pymavlink client on each aircraft's TCP endpoint (the rig sends every packet to every client),
     sending nothing: each aircraft's latest vehicle time (time_boot_ms of any message) and the changes of its
     HEARTBEAT's mode and system_status as (vehicle s, mode name, system_status; the rig's is CRITICAL while a
-    failsafe is active). Start with `start()`, always `close()`."""
+    failsafe is active); `vehicle_time_at(wall_s)` the vehicle time at a wall instant, not later than it was (from
+    the arrival stamps of the last seconds: a watcher thread that ran late does not make it earlier). Start with
+    `start()`, always `close()`."""
 
     def __init__(self, addresses: list[str], sysids: list[int]):
         import threading
@@ -64,6 +67,7 @@ class FleetWatch:
         self._conns = [mavutil.mavlink_connection(f"tcp:{a}", dialect="ardupilotmega", source_system=251,
                                                   autoreconnect=False) for a in addresses]
         self.vehicle_s = {s: None for s in self.sysids}
+        self.samples = {s: [] for s in self.sysids}       # [(arrival wall s, vehicle s)], the last few seconds
         self.modes = {s: [] for s in self.sysids}          # [(vehicle s, mode, system_status)] on every change
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -84,6 +88,10 @@ class FleetWatch:
             with self._lock:
                 if getattr(msg, "time_boot_ms", None) is not None:
                     self.vehicle_s[sysid] = msg.time_boot_ms * 1e-3
+                    wall_s = time.time()
+                    self.samples[sysid].append((wall_s, self.vehicle_s[sysid]))
+                    while self.samples[sysid][0][0] < wall_s - SAMPLE_WINDOW_WALL_S:
+                        self.samples[sysid].pop(0)
                 if msg.get_type() == "HEARTBEAT" and self.vehicle_s[sysid] is not None:
                     now = (MODE_NAMES.get(msg.custom_mode, str(msg.custom_mode)), int(msg.system_status))
                     if not self.modes[sysid] or self.modes[sysid][-1][1:] != now:
@@ -96,6 +104,18 @@ class FleetWatch:
     def now_s(self) -> dict:
         with self._lock:
             return dict(self.vehicle_s)
+
+    def vehicle_time_at(self, wall_s: float) -> dict:
+        """Per sysid: the largest of (vehicle s + rate·(wall_s − arrival)) over the samples of the last second, the
+        rate measured over SAMPLE_WINDOW_WALL_S. Every sample was sent before it arrived, so each is a lower bound
+        of the vehicle time at wall_s; the freshest-arriving one is the tightest."""
+        out = {}
+        with self._lock:
+            for sysid, samples in self.samples.items():
+                (w0, v0), (w1, v1) = samples[0], samples[-1]
+                rate = (v1 - v0) / (w1 - w0)
+                out[sysid] = max(v + rate * (wall_s - w) for w, v in samples if w >= w1 - 1.0)
+        return out
 
     def close(self) -> None:
         self._stop.set()

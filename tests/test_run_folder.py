@@ -195,9 +195,10 @@ def test_sigkill_of_the_gcs_leaves_a_usable_run_folder_and_the_aircraft_to_their
     """The rig as its own process, the GCS on its TCP endpoints; SIGKILL of the GCS after a few seconds of engaged
     flight (after a partial summary with every aircraft engaged). Watched from a separate pymavlink client: every
     aircraft leaves GUIDED for its failsafe action (RTL, with the failsafe's CRITICAL status) within
-    FS_LONG_TIMEOUT of the kill (+ the rig's HEARTBEAT period that shows it and the watcher's clock lag). The run
-    folder: summary.json parses, partial, with every aircraft engaged; every events.jsonl line
-    parses; the tlog reads through pymavlink without garbage, up to the kill; history.npz loads."""
+    FS_LONG_TIMEOUT of the kill (+ the rig's HEARTBEAT period that shows it and a position period of the watcher's
+    clock; the kill's vehicle time from the watcher's arrival stamps, rig.FleetWatch). The run folder: summary.json
+    parses, partial, with every aircraft engaged; every events.jsonl line parses; the tlog reads through pymavlink
+    without garbage, up to the kill; history.npz loads."""
     out = tmp_path / "run"
     proc = watch = None
     with tcp_rig(gcs.MISSION, gcs.SPEEDUP) as addresses:
@@ -210,9 +211,9 @@ def test_sigkill_of_the_gcs_leaves_a_usable_run_folder_and_the_aircraft_to_their
             while engaged_summary(out) is None or any(watch.mode(s) != "GUIDED" for s in gcs.SYSIDS):
                 assert time.monotonic() < deadline and proc.poll() is None, (watch.modes, proc.poll())
                 time.sleep(0.1)
-            killed_at_s = watch.now_s()                     # each aircraft's vehicle time at the kill
             killed_wall_s = time.time()
             os.killpg(proc.pid, signal.SIGKILL)
+            killed_at_s = watch.vehicle_time_at(killed_wall_s)     # each aircraft's vehicle time at the kill
             proc.wait(timeout=10)
             deadline = time.monotonic() + 60
             while any(watch.mode(s) != FS_LONG_ACTION for s in gcs.SYSIDS):
@@ -226,21 +227,22 @@ def test_sigkill_of_the_gcs_leaves_a_usable_run_folder_and_the_aircraft_to_their
                 watch.close()
     assert proc.returncode == -signal.SIGKILL
     for s in gcs.SYSIDS:
-        left_s, mode, status = next(m for m in modes[s] if m[0] >= killed_at_s[s] and m[1] != "GUIDED")
+        engaged_at = [m[1] for m in modes[s]].index("GUIDED")
+        left_s, mode, status = next(m for m in modes[s][engaged_at:] if m[1] != "GUIDED")
         assert mode == FS_LONG_ACTION and status == MAV_STATE_CRITICAL, modes[s]       # its GCS failsafe
         after_s = left_s - killed_at_s[s]
         assert 0.0 < after_s <= FS_LONG_TIMEOUT_S + RIG_HEARTBEAT_S + 2 * POSITION_PERIOD_S, (s, after_s, modes[s])
 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is False and summary["written_wall_s"] > 0
-    assert [a["state"] for a in summary["aircraft"]] == ["engaged"] * 4 and summary["sim_time_s"] > 0
+    assert [a["state"] for a in summary["aircraft"]] == ["engaged"] * 4 and summary["sim_time_s"] > 0, summary
     assert summary["recording_failed"] == []
     lines = (out / "events.jsonl").read_text().splitlines()
     events = [json.loads(line) for line in lines]           # every line whole
     assert gcs.all_engaged(events) and not any(e["event"] in ("exit", "release_all") for e in events)
     tlog = read_tlog(out / "fleet.tlog")
-    assert tlog["bad"] == 0 and set(gcs.SYSIDS) <= tlog["sysids"] and tlog["positions"] > 0
-    assert tlog["last_s"] > killed_wall_s - 5.0             # it was being written up to the kill
+    assert tlog["bad"] == 0 and set(gcs.SYSIDS) <= tlog["sysids"] and tlog["positions"] > 0, tlog
+    assert tlog["last_s"] > killed_wall_s - 5.0, tlog       # it was being written up to the kill
     history = np.load(out / "history.npz")
     steps = len(history["t_s"])
     assert steps > 0 and history["pos_m"].shape == (steps, 4, 2) and np.all(np.diff(history["t_s"]) >= 0)

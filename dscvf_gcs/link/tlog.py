@@ -16,18 +16,22 @@ _STAMP = struct.Struct(">Q")
 
 
 class TlogWriter:
+    """Records are collected in memory and written by flush in one system call each (the file is unbuffered): a
+    SIGKILL at any moment leaves whole records only, and pymavlink reads the file to its end."""
+
     def __init__(self, path: str, on_failure: Callable[[str], None] | None = None):
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise ValueError(f"tlog_path {path!r}: folder {folder!r} does not exist; create it or pass tlog_path=None")
-        self._file = open(path, "ab")
+        self._file = open(path, "ab", buffering=0)
+        self._pending = bytearray()
         self._lock = threading.Lock()
         self.path = path
         self.packets_written = 0
         self.failed: str | None = None
         self._on_failure = on_failure
         self._last_us = 0
-        self._flushed_bytes = self._file.tell()       # the file's size after the last flush that succeeded
+        self._flushed_bytes = self._file.seek(0, os.SEEK_END)   # the file's size after the last whole flush
 
     def write(self, packet: bytes, wall_s: float | None = None, flush: bool = True) -> None:
         """flush=False: the caller flushes (once per batch of received packets, before it handles them)."""
@@ -36,32 +40,35 @@ class TlogWriter:
             if self._file.closed:
                 return
             stamp_us = self._last_us = max(stamp_us, self._last_us)
-            try:
-                self._file.write(_STAMP.pack(stamp_us) + bytes(packet))
-                if flush:
-                    self._file.flush()
-                    self._flushed_bytes = self._file.tell()
-            except OSError as exc:
-                self._fail(exc)
-                return
+            self._pending += _STAMP.pack(stamp_us) + bytes(packet)
             self.packets_written += 1
+            if flush:
+                self._flush_locked()
 
     def flush(self) -> None:
         with self._lock:
             if not self._file.closed:
-                try:
-                    self._file.flush()
-                    self._flushed_bytes = self._file.tell()
-                except OSError as exc:
-                    self._fail(exc)
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        data, done = bytes(self._pending), 0
+        try:
+            while done < len(data):        # a regular file takes it whole, except at a size limit (short write)
+                done += self._file.write(data[done:])
+        except OSError as exc:
+            self._fail(exc)
+            return
+        self._flushed_bytes += len(data)
+        self._pending.clear()
 
     def _fail(self, exc: OSError) -> None:
-        """Stop logging (the lock is held): close the file without retrying its buffer."""
+        """Stop logging (the lock is held)."""
         self.failed = f"{type(exc).__name__}: {exc}"
+        self._pending.clear()
         try:
             self._file.close()
         except OSError:
-            pass                       # the buffer it could not write is dropped with the file object
+            pass
         try:                           # a record cut in the middle (a short write at the size limit) would read
             os.truncate(self.path, self._flushed_bytes)   # as garbage: back to the last whole flush
         except OSError:
@@ -75,7 +82,6 @@ class TlogWriter:
     def close(self) -> None:
         with self._lock:
             if not self._file.closed:
-                try:
-                    self._file.close()
-                except OSError as exc:
-                    self._fail(exc)
+                self._flush_locked()
+            if not self._file.closed:
+                self._file.close()

@@ -16,10 +16,11 @@ from dscvf_gcs.station.timing import heartbeat_period_s
 
 log = logging.getLogger("dscvf_gcs.station")
 
-# the run folder during the flight (ARCHITECTURE.md "Run folder"): a partial summary.json every CHECKPOINT_WALL_S,
-# history.npz as often but never more than HISTORY_COST_FRACTION of the wall time (its size grows with the flight)
+# the run folder during the flight (ARCHITECTURE.md "Run folder"): summary.json and history.npz rewritten every
+# CHECKPOINT_WALL_S, each less often when writing it would take more than CHECKPOINT_COST_FRACTION of the wall time
+# (both grow with the flight: 30 ms for a 3-minute history of 4 aircraft, 340 ms for 30 minutes)
 CHECKPOINT_WALL_S = 2.0
-HISTORY_COST_FRACTION = 0.02
+CHECKPOINT_COST_FRACTION = 0.02
 
 
 @dataclass
@@ -147,35 +148,42 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
 
 class Checkpoint:
     """The run folder kept usable during the flight, on a thread of its own (off the control loop): summary.json
-    (`"complete": false`) every CHECKPOINT_WALL_S and history.npz, both replaced atomically, and the count of the
-    events the recorder held back. A SIGKILL leaves the last few seconds; a checkpoint that fails is skipped."""
+    (`"complete": false`) and history.npz every CHECKPOINT_WALL_S (less often as they grow), both replaced
+    atomically, and the count of the events the recorder held back. A SIGKILL leaves the last few seconds; a
+    checkpoint that fails is skipped."""
 
     def __init__(self, setup: ControlSetup, station, opts: FlightOptions, recorder, wall0_s: float):
         self.setup, self.station, self.opts, self.recorder, self.wall0_s = setup, station, opts, recorder, wall0_s
-        self.written = 0
-        self.history_s = 0.0          # wall seconds spent writing history.npz, the last time
+        self.written = 0              # partial summaries written
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="run-folder", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        next_history_s = time.monotonic()
+        due_s = {"summary": 0.0, "history": 0.0}
         while not self._stop.wait(CHECKPOINT_WALL_S):
             try:
                 self.recorder.report_suppressed()
-                summary = partial_summary(self.setup, self.station, self.opts, self.recorder,
-                                          time.monotonic() - self.wall0_s)
-                if self.recorder.write_summary(summary, final=False) is not None:
-                    self.written += 1
-                history = self.station.history
-                if history is not None and history.t_s and time.monotonic() >= next_history_s \
-                        and not self.recorder.file_failed("history.npz"):
-                    t0 = time.monotonic()
-                    self.recorder.write_history(history)
-                    self.history_s = time.monotonic() - t0
-                    next_history_s = time.monotonic() + self.history_s / HISTORY_COST_FRACTION
+                # the history first: a summary on disk has its history beside it, as fresh or fresher
+                if self.station.history is not None and self.station.history.t_s \
+                        and time.monotonic() >= due_s["history"] and not self.recorder.file_failed("history.npz"):
+                    due_s["history"] = self._timed(lambda: self.recorder.write_history(self.station.history))
+                if time.monotonic() >= due_s["summary"]:
+                    due_s["summary"] = self._timed(self._write_summary)
             except Exception as exc:   # a summary built while the loop changes what it reads: the next one
                 self.recorder.event("checkpoint_failed", error=f"{type(exc).__name__}: {exc}")
+
+    def _timed(self, write) -> float:
+        """write(); when the next one is due (its cost at most CHECKPOINT_COST_FRACTION of the wall time)."""
+        t0 = time.monotonic()
+        write()
+        cost_s = time.monotonic() - t0
+        return time.monotonic() + cost_s / CHECKPOINT_COST_FRACTION
+
+    def _write_summary(self) -> None:
+        summary = partial_summary(self.setup, self.station, self.opts, self.recorder, time.monotonic() - self.wall0_s)
+        if self.recorder.write_summary(summary, final=False) is not None:
+            self.written += 1
 
     def stop(self, timeout_wall_s: float = 10.0) -> None:
         self._stop.set()

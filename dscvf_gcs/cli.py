@@ -6,8 +6,10 @@
 
 No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
 Ctrl-C (SIGINT, SIGTERM, SIGHUP) or the end of --duration: every aircraft is released (LOITER, confirmed), the run
-folder is written, exit 0. A second Ctrl-C during startup stops waiting; once aircraft may be engaged further
-signals are recorded and ignored until the hand-back is done (it is bounded).
+folder is written, exit 0. A Ctrl-C while the mission loads stops before the run folder is made; a second Ctrl-C
+later during startup stops waiting; once aircraft may be engaged further signals are recorded and ignored until the
+hand-back is done (it is bounded). --out must be a new or empty folder that can be written (else exit 2 before
+anything starts).
 Exit codes: 0 normal end, 1 fatal error during the flight (aircraft released), 2 bad input.
 """
 from __future__ import annotations
@@ -33,7 +35,8 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, metavar="X",
                    help="embedded SITL speed-up (default 1); with --connect: the first guess of the "
                         "vehicle clock rate (it is then measured from time_boot_ms)")
-    p.add_argument("--out", default=None, metavar="DIR", help="run folder (default runs/<mission>-<UTC stamp>/)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="run folder, new or empty (default runs/<mission>-<UTC stamp>/)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing: sign every packet and accept only signed ones (RADIO_STATUS excepted); "
                         "FILE holds the passphrase set on the autopilots (key = its SHA-256, as MAVProxy's "
@@ -126,6 +129,7 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
     duration_s = args.duration if args.duration is not None else setup.duration_s
     if stop_event.is_set():
         raise KeyboardInterrupt
+    run_dir = args.out or "runs"
     try:
         run_dir = check_new_run_dir(args.out) if args.out else default_run_dir(setup.name)
         recorder = run["recorder"] = RunRecorder(run_dir)
@@ -134,7 +138,7 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
         print(f"dscvf-gcs: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:          # a name too long, a read-only disk: nothing is engaged yet
-        print(f"dscvf-gcs: --out {args.out or run_dir}: cannot write there ({exc.strerror or exc}). Fix: give a "
+        print(f"dscvf-gcs: --out {run_dir}: cannot write there ({exc.strerror or exc}). Fix: give a "
               "folder you can write to, with a shorter name, on a disk with free space", file=sys.stderr)
         return 2
     recorder.event("start", mission=setup.name, argv=argv, duration_s=duration_s, speedup=args.speedup,

@@ -97,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     # from the start (Ctrl-C in the first second is a clean stop, not a traceback); SIGHUP too: a closed terminal
     # must release the aircraft like Ctrl-C, not kill the GCS mid-flight
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    # a file size limit (ulimit -f) fails the write with EFBIG - the recording degrades (recorder.py) - instead of
+    # killing the GCS mid-flight
+    old[signal.SIGXFSZ] = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
         return _fly(args, argv, stop_event, teardown_event, run)
     except KeyboardInterrupt:       # only before any aircraft can be engaged (teardown_event)

@@ -1,4 +1,6 @@
-"""The run folder: events flushed as they happen, summary without NaN, unique default folder names, plots."""
+"""The run folder: events flushed as they happen and rate-limited per kind and sysid (every held-back one counted),
+summary without NaN and replaced atomically, history snapshots, writes on a full disk (/dev/full) that degrade
+instead of raising, the tlog cut back to whole records, unique default folder names, plots."""
 import json
 import math
 from datetime import datetime, timezone

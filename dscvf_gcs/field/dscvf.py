@@ -35,7 +35,6 @@ from .compose import composite, degenerate_turn_sign, unit_rows
 from .cooperative import consensus_term, cooperative_field, path_points
 from .encounter import clearance_bound, relative_clearance
 from .guard import guard_turn
-from .separation import guard_separation
 from .heading import feedforward_law, paper_law, wrap_angle
 from .limit_circles import limit_circle_clearance
 from .options import FieldOptions
@@ -50,6 +49,7 @@ from .reactive import (
     reactive_field,
     start_gamma,
 )
+from .separation import guard_separation
 
 FD_STEP_N = 1e-6   # feed-forward finite-difference displacement, normalised units
 

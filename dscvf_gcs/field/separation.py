@@ -15,8 +15,8 @@ certifies that the pair can keep its two safety radii apart for ever (m_ij: the 
 
 Keeping h ≥ 0. A centre moves along its robot's heading: ċ = (v + ρu)·(cos θ, sin θ), so each robot moves only its
 own. With n̂ the unit vector from c_j to c_i, ḣ = n̂·ċ_i − n̂·ċ_j. Each robot keeps its own share at least −(λ/2)·h
-(λ = DECAY_TURN_RATES·ū_i), so that ḣ ≥ −λ·h and h stays positive when both apply the rule. Robot i's share is (v_i + ρ_i u_i)·k,
-with k = n̂·(cos θ_i, sin θ_i):
+(λ = DECAY_TURN_RATES·ū_i), so that ḣ ≥ −λ·h and h stays positive when both apply the rule. Robot i's share is
+(v_i + ρ_i u_i)·k, with k = n̂·(cos θ_i, sin θ_i):
 - k ≥ 0: any u satisfies it;
 - k < 0: it bounds u from above, u_i ≤ ū_i·(λ·h / (2·v_i·|k|) − 1). The robot must turn right at least this much.
   The bound is ≥ −ū whenever h ≥ 0, so the full right turn always satisfies it.
@@ -79,7 +79,7 @@ def separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative,
         return bound, h_min
     i, j, h = i[ok], j[ok], h[ok]
     n_hat = gap[ok] / dist[ok][:, None]
-    for a, b, sign in ((i, j, 1.0), (j, i, -1.0)):          # each robot of the pair, its own share
+    for a, sign in ((i, 1.0), (j, -1.0)):                   # each robot of the pair, its own share
         k = sign * (n_hat[:, 0] * np.cos(course[a]) + n_hat[:, 1] * np.sin(course[a]))
         lam = DECAY_TURN_RATES * turn_limit[a]
         limit = np.where(k < 0.0, turn_limit[a] * (lam * h / (2.0 * speed[a] * np.maximum(-k, 1e-12)) - 1.0),

@@ -143,7 +143,7 @@ class FleetLink:
                     other_gcs=[dict(v) for v in self.registry.other_gcs.values()],
                     unmatched_acks=self.tracker.unmatched_acks, foreign_acks=self.foreign_acks,
                     tlog_packets=self._tlog.packets_written if self._tlog is not None else 0,
-                    tlog_failed=self._tlog.failed if self._tlog is not None else "")
+                    tlog_failed=(self._tlog.failed or "") if self._tlog is not None else "")
 
     @property
     def heartbeat_period_s(self) -> float:

@@ -241,7 +241,7 @@ def test_resolved_dict_is_yaml_and_reloads_to_the_same_plan(profile_dir):
 def test_roll_limit_out_of_range_message_format(profile_dir):
     data = edit(lambda d: d["vehicles"][2].update(roll_limit_deg=95))
     (msg,) = errors_of(data, profile_dir)
-    assert msg.startswith("missions/x.yaml: vehicles[2].roll_limit_deg: must be > 0 and < 90 (got 95). Fix: ")
+    assert msg.startswith("missions/x.yaml: vehicles[2].roll_limit_deg: must be >= 5 and < 90 (got 95). Fix: ")
 
 
 @pytest.mark.parametrize("change, field", [
@@ -385,7 +385,10 @@ def test_assumption_2_close_obstacles_warn(profile_dir):
     assert w.where == "obstacles[1]" and "a and b" in w.message and "Assumption 2" in w.message
     data["obstacles"][1]["center_m"] = [705, 0]   # gap 25 m > 20 m: fine
     assert resolve(data, profile_dir).warnings == []
-    data["obstacles"][1]["center_m"] = [650, 0]   # overlapping discs
+    data["obstacles"][1]["center_m"] = [650, 0]   # overlapping discs: refused unless the tower guard flies them
+    (msg,) = errors_of(data, profile_dir)
+    assert msg.startswith("missions/x.yaml: obstacles[1]: ") and "overlap" in msg and "field.guard: towers" in msg
+    data["field"] = {"guard": "towers"}
     (w,) = resolve(data, profile_dir).warnings
     assert "overlap" in w.message and "a and b" in w.message
 

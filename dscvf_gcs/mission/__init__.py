@@ -24,7 +24,8 @@ def load_plan(path) -> Plan:
 
 
 def validate_main(path) -> int:
-    """`dscvf-gcs validate FILE`: print the resolved plan (0) or every error (1)."""
+    """`dscvf-gcs validate FILE`: print the resolved plan (0) or every error, one line each (1). Anything else that
+    goes wrong is one line too, exit 3: a bug of validate, never a traceback (tests/test_mission_corpus.py)."""
     try:
         plan = load_plan(path)
     except MissionError as exc:
@@ -32,6 +33,11 @@ def validate_main(path) -> int:
         count = len(exc.errors)
         print(f"{path}: invalid ({count} error{'s' if count != 1 else ''})", file=sys.stderr)
         return 1
+    except Exception as exc:    # noqa: BLE001 - the last guard of the CLI: one line, not a traceback
+        detail = (str(exc).splitlines() or [""])[0][:200]
+        print(f"{path}: (file): internal error of validate ({type(exc).__name__}: {detail}). Fix: report it with "
+              "the file", file=sys.stderr)
+        return 3
     print(plan.plan_text())
     print(f"{path}: OK")
     return 0

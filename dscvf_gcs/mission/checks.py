@@ -10,9 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from dscvf_gcs.field import edges_graph, limit_circle_clearance
 
+from . import limits as L
 from .errors import Problem
 
 CURVATURE_WARN_FRACTION = 0.10   # warn when the path's tightest radius is within 10 % of ρ
@@ -43,23 +45,32 @@ def _radii(idx, rho_m, labels) -> str:
 
 
 def check_obstacle_pairs(center_m: np.ndarray, radius_m: np.ndarray, names: list[str], k_s: float,
-                         safety_radius_max_m: float) -> list[Problem]:
-    """Overlapping obstacles, and the paper's Assumption 2 (gap between two obstacles < r_i + r_j + 2 r_c)."""
+                         safety_radius_max_m: float, guard: str = "off") -> list[Problem]:
+    """Overlapping obstacles, and the paper's Assumption 2 (gap between two obstacles < r_i + r_j + 2 r_c).
+    Overlapping discs are an error unless `field.guard: towers` flies them (tower-guard.md), a warning then."""
     out = []
-    for i in range(len(radius_m)):
-        for j in range(i + 1, len(radius_m)):
-            d = float(np.hypot(*(center_m[i] - center_m[j])))
-            both = f"obstacles {names[i]} and {names[j]}"
-            need = k_s * (radius_m[i] + radius_m[j]) + 2.0 * safety_radius_max_m
-            if d < radius_m[i] + radius_m[j]:
-                out.append(Problem("warning", f"obstacles[{j}]",
-                                   f"{both} overlap (centres {d:.4g} m apart, radii sum "
-                                   f"{radius_m[i] + radius_m[j]:.4g} m): their repulsive boundaries merge; "
-                                   "consider one enclosing disc"))
-            elif d < need:
-                out.append(Problem("warning", f"obstacles[{j}]",
-                                   f"{both} are {d:.4g} m apart, closer than k_s(r_i + r_j) + 2 r_c = {need:.4g} m "
-                                   "(the paper's Assumption 2): a vehicle may not fit between them"))
+    if len(radius_m) < 2:
+        return out
+    i_all, j_all = np.triu_indices(len(radius_m), 1)
+    d = np.hypot(*(center_m[i_all] - center_m[j_all]).T)
+    both_r = radius_m[i_all] + radius_m[j_all]
+    need = k_s * both_r + 2.0 * safety_radius_max_m
+    for p in np.flatnonzero(d < need):
+        i, j = int(i_all[p]), int(j_all[p])
+        both = f"obstacles {names[i]} and {names[j]}"
+        if d[p] < both_r[p] and guard != "towers":
+            out.append(Problem("error", f"obstacles[{j}]",
+                               f"{both} overlap (centres {d[p]:.4g} m apart, radii sum {both_r[p]:.4g} m): their "
+                               "repulsive boundaries merge and the paper's field may steer into one while avoiding "
+                               "the other. Fix: replace them by one enclosing disc, or set field.guard: towers"))
+        elif d[p] < both_r[p]:
+            out.append(Problem("warning", f"obstacles[{j}]",
+                               f"{both} overlap (centres {d[p]:.4g} m apart, radii sum {both_r[p]:.4g} m): their "
+                               "repulsive boundaries merge; consider one enclosing disc"))
+        else:
+            out.append(Problem("warning", f"obstacles[{j}]",
+                               f"{both} are {d[p]:.4g} m apart, closer than k_s(r_i + r_j) + 2 r_c = {need[p]:.4g} m "
+                               "(the paper's Assumption 2): a vehicle may not fit between them"))
     return out
 
 
@@ -86,13 +97,14 @@ def check_starts_vs_obstacles(pos_m, course_rad, rho_m, safety_radius_m, labels,
 
 def check_start_separation(pos_m: np.ndarray, safety_radius_m: np.ndarray, labels: list[str]) -> list[Problem]:
     out = []
-    for i in range(len(pos_m)):
-        for j in range(i + 1, len(pos_m)):
-            d = float(np.hypot(*(pos_m[i] - pos_m[j])))
-            if d < safety_radius_m[i] + safety_radius_m[j]:
-                out.append(Problem("error", f"vehicles[{j}].start.pos_m",
-                                   f"{labels[j]} starts {d:.4g} m from {labels[i]}, inside their safety discs "
-                                   f"({safety_radius_m[i] + safety_radius_m[j]:.4g} m). Fix: move one start"))
+    i_all, j_all = np.triu_indices(len(pos_m), 1)
+    d = np.hypot(*(pos_m[i_all] - pos_m[j_all]).T)
+    need = safety_radius_m[i_all] + safety_radius_m[j_all]
+    for p in np.flatnonzero(d < need):
+        i, j = int(i_all[p]), int(j_all[p])
+        out.append(Problem("error", f"vehicles[{j}].start.pos_m",
+                           f"{labels[j]} starts {d[p]:.4g} m from {labels[i]}, inside their safety discs "
+                           f"({need[p]:.4g} m). Fix: move one start"))
     return out
 
 
@@ -121,6 +133,7 @@ def check_connected(n: int, edges: list[tuple[int, int]], labels: list[str]) -> 
 
 
 MAX_CONFLICT_GROUP = 64   # planned-conflict check only for fleets up to this size per path (pairs × samples)
+CONFLICT_CHUNK_VALUES = 2_000_000   # distances held at once (16 MB)
 
 
 def check_planned_conflicts(paths, path_index: np.ndarray, w_star: np.ndarray, safety_radius_m: np.ndarray,
@@ -140,14 +153,21 @@ def check_planned_conflicts(paths, path_index: np.ndarray, w_star: np.ndarray, s
         speed = float(np.max(np.hypot(*path.df(path.sample_w(720)).T)))
         count = int(np.clip(np.ceil(path.period_w * speed / (0.25 * np.min(r_q))), 720, 20000))
         t = np.linspace(0.0, path.period_w, count, endpoint=False)[:, None]
-        fa, fb = path.f(t + w_star[a]), path.f(t + w_star[b])            # (T, P, 2)
-        dist = np.hypot(*(fa - fb).transpose(2, 0, 1))                    # (T, P)
-        when = np.argmin(dist, axis=0)
-        for p in np.nonzero(dist[when, np.arange(len(a))] < r_q)[0]:
-            where_m = fa[when[p], p]
+        points = path.f(t + w_star[members])                              # (T, members, 2)
+        slot = {int(m): k for k, m in enumerate(members)}
+        sa, sb = np.array([slot[int(m)] for m in a]), np.array([slot[int(m)] for m in b])
+        closest, when = np.empty(len(a)), np.empty(len(a), dtype=int)
+        chunk = max(1, CONFLICT_CHUNK_VALUES // count)                   # pairs at a time: bounded memory
+        for lo in range(0, len(a), chunk):
+            hi = min(lo + chunk, len(a))
+            dist = np.hypot(*(points[:, sa[lo:hi]] - points[:, sb[lo:hi]]).transpose(2, 0, 1))   # (T, chunk)
+            when[lo:hi] = np.argmin(dist, axis=0)
+            closest[lo:hi] = dist[when[lo:hi], np.arange(hi - lo)]
+        for p in np.nonzero(closest < r_q)[0]:
+            where_m = points[when[p], sa[p]]
             out.append(Problem("warning", "coordination.offsets",
                                f"with the planned offsets the virtual points of {labels[a[p]]} and {labels[b[p]]} "
-                               f"pass within {dist[when[p], p]:.3g} m of each other near ({where_m[0]:.4g}, "
+                               f"pass within {closest[p]:.3g} m of each other near ({where_m[0]:.4g}, "
                                f"{where_m[1]:.4g}) m, inside their repulsive radius {r_q[p]:.3g} m: avoidance must "
                                "separate them on every lap. Fix: choose offsets whose differences do not bring both "
                                "to a self-crossing of the path together"))
@@ -212,4 +232,91 @@ def path_blocks(paths, path_index: np.ndarray, speed_mps: np.ndarray, turn_limit
             bend = 1.0 - kappa * deviation
             radius = 1.0 / (1.0 / rho + kappa / bend) if bend > 0 else 0.0
             out.append(PathBlock(k, j, pts[at].copy(), deviation, side, radius, lap_m))
+    return out
+
+
+SHAPE_SAMPLES = 4096            # samples of a closed path's period for the shape checks
+RETRACE_PARALLEL_SIN = math.sin(math.radians(10.0))   # strands this parallel, one sample spacing apart: one track
+RETRACE_MIN_FRACTION = 0.01     # of the lap: a retrace shorter than this is a tangential touch, not refused here
+
+
+def check_path_shape(path, where: str, hint: str = "") -> list[Problem]:
+    """A closed path must move everywhere (|f′(w)| ≥ MIN_PATH_SPEED_RATIO of its largest: at a cusp the direction to
+    follow is undefined and the w rate needed to keep abreast, V/|f′|, unbounded) and must not retrace itself (two
+    parts of one lap on the same track: vehicles meet head-on there and the nearest w is ambiguous). A crossing,
+    as a figure-eight's, is not a retrace: the strands meet at an angle. Vectorised, one k-d tree."""
+    if path.period_w is None:
+        return []       # a line moves at a constant |f′| > 0 (line.py refuses start_m == end_m)
+    fix = f" Fix: {hint}" if hint else " Fix: correct the path's parameters"
+    w = path.sample_w(SHAPE_SAMPLES)
+    pts, d1 = path.f(w), path.df(w)
+    speed = np.hypot(d1[:, 0], d1[:, 1])
+    top = float(np.max(speed))
+    if not (np.all(np.isfinite(pts)) and math.isfinite(top) and top > 0):
+        return [Problem("error", where, f"the path does not move (|f′(w)| = 0 everywhere).{fix}")]
+    k = int(np.argmin(speed))
+    if speed[k] < L.MIN_PATH_SPEED_RATIO * top:
+        return [Problem("error", where,
+                        f"the path stops at w = {w[k]:.4g}, near ({pts[k, 0]:.4g}, {pts[k, 1]:.4g}) m: |f′(w)| falls "
+                        f"to {100 * speed[k] / top:.2g} % of its largest (below {100 * L.MIN_PATH_SPEED_RATIO:g} %, a "
+                        f"cusp: there is no direction to follow).{fix}")]
+    seg = np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)
+    lap_m = float(np.sum(seg))
+    arc = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    eps_m = float(np.max(seg))
+    pairs = cKDTree(pts).query_pairs(eps_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return []
+    i, j = pairs[:, 0], pairs[:, 1]
+    gap = np.abs(arc[i] - arc[j])
+    gap = np.minimum(gap, lap_m - gap)
+    tangent = d1 / speed[:, None]
+    cross = np.abs(tangent[i, 0] * tangent[j, 1] - tangent[i, 1] * tangent[j, 0])
+    same = (gap > max(20.0 * eps_m, 0.02 * lap_m)) & (cross < RETRACE_PARALLEL_SIN)
+    on_other = np.unique(np.concatenate([i[same], j[same]]))
+    retraced_m = float(np.sum(seg[on_other]))
+    if retraced_m <= RETRACE_MIN_FRACTION * lap_m:
+        return []
+    at = on_other[0]
+    return [Problem("error", where,
+                    f"the path retraces itself: {retraced_m:.4g} m of its {lap_m:.4g} m lap lie on another part of "
+                    f"the same lap (e.g. near ({pts[at, 0]:.4g}, {pts[at, 1]:.4g}) m): vehicles there fly one track "
+                    f"and their place on the path is ambiguous.{fix}")]
+
+
+COVER_SAMPLES = 2048
+
+
+def check_towers_cover_paths(paths, path_index: np.ndarray, safety_radius_m: np.ndarray, center_m: np.ndarray,
+                             radius_m: np.ndarray, names: list[str], k_s: float,
+                             path_where: list[str]) -> list[Problem]:
+    """Towers whose repulsive discs (r_Q = k_s·r + r_c, the smallest r_c on the path) cover more than
+    MAX_TOWER_COVER_FRACTION of a closed path's length: no pass of them follows the path (the path-error floor of
+    PathBlock assumes a way round within the path's reach), and a disc covering all of it leaves nothing to fly."""
+    out = []
+    if len(radius_m) == 0:
+        return out
+    for k, path in enumerate(paths):
+        members = np.flatnonzero(np.asarray(path_index) == k)
+        if path.period_w is None or len(members) == 0:
+            continue
+        pts = path.f(path.sample_w(COVER_SAMPLES))
+        seg = np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)
+        r_q = k_s * radius_m + float(np.min(safety_radius_m[members]))
+        dist = np.hypot(pts[None, :, 0] - center_m[:, 0, None], pts[None, :, 1] - center_m[:, 1, None])   # (M, K)
+        inside = dist < r_q[:, None]
+        share = inside @ seg / float(np.sum(seg))
+        union = float(np.any(inside, axis=0) @ seg) / float(np.sum(seg))
+        if union <= L.MAX_TOWER_COVER_FRACTION:
+            continue
+        which = [names[j] for j in np.flatnonzero(share > 0)]
+        worst = int(np.argmax(share))
+        subject = (f"the repulsive disc of obstacle {which[0]} (k_s r + r_c) covers" if len(which) == 1 else
+                   f"the repulsive discs of obstacles {', '.join(which)} (k_s r + r_c) cover")
+        amount = ("all" if union >= 1.0 else
+                  f"{100 * union:.3g} % (more than {100 * L.MAX_TOWER_COVER_FRACTION:g} %)")
+        out.append(Problem("error", f"obstacles[{worst}]",
+                           f"{subject} {amount} of the length of {path_where[k]}: the vehicles would fly round the "
+                           "tower, not the path, and no pass of it rejoins the path. Fix: move or shrink the "
+                           "obstacle, or move the path away from it"))
     return out

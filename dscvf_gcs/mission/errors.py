@@ -92,7 +92,7 @@ def from_validation_error(exc: ValidationError, known_keys: set[str], path_tags:
             msg = f"is required. Fix: {FIX_HINTS.get(key, f'add {key}')}"
         elif kind == "union_tag_invalid":
             where = f"{where}.type"
-            msg = f"unknown type {err['ctx']['tag']!r}. Fix: use one of {', '.join(path_tags)}"
+            msg = f"unknown type {_short(err['ctx']['tag'])}. Fix: use one of {', '.join(path_tags)}"
         elif kind == "union_tag_not_found":
             where = f"{where}.type"
             msg = f"is required. Fix: add type: one of {', '.join(path_tags)}"
@@ -105,12 +105,20 @@ def from_validation_error(exc: ValidationError, known_keys: set[str], path_tags:
     return problems
 
 
+def _short(value, limit: int = 60) -> str:
+    """repr of a value, cut to one short line (a 10,000-item list is named by its length)."""
+    if isinstance(value, (list, tuple)) and len(value) > 8:
+        return f"a list of {len(value)} items"
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _value_message(raw: str, key: str, got) -> str:
     """A failed value: our validators' text (which may carry its own fix) or pydantic's, plus the value and a fix."""
     text = raw.removeprefix("Value error, ")
     text = text[:1].lower() + text[1:]
     if "(got" not in text and not isinstance(got, dict):
-        text += f" (got {got!r})"
+        text += f" (got {_short(got)})"
     if "Fix:" in text:
         return text
     if key in FIX_HINTS:

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from dscvf_gcs.field import physics
 
 from .errors import MissionError, Problem, from_validation_error
+from .reader import load_yaml_file
 from .schema import Positive
 
 PROJECT_AIRCRAFT_DIR = Path(__file__).resolve().parents[2] / "aircraft"
@@ -70,11 +70,7 @@ def profile_dirs(mission_source: str | None = None, extra: list[Path] | None = N
 
 def load_profile_file(path: Path) -> AircraftProfile:
     source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise MissionError(source, [Problem("error", "(file)", f"cannot read the aircraft profile ({exc}). "
-                                            "Fix: check the file")]) from None
+    data = load_yaml_file(path)      # bounded, like a mission file (reader.py)
     if not isinstance(data, dict):
         raise MissionError(source, [Problem("error", "(top level)", "an aircraft profile must be a YAML mapping. "
                                             "Fix: see aircraft/aerosonde.yaml")])

@@ -16,6 +16,7 @@ from dscvf_gcs.field import Coordination, FieldOptions, Obstacles, RobotStates, 
 from dscvf_gcs.field.paths import Path, make_path, nearest_w
 
 from . import checks
+from . import limits as L
 from .errors import MissionError, Problem
 from .frame import LocalFrame
 from .profiles import (
@@ -143,7 +144,9 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
             radius_min = math.inf if kappa <= 0 else 1.0 / kappa
             problems += checks.check_curvature(path_where[k], radius_min, rho, labels, np.nonzero(path_index == k)[0])
         problems += checks.check_obstacle_pairs(obstacle_center, obstacle_radius, obstacle_names, options.k_s,
-                                                float(np.max(rc)))
+                                                float(np.max(rc)), options.guard)
+        problems += checks.check_towers_cover_paths(paths, path_index, rc, obstacle_center, obstacle_radius,
+                                                    obstacle_names, options.k_s, path_where)
         problems += checks.check_starts_vs_obstacles(start_pos, start_course, rho, rc, labels, obstacle_center,
                                                      obstacle_radius, obstacle_names, options.k_s)
         problems += checks.check_start_separation(start_pos, rc, labels)
@@ -165,24 +168,48 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
 
 
 def _paths(mission: Mission, problems: list[Problem]):
-    """The mission's path (index 0) plus each vehicle's own; (paths, path_index, where-names)."""
+    """The mission's path (index 0) plus each vehicle's own, one Path per distinct spec (at most MAX_PATHS);
+    (paths, path_index, where-names). Each path's shape is checked (checks.check_path_shape)."""
+    spec = mission.path.model_dump()
     try:
-        paths = [make_path(mission.path.model_dump())]
+        paths = [make_path(spec)]
     except ValueError as exc:
         raise MissionError(mission.source, [Problem("error", "path", _with_fix(exc))]) from None
+    problems += checks.check_path_shape(paths[0], "path", _shape_hint(spec))
     path_index = np.zeros(len(mission.vehicles), dtype=int)
     path_where = ["path"]
+    specs = [spec]
     for i, v in enumerate(mission.vehicles):
         if v.path is None:
             continue
+        own = v.path.model_dump()
+        if own in specs:
+            path_index[i] = specs.index(own)
+            continue
+        if len(specs) >= L.MAX_PATHS:
+            problems.append(Problem("error", f"vehicles[{i}].path",
+                                    f"more than {L.MAX_PATHS} distinct paths in one mission (validate checks each "
+                                    "on thousands of samples). Fix: let vehicles share paths"))
+            break
         try:
-            paths.append(make_path(v.path.model_dump()))
+            paths.append(make_path(own))
         except ValueError as exc:
             problems.append(Problem("error", f"vehicles[{i}].path", _with_fix(exc)))
             continue
+        specs.append(own)
         path_index[i] = len(paths) - 1
         path_where.append(f"vehicles[{i}].path")
+        problems += checks.check_path_shape(paths[-1], path_where[-1], _shape_hint(own))
     return paths, path_index, path_where
+
+
+def _shape_hint(spec: dict) -> str:
+    if spec.get("type") == "lissajous":
+        return ("change phase_rad or frequency (with a = b, phases equal modulo pi collapse the figure to a "
+                "segment; [1, 3] with zero phases is an open curve flown back and forth)")
+    if spec.get("type") == "spline":
+        return "give waypoints_m that go round a loop without doubling back on it"
+    return "correct the path's parameters"
 
 
 def _with_fix(exc: Exception) -> str:
@@ -233,6 +260,42 @@ def _limits(mission: Mission, dirs: list[FsPath], problems: list[Problem]) -> _L
         out.turn_limit_rps[i] = turn_rate_limit_rps(roll, airspeed + wind_mps)
         out.turn_radius_m[i] = turn_radius_m(roll, airspeed + wind_mps)
         out.safety_radius_m[i] = profile.safety_radius_m if v.safety_radius_m is None else v.safety_radius_m
+        if out.safety_radius_m[i] < profile.safety_radius_m:
+            problems.append(Problem("error", f"vehicles[{i}].safety_radius_m",
+                                    f"{out.safety_radius_m[i]:g} m is below the {v.type} profile's "
+                                    f"{profile.safety_radius_m:g} m (the aircraft's size and tracking margin). Fix: "
+                                    "leave it out or give a larger radius"))
+    problems += _envelope_problems(mission)
+    return out
+
+
+def _envelope_problems(mission: Mission) -> list[Problem]:
+    """Aircraft fly between ALTITUDE_FLOOR_M and ALTITUDE_CEILING_M above the origin (decisions/altitude-floor.md);
+    aircraft missions run at most MAX_AIRCRAFT_RATE_HZ. Paper robots are planar: no altitude."""
+    out = []
+    aircraft = [(i, v) for i, v in enumerate(mission.vehicles) if v.is_aircraft]
+    if not aircraft:
+        return out
+    checked = []
+    if any(v.altitude_m is None for _, v in aircraft):
+        checked.append(("control.altitude_m", mission.control.altitude_m))
+    checked += [(f"vehicles[{i}].altitude_m", v.altitude_m) for i, v in aircraft if v.altitude_m is not None]
+    checked += [(f"vehicles[{i}].start.alt_m", v.start.alt_m) for i, v in aircraft if v.start.alt_m is not None]
+    for where, alt_m in checked:
+        if alt_m < L.ALTITUDE_FLOOR_M:
+            out.append(Problem("error", where,
+                               f"{alt_m:g} m is below the aircraft altitude floor of {L.ALTITUDE_FLOOR_M:g} m above "
+                               "the origin's ground (the altitude loop sags up to 25 m in turns and airspeed changes; "
+                               f"decisions/altitude-floor.md). Fix: fly at {L.ALTITUDE_FLOOR_M:g} m or higher"))
+        elif alt_m > L.ALTITUDE_CEILING_M:
+            out.append(Problem("error", where,
+                               f"{alt_m:g} m is above the {L.ALTITUDE_CEILING_M:g} m ceiling (above the origin) of "
+                               "the small UAVs flown. Fix: give the altitude in metres above the origin's ground"))
+    if mission.control.rate_hz > L.MAX_AIRCRAFT_RATE_HZ:
+        out.append(Problem("error", "control.rate_hz",
+                           f"{mission.control.rate_hz:g} Hz is above {L.MAX_AIRCRAFT_RATE_HZ:g} Hz for aircraft (the "
+                           "telemetry is requested at this rate: 80 B a step per aircraft fills a 57.6 kbaud radio "
+                           "at 50 Hz). Fix: use e.g. 10"))
     return out
 
 

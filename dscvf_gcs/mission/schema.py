@@ -41,6 +41,8 @@ from pydantic import (
     model_validator,
 )
 
+from . import limits as L
+
 
 # ---------------------------------------------------------------- constrained numbers with our own messages
 def _finite(v: float) -> float:
@@ -65,14 +67,6 @@ def _at_least(lo: float):
     return check
 
 
-def _between(lo: float, hi: float):
-    def check(v: float) -> float:
-        if not (lo < v < hi):
-            raise ValueError(f"must be > {lo:g} and < {hi:g}")
-        return v
-    return check
-
-
 def _within(lo: float, hi: float):
     def check(v: float) -> float:
         if not (lo <= v <= hi):
@@ -81,10 +75,46 @@ def _within(lo: float, hi: float):
     return check
 
 
+def _at_least_below(lo: float, hi: float):
+    def check(v: float) -> float:
+        if not (lo <= v < hi):
+            raise ValueError(f"must be >= {lo:g} and < {hi:g}")
+        return v
+    return check
+
+
+def _greater_at_most(lo: float, hi: float):
+    def check(v: float) -> float:
+        if not (lo < v <= hi):
+            raise ValueError(f"must be > {lo:g} and <= {hi:g}")
+        return v
+    return check
+
+
 Finite = Annotated[float, AfterValidator(_finite)]
 Positive = Annotated[float, AfterValidator(_greater(0.0))]
 NonNegative = Annotated[float, AfterValidator(_at_least(0.0))]
-Point2 = tuple[Finite, Finite]
+# Lengths and coordinates in metres: within the local frame's MAX_DISTANCE_M (limits.py).
+Coordinate = Annotated[float, AfterValidator(_within(-L.MAX_DISTANCE_M, L.MAX_DISTANCE_M))]
+Length = Annotated[float, AfterValidator(_greater_at_most(0.0, L.MAX_DISTANCE_M))]
+Point2 = tuple[Coordinate, Coordinate]
+Duration = Annotated[float, AfterValidator(_within(0.0, L.MAX_DURATION_S))]
+RobotSpeed = Annotated[float, AfterValidator(_greater_at_most(0.0, L.MAX_ROBOT_SPEED_MPS))]
+RobotTurnRate = Annotated[float, AfterValidator(_greater_at_most(0.0, L.MAX_ROBOT_TURN_RATE_RPS))]
+
+
+def _name(v: str) -> str:
+    if len(v) > L.MAX_NAME_CHARS or any(ch in v for ch in "/\\") or not v.isprintable():
+        raise ValueError(f"must be at most {L.MAX_NAME_CHARS} printable characters without / or \\ (it names the "
+                         f"run folder; got {v[:80]!r}). Fix: give a short name such as loiter")
+    return v
+
+
+def _profile_name(v: str) -> str:
+    if not (0 < len(v) <= L.MAX_NAME_CHARS and all(ch.isalnum() or ch in "_-" for ch in v)):
+        raise ValueError(f"must be an aircraft profile name: letters, digits, _ or - (got {v[:80]!r}). Fix: use "
+                         "the name of a file aircraft/<type>.yaml, e.g. aerosonde")
+    return v
 
 
 def _positive_or_inf(v: float) -> float:
@@ -96,8 +126,8 @@ def _positive_or_inf(v: float) -> float:
 def _auto_or_positive(v: Any) -> Any:
     if v == "auto":
         return v
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-        raise ValueError(f"must be 'auto' or a number > 0 (got {v!r})")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= L.MAX_DISTANCE_M):
+        raise ValueError(f"must be 'auto' or a length in metres > 0 and <= {L.MAX_DISTANCE_M:g} (got {v!r})")
     return float(v)
 
 
@@ -129,7 +159,7 @@ class Origin(Strict):
 class CirclePath(Strict):
     """f(w) = c + R(sin w, cos w) clockwise, c + R(cos w, sin w) counter-clockwise."""
     type: Literal["circle"]
-    radius_m: Positive
+    radius_m: Length
     center_m: Point2 = (0.0, 0.0)
     clockwise: bool = True
 
@@ -137,8 +167,8 @@ class CirclePath(Strict):
 class EllipsePath(Strict):
     """Semi-axes along x and y before the CCW rotation; clockwise like the circle."""
     type: Literal["ellipse"]
-    semi_axis_x_m: Positive
-    semi_axis_y_m: Positive
+    semi_axis_x_m: Length
+    semi_axis_y_m: Length
     center_m: Point2 = (0.0, 0.0)
     rotation_deg: Finite = 0.0
     clockwise: bool = True
@@ -147,8 +177,9 @@ class EllipsePath(Strict):
 class LissajousPath(Strict):
     """f(w) = (A_x sin(a w + δx) + c_x, A_y sin(b w + δy) + c_y); integer a, b."""
     type: Literal["lissajous"]
-    amplitude_m: tuple[Positive, Positive]
-    frequency: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]]
+    amplitude_m: tuple[Length, Length]
+    frequency: tuple[Annotated[int, Field(ge=1, le=L.MAX_LISSAJOUS_FREQUENCY)],
+                     Annotated[int, Field(ge=1, le=L.MAX_LISSAJOUS_FREQUENCY)]]
     phase_rad: Point2 = (0.0, 0.0)
     center_m: Point2 = (0.0, 0.0)
 
@@ -163,7 +194,7 @@ class LinePath(Strict):
 class SplinePath(Strict):
     """Closed C² periodic cubic spline through the waypoints, in flying order; 2π per lap."""
     type: Literal["spline"]
-    waypoints_m: Annotated[list[Point2], Field(min_length=3)]
+    waypoints_m: Annotated[list[Point2], Field(min_length=3, max_length=L.MAX_WAYPOINTS)]
 
 
 PathSpec = Annotated[Union[CirclePath, EllipsePath, LissajousPath, LinePath, SplinePath], Field(discriminator="type")]
@@ -200,7 +231,7 @@ class FieldSettings(Strict):
 
 
 class EdgesGraph(Strict):
-    edges: Annotated[list[tuple[int, int]], Field(min_length=1)]   # pairs of sysids
+    edges: Annotated[list[tuple[int, int]], Field(min_length=1, max_length=L.MAX_EDGES)]   # pairs of sysids
 
 
 def _str_or(other: str):
@@ -211,7 +242,8 @@ def _str_or(other: str):
 GraphSpec = Annotated[Union[Annotated[Literal["ring", "complete", "line"], Tag("by-name")],
                             Annotated[EdgesGraph, Tag("by-edges")]], _str_or("by-edges")]
 OffsetsSpec = Annotated[Union[Annotated[Literal["even"], Tag("by-name")],
-                              Annotated[list[Finite], Tag("by-list")]], _str_or("by-list")]
+                              Annotated[Annotated[list[Finite], Field(max_length=L.MAX_VEHICLES)], Tag("by-list")]],
+                        _str_or("by-list")]
 
 
 class CoordinationSettings(Strict):
@@ -229,12 +261,12 @@ class Vehicle(Strict):
     """An aircraft by `type` (a profile in aircraft/<type>.yaml), or a paper robot by speed_mps + turn_rate_limit_rps.
     The optional keys override the profile (the stricter of profile and autopilot is the caller's job)."""
     sysid: Annotated[int, AfterValidator(_within(1, 254))]            # MAVLink system id (255 is the GCS)
-    type: str | None = None
-    speed_mps: Positive | None = None                 # paper robot: constant ground speed v
-    turn_rate_limit_rps: Positive | None = None       # paper robot: ū
+    type: Annotated[str, AfterValidator(_profile_name)] | None = None
+    speed_mps: RobotSpeed | None = None               # paper robot: constant ground speed v
+    turn_rate_limit_rps: RobotTurnRate | None = None  # paper robot: ū
     airspeed_mps: Positive | None = None              # aircraft: flown airspeed (default the profile's cruise)
-    roll_limit_deg: Annotated[float, AfterValidator(_between(0.0, 90.0))] | None = None
-    safety_radius_m: Positive | None = None           # r_c (required for a paper robot)
+    roll_limit_deg: Annotated[float, AfterValidator(_at_least_below(L.MIN_ROLL_LIMIT_DEG, 90.0))] | None = None
+    safety_radius_m: Length | None = None             # r_c (required for a paper robot)
     altitude_m: Finite | None = None                  # default control.altitude_m
     path: PathSpec | None = None                      # own path; default the mission's path
     start: Start
@@ -263,34 +295,34 @@ class Vehicle(Strict):
 
 
 class ControlSettings(Strict):
-    rate_hz: Positive = 10.0
+    rate_hz: Annotated[float, AfterValidator(_within(L.MIN_RATE_HZ, L.MAX_RATE_HZ))] = 10.0
     command: Literal["heading", "bank"] = "heading"
-    altitude_m: Finite = 100.0
-    settle_time_s: NonNegative = 60.0
-    duration_s: Positive = 300.0
+    altitude_m: Finite = 100.0            # aircraft: ALTITUDE_FLOOR_M..ALTITUDE_CEILING_M (resolve.py)
+    settle_time_s: Duration = 60.0
+    duration_s: Annotated[float, AfterValidator(_greater_at_most(0.0, L.MAX_DURATION_S))] = 300.0
 
 
 class WindSettings(Strict):
-    speed_mps: NonNegative = 0.0
+    speed_mps: Annotated[float, AfterValidator(_within(0.0, L.MAX_WIND_MPS))] = 0.0
     from_deg: Annotated[float, AfterValidator(_within(0.0, 360.0))] = 0.0   # compass, where the wind comes from
     turbulence: Literal["none", "light", "moderate"] = "none"
 
 
 class Obstacle(Strict):
     center_m: Point2
-    radius_m: Positive
-    name: str | None = None
+    radius_m: Length
+    name: Annotated[str, Field(max_length=L.MAX_NAME_CHARS)] | None = None
 
 
 class Mission(Strict):
-    name: Annotated[str, Field(min_length=1)]
+    name: Annotated[str, Field(min_length=1), AfterValidator(_name)]
     description: str | None = None
     origin: Origin | None = None          # required when any vehicle is an aircraft
     path: PathSpec
     field: FieldSettings = FieldSettings()
     coordination: CoordinationSettings = CoordinationSettings()
-    obstacles: list[Obstacle] = []
-    vehicles: Annotated[list[Vehicle], Field(min_length=1)]
+    obstacles: Annotated[list[Obstacle], Field(max_length=L.MAX_OBSTACLES)] = []
+    vehicles: Annotated[list[Vehicle], Field(min_length=1, max_length=L.MAX_VEHICLES)]
     control: ControlSettings = ControlSettings()
     wind: WindSettings = WindSettings()
 

@@ -9,10 +9,9 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from dscvf_gcs.field import edges_graph, limit_circle_clearance
+from dscvf_gcs.field import limit_circle_clearance
 
 from . import limits as L
 from .errors import Problem
@@ -120,13 +119,28 @@ def check_sysids(sysids: list[int]) -> list[Problem]:
 
 
 def check_connected(n: int, edges: list[tuple[int, int]], labels: list[str]) -> list[Problem]:
-    """DSCVF.md "Frames and symbols": the coordination graph must be connected."""
+    """DSCVF.md "Frames and symbols": the coordination graph must be connected (a breadth-first search; n <= 254)."""
     if n <= 1:
         return []
-    count, component = connected_components(edges_graph(n, edges) != 0, directed=False)
+    neighbours: list[list[int]] = [[] for _ in range(n)]
+    for a, b in edges:
+        neighbours[a].append(b)
+        neighbours[b].append(a)
+    part = [-1] * n
+    count = 0
+    for root in range(n):
+        if part[root] >= 0:
+            continue
+        part[root], queue = count, [root]
+        while queue:
+            for j in neighbours[queue.pop()]:
+                if part[j] < 0:
+                    part[j] = count
+                    queue.append(j)
+        count += 1
     if count == 1:
         return []
-    lonely = [labels[i] for i in range(n) if component[i] != component[0]]
+    lonely = [labels[i] for i in range(n) if part[i] != part[0]]
     return [Problem("error", "coordination.graph",
                     f"the graph is disconnected ({count} parts): {', '.join(lonely)} cannot reach {labels[0]}. "
                     "Fix: add edges joining the parts")]

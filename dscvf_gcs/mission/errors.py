@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from pydantic import ValidationError
+if TYPE_CHECKING:       # pydantic is loaded by the schema, not by reading a file (reader.py)
+    from pydantic import ValidationError
 
 # What to do, by the last key of the field path (the generic fallback names the key).
 FIX_HINTS = {

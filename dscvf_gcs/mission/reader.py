@@ -34,26 +34,13 @@ def _line(node_or_event) -> int:
     return node_or_event.start_mark.line + 1
 
 
-class _BoundedLoader(yaml.SafeLoader):
-    """SafeLoader without aliases or merge keys, with a nesting limit and duplicate-key detection."""
+# libyaml's parser when present (5x faster than PyYAML's own); the constructor (our checks) is Python either way.
+_BASE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-    def __init__(self, stream):
-        super().__init__(stream)
-        self._depth = 0
 
-    def compose_node(self, parent, index):
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
-            raise _Refusal(f"line {_line(event)}", f"YAML alias *{event.anchor} (aliases can expand a small file "
-                           "without bound, and are not accepted). Fix: write the value out in full")
-        self._depth += 1
-        try:
-            if self._depth > MAX_DEPTH:
-                raise _Refusal(f"line {_line(self.peek_event())}", f"nested deeper than {MAX_DEPTH} levels. Fix: "
-                               "a mission is at most a few levels deep; check the brackets and indentation")
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+class _BoundedLoader(_BASE_LOADER):
+    """A safe loader with duplicate-key detection and readable value errors; `_prescan` has already refused
+    aliases and deep nesting, so composition (recursive, in C with libyaml) is shallow and alias-free."""
 
     def construct_object(self, node, deep=False):
         try:
@@ -112,8 +99,25 @@ def read_text(path) -> str:
                        "the file as UTF-8") from None
 
 
+def _prescan(text: str) -> None:
+    """One pass over the parser's events, before anything is built: aliases and nesting deeper than MAX_DEPTH."""
+    depth = 0
+    for event in yaml.parse(text, Loader=_BASE_LOADER):
+        if isinstance(event, yaml.AliasEvent):
+            raise _Refusal(f"line {_line(event)}", f"YAML alias *{event.anchor} (aliases can expand a small file "
+                           "without bound, and are not accepted). Fix: write the value out in full")
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise _Refusal(f"line {_line(event)}", f"nested deeper than {MAX_DEPTH} levels. Fix: a mission is "
+                               "at most a few levels deep; check the brackets and indentation")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+
+
 def parse_yaml(text: str):
     """YAML text → plain data with the loader's limits; then the number check."""
+    _prescan(text)
     loader = _BoundedLoader(text)
     try:
         data = loader.get_single_data()
@@ -132,9 +136,6 @@ def load_yaml_file(path):
         raise MissionError(source, [Problem("error", exc.where, exc.message)]) from None
     except yaml.YAMLError as exc:
         raise MissionError(source, [_yaml_problem(exc)]) from None
-    except RecursionError:      # a guard: MAX_DEPTH keeps the composer far from Python's recursion limit
-        raise MissionError(source, [Problem("error", "(file)", f"nested too deeply. Fix: at most {MAX_DEPTH} "
-                                            "levels")]) from None
 
 
 def _yaml_problem(exc: yaml.YAMLError) -> Problem:
@@ -144,8 +145,25 @@ def _yaml_problem(exc: yaml.YAMLError) -> Problem:
     return Problem("error", where, f"not valid YAML ({what}). Fix: check indentation and brackets")
 
 
+def _numbers_suspect(data) -> bool:
+    """Fast pass without field paths: any number the check below could refuse?"""
+    stack = [data]
+    while stack:
+        value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend(value.values())
+        elif isinstance(value, list):
+            stack.extend(value)
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and \
+                not (-MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER):      # nan fails both comparisons
+            return True
+    return False
+
+
 def _check_numbers(data, loc: tuple) -> None:
     """Non-finite or absurd numbers anywhere, refused with their field path (iterative: depth is bounded anyway)."""
+    if not _numbers_suspect(data):
+        return
     stack = [(data, loc)]
     while stack:
         value, here = stack.pop()
@@ -158,13 +176,12 @@ def _check_numbers(data, loc: tuple) -> None:
         elif isinstance(value, (int, float)):
             if value == math.inf and tuple(k for k in here if isinstance(k, str)) in INF_ALLOWED:
                 continue
-            where = field_path(here)
             if isinstance(value, float) and not math.isfinite(value):
-                raise _Refusal(where, f"must be a finite number (got {value!r}). Fix: give a number")
+                raise _Refusal(field_path(here), f"must be a finite number (got {value!r}). Fix: give a number")
             if abs(value) > MAX_ABS_NUMBER:
                 big_int = isinstance(value, int) and value.bit_length() > 1000
                 shown = "an integer of over 300 digits" if big_int else f"{float(value):.3g}"
-                raise _Refusal(where, f"{shown} is beyond any physical value of a mission (|x| <= "
+                raise _Refusal(field_path(here), f"{shown} is beyond any physical value of a mission (|x| <= "
                                f"{MAX_ABS_NUMBER:g}). Fix: give the value in the unit the key names")
 
 

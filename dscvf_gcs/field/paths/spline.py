@@ -6,7 +6,6 @@ spline's own derivatives, so the curve is C² everywhere including the seam.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .base import Path
 
@@ -31,6 +30,9 @@ class Spline(Path):
         knots_w[-1] = 2.0 * np.pi
         self.waypoints_m = pts
         self.knots_w = knots_w
+        # imported on first use: scipy.interpolate alone takes 0.5-1.5 s to import, most of `dscvf-gcs validate`'s
+        # 2 s bound for a mission without a spline (ARCHITECTURE.md "Mission files: what validate refuses")
+        from scipy.interpolate import CubicSpline
         self._spline = CubicSpline(knots_w, closed, bc_type="periodic")
 
     def _eval(self, w, order: int):

@@ -16,8 +16,8 @@ import yaml
 
 from .errors import MissionError, Problem
 
-# 254 vehicles written one per line in flow style take ~30 KB; pure-Python YAML parsing costs ~5-10 µs per byte,
-# so 64 KiB keeps the parse of any accepted file well under a second.
+# 254 vehicles written one per line in flow style take ~30 KB; building the data costs ~10 µs a byte (libyaml
+# parses, the constructor is Python), so the slowest 64 KiB file reads in 0.5-0.7 s (sim/bench/mission_corpus.py).
 MAX_FILE_BYTES = 64 * 1024
 MAX_DEPTH = 16               # the deepest shipped key, vehicles[i].path.waypoints_m[k][0], is at depth 5
 MAX_ABS_NUMBER = 1.0e6       # no mission quantity comes near: lengths <= 20 km, rates <= 1 kHz, duration <= 1 day

@@ -275,3 +275,15 @@ def test_overlapping_towers_need_the_tower_guard():
     data["field"]["guard"] = "off"
     (line,) = refusals(data)
     assert ": obstacles[1]: obstacles tower and twin overlap" in line
+
+
+def test_a_tower_over_the_whole_path_is_refused_even_with_every_start_outside_it():
+    """The tester's case: the starts clear of the disc (Assumption 3 holds), the circle wholly inside it."""
+    data = loiter()
+    data["obstacles"] = [{"name": "dome", "center_m": [0, 0], "radius_m": 300}]
+    for v, (x, y, course) in zip(data["vehicles"], [(0, 900, 0), (900, 0, -90), (0, -900, 180), (-900, 0, 90)]):
+        v["start"] = {"pos_m": [x, y], "course_deg": course}
+    lines = refusals(data)
+    assert lines == [f"{MISSIONS_DIR / 'x.yaml'}: obstacles[0]: the repulsive disc of obstacle dome (k_s r + r_c) "
+                     "covers all of the length of path: the vehicles would fly round the tower, not the path, and no "
+                     "pass of it rejoins the path. Fix: move or shrink the obstacle, or move the path away from it"]

@@ -11,7 +11,14 @@ import sys
 
 import pytest
 
-from sim.bench.mission_corpus import MISSIONS_DIR, ROOT, corpus, special_files, validate_in_process
+from sim.bench.mission_corpus import (
+    MISSIONS_DIR,
+    ROOT,
+    corpus,
+    largest_valid_mission,
+    special_files,
+    validate_in_process,
+)
 
 CORPUS_SEED = 19
 PER_MISSION = 260           # 4 shipped missions: 1,040 files
@@ -79,6 +86,14 @@ def test_every_shipped_mission_still_validates():
     for path in sorted(MISSIONS_DIR.glob("*.yaml")):
         code, err = validate_in_process(path)
         assert code == 0, err
+
+
+def test_a_mission_with_every_cap_at_its_limit_is_accepted(tmp_path):
+    """254 aircraft, 100 towers, 16 paths: the caps refuse only beyond them."""
+    f = tmp_path / "largest.yaml"
+    f.write_bytes(largest_valid_mission())
+    code, err = validate_in_process(f)
+    assert code == 0, err
 
 
 def test_special_files_are_refused_in_process(tmp_path):

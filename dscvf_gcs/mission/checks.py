@@ -188,6 +188,13 @@ def check_planned_conflicts(paths, path_index: np.ndarray, w_star: np.ndarray, s
     return out
 
 
+def _towers_near(pts: np.ndarray, center_m: np.ndarray, r_q: np.ndarray) -> np.ndarray:
+    """Indices of the towers whose disc r_q reaches the bounding box of the path points (the others cannot touch it)."""
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    gap = np.maximum(np.maximum(lo - center_m, center_m - hi), 0.0)        # (M, 2) distance to the box per axis
+    return np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) < r_q)
+
+
 @dataclass
 class PathBlock:
     """An obstacle whose repulsive disc covers part of a closed path: what any pass of it costs in path error.
@@ -232,7 +239,7 @@ def path_blocks(paths, path_index: np.ndarray, speed_mps: np.ndarray, turn_limit
         lap_m = float(np.sum(np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)))
         rho = float(np.min(np.asarray(speed_mps)[members] / np.asarray(turn_limit_rps)[members]))
         r_c = float(np.min(np.asarray(safety_radius_m)[members]))
-        for j in range(len(radius_m)):
+        for j in _towers_near(pts, center_m, k_s * np.asarray(radius_m) + r_c):
             rel = center_m[j] - pts
             at = int(np.argmin(np.hypot(rel[:, 0], rel[:, 1])))
             r_q = k_s * float(radius_m[j]) + r_c
@@ -317,14 +324,17 @@ def check_towers_cover_paths(paths, path_index: np.ndarray, safety_radius_m: np.
         pts = path.f(path.sample_w(COVER_SAMPLES))
         seg = np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)
         r_q = k_s * radius_m + float(np.min(safety_radius_m[members]))
-        dist = np.hypot(pts[None, :, 0] - center_m[:, 0, None], pts[None, :, 1] - center_m[:, 1, None])   # (M, K)
-        inside = dist < r_q[:, None]
+        near = _towers_near(pts, center_m, r_q)
+        if len(near) == 0:
+            continue
+        dist = np.hypot(pts[None, :, 0] - center_m[near, 0, None], pts[None, :, 1] - center_m[near, 1, None])
+        inside = dist < r_q[near, None]                                    # (towers near, K)
         share = inside @ seg / float(np.sum(seg))
         union = float(np.any(inside, axis=0) @ seg) / float(np.sum(seg))
         if union <= L.MAX_TOWER_COVER_FRACTION:
             continue
-        which = [names[j] for j in np.flatnonzero(share > 0)]
-        worst = int(np.argmax(share))
+        which = [names[near[j]] for j in np.flatnonzero(share > 0)]
+        worst = int(near[np.argmax(share)])
         subject = (f"the repulsive disc of obstacle {which[0]} (k_s r + r_c) covers" if len(which) == 1 else
                    f"the repulsive discs of obstacles {', '.join(which)} (k_s r + r_c) cover")
         amount = ("all" if union >= 1.0 else

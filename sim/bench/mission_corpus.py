@@ -327,6 +327,28 @@ def corpus(seed: int = 19, per_mission: int = 260, missions_dir: Path = MISSIONS
     return out
 
 
+def largest_valid_mission() -> bytes:
+    """Every cap at its limit, still valid: 254 Aerosondes on a 15 km circle (370 m apart), 15 of them on their own
+    concentric circles (16 paths), 100 towers in a row beyond the circles, the tower guard on."""
+    radius_m, vehicles = 15_000.0, []
+    for i in range(254):
+        w = 2 * math.pi * i / 254
+        r = 12_000.0 - 300 * i if i < 15 else radius_m
+        v = {"sysid": i + 1, "type": "aerosonde",
+             "start": {"pos_m": [round(r * math.sin(w), 2), round(r * math.cos(w), 2)],
+                       "course_deg": round(-math.degrees(w), 3)}}
+        if i < 15:
+            v["path"] = {"type": "circle", "radius_m": r, "center_m": [0, 0], "clockwise": True}
+        vehicles.append(v)
+    mission = {"name": "largest", "origin": {"lat_deg": -35.36, "lon_deg": 149.16, "alt_amsl_m": 584},
+               "path": {"type": "circle", "radius_m": radius_m, "center_m": [0, 0], "clockwise": True},
+               "field": {"guard": "towers"},
+               "obstacles": [{"center_m": [-19_000 + 380 * k, 19_000], "radius_m": 20, "name": f"t{k}"}
+                             for k in range(100)],
+               "vehicles": vehicles}
+    return yaml.dump(mission, Dumper=DUMPER, default_flow_style=None, width=200, sort_keys=False).encode()
+
+
 def special_files(folder: Path) -> list[tuple[str, Path]]:
     """Paths that are not mission files: /dev/zero, a FIFO (nobody writes it), a folder, a missing file."""
     fifo = folder / "fifo.yaml"
@@ -394,9 +416,18 @@ def main(argv=None) -> int:
             code, _, wall_s, cpu_s, rss_mb = validate_subprocess(f)
             fresh[kind] = {"case": case.name, "bytes": len(case.text), "exit": code, "wall_s": round(wall_s, 3),
                            "cpu_s": round(cpu_s, 3), "peak_rss_mb": round(rss_mb, 1)}
-        for name, path in special_files(folder):
+        largest = folder / "largest.yaml"
+        largest.write_bytes(largest_valid_mission())
+        start = time.perf_counter()
+        code, _ = validate_in_process(largest)
+        table["largest_valid"] = {"files": 1, "accepted": int(code == 0), "refused": int(code == 1),
+                                  "other": int(code not in (0, 1)),
+                                  "worst_in_process_s": round(time.perf_counter() - start, 4),
+                                  "max_bytes": largest.stat().st_size}
+        for name, path in [("largest_valid", largest)] + special_files(folder):
             code, _, wall_s, cpu_s, rss_mb = validate_subprocess(path)
-            fresh[name] = {"case": str(path), "bytes": 0, "exit": code, "wall_s": round(wall_s, 3),
+            size = path.stat().st_size if path.is_file() else 0
+            fresh[name] = {"case": str(path), "bytes": size, "exit": code, "wall_s": round(wall_s, 3),
                            "cpu_s": round(cpu_s, 3), "peak_rss_mb": round(rss_mb, 1)}
     print(f"{len(cases)} mutated missions (seed {args.seed}); in-process validate_main:")
     print(f"  {'class':20s} {'files':>5s} {'accepted':>8s} {'refused':>7s} {'other':>5s} {'worst s':>8s}")

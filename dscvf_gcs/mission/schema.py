@@ -180,7 +180,7 @@ class LissajousPath(Strict):
     amplitude_m: tuple[Length, Length]
     frequency: tuple[Annotated[int, Field(ge=1, le=L.MAX_LISSAJOUS_FREQUENCY)],
                      Annotated[int, Field(ge=1, le=L.MAX_LISSAJOUS_FREQUENCY)]]
-    phase_rad: Point2 = (0.0, 0.0)
+    phase_rad: tuple[Finite, Finite] = (0.0, 0.0)
     center_m: Point2 = (0.0, 0.0)
 
 

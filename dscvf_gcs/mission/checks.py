@@ -57,7 +57,7 @@ def check_obstacle_pairs(center_m: np.ndarray, radius_m: np.ndarray, names: list
     for p in np.flatnonzero(d < need):
         i, j = int(i_all[p]), int(j_all[p])
         both = f"obstacles {names[i]} and {names[j]}"
-        if d[p] < both_r[p] and guard != "towers":
+        if d[p] < both_r[p] and guard not in ("towers", "towers+aircraft"):
             out.append(Problem("error", f"obstacles[{j}]",
                                f"{both} overlap (centres {d[p]:.4g} m apart, radii sum {both_r[p]:.4g} m): their "
                                "repulsive boundaries merge and the paper's field may steer into one while avoiding "

@@ -226,8 +226,10 @@ class FieldSettings(Strict):
     trigger_horizon_turns: Positive | None = None              # relative trigger's look-ahead (fraction of a turn)
     gamma_margin_m: NonNegative | None = None                  # beyond DSCVF.md: latched level this far outside Q
     w_episode: Literal["paper", "abreast"] | None = None       # beyond DSCVF.md: w keeps up while avoiding
-    guard: Annotated[Literal["off", "towers"], BeforeValidator(_yaml_off)] | None = None   # beyond DSCVF.md:
-    # u keeps a full turn clear of the towers in reach (field/guard.py)
+    guard: Annotated[Literal["off", "towers", "aircraft", "towers+aircraft"],
+                     BeforeValidator(_yaml_off)] | None = None   # beyond DSCVF.md: u keeps a full turn clear of the
+    # towers in reach (field/guard.py), pairs of commanded aircraft keep a certificate (field/separation.py)
+    separation_lag_s: NonNegative | None = None    # `aircraft` guard: latency + roll-in lag in its margin (s)
 
 
 class EdgesGraph(Strict):

@@ -106,10 +106,12 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "NAVL1_PERIOD": (1.0, 60.0), "NAVL1_DAMPING": (0.6, 1.0), "NAVL1_LIM_BANK": (0.0, 89.0),
     "FS_GCS_ENABL": (0.0, 3.0), "FS_LONG_TIMEOUT": (1.0, 300.0), "FS_LONG_ACTN": (0.0, 5.0),
     "FS_SHORT_TIMEOUT": (1.0, 100.0), "FS_SHORT_ACTN": (0.0, 4.0), "GUIDED_TIMEOUT": (0.0, 10.0),
+    "SYSID_ENFORCE": (0.0, 1.0), "MAV_OPTIONS": (0.0, 255.0),   # MAV_OPTIONS: a bitmask (bit 0 enforces the GCS sysid)
+    "FENCE_ENABLE": (0.0, 1.0), "FENCE_ACTION": (0.0, 7.0),
 }
 # the parameters the rig reports as integers (mavlink_endpoint.PARAM_TYPES): a PARAM_SET value is rounded first
 INTEGER_PARAMS = ("SYSID_THISMAV", "MAV_SYSID", "MAV_GCS_SYSID", "SYSID_MYGCS", "FS_GCS_ENABL", "FS_LONG_ACTN",
-                  "FS_SHORT_ACTN", "WP_LOITER_RAD")
+                  "FS_SHORT_ACTN", "WP_LOITER_RAD", "SYSID_ENFORCE", "MAV_OPTIONS", "FENCE_ENABLE", "FENCE_ACTION")
 
 
 def param_refusal(name: str, value: float) -> str | None:

@@ -839,6 +839,10 @@ def apply_params(fleet: FleetSpec, texts: list[str]) -> None:
         if sysid is not None and sysid not in sysids:
             raise SitlError(f"--param {text!r}: no aircraft with sysid {sysid}; fix: one of "
                             f"{', '.join(str(s) for s in sorted(sysids))}")
+        from sim.rig.autopilot import param_refusal
+        refusal = param_refusal(name, value)          # the same ranges as a PARAM_SET (autopilot.PARAM_RANGES)
+        if refusal is not None:
+            raise SitlError(f"--param {text!r}: {refusal}")
         fleet.params.setdefault(sysid, {})[name] = value
 
 

@@ -119,13 +119,23 @@ def test_a_read_only_out_is_one_clear_error_before_anything_starts():
 def test_ctrl_c_in_the_first_second_and_a_long_mission_name_end_cleanly(tmp_path):
     """SIGINT at 0.5 s and 1 s after the start (loading the mission, making the run folder), twice at 0.5 s, and
     once the link is up: exit 0, no traceback; either no run folder yet or one with a summary. The mission's name
-    is 300 characters: the default run folder is cut to a name the file system takes."""
+    is as long as a mission may name itself (mission/limits.py MAX_NAME_CHARS); a longer one is refused in one line
+    before anything starts."""
+    from dscvf_gcs.mission.limits import MAX_NAME_CHARS
+
     mission = yaml.safe_load(gcs.MISSION.read_text())
-    mission["name"] = "a-very-long-mission-name-" * 12
-    mission_path = tmp_path / "long.yaml"
-    mission_path.write_text(yaml.safe_dump(mission))
     env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0", PYTHONPATH=os.pathsep.join(
         [str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    mission["name"] = ("a-very-long-mission-name-" * 12)
+    mission_path = tmp_path / "too_long.yaml"
+    mission_path.write_text(yaml.safe_dump(mission))
+    refused = subprocess.run([sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(mission_path), "-q"],
+                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr, refused.stderr
+    assert "name" in refused.stderr and "Fix" in refused.stderr and not (tmp_path / "runs").exists()
+    mission["name"] = ("a-very-long-mission-name-" * 12)[:MAX_NAME_CHARS]
+    mission_path = tmp_path / "long.yaml"
+    mission_path.write_text(yaml.safe_dump(mission))
     for k, signals_at_s in enumerate(((0.5,), (1.0,), (0.5, 0.6), ("link_started",))):
         cwd = tmp_path / f"cwd{k}"
         cwd.mkdir()
@@ -386,5 +396,5 @@ def test_a_link_whose_tlog_is_on_a_full_disk_keeps_receiving_and_says_so_once():
         link.close()
     assert link.packets_rx == 201 and track.time_boot_ms == 100_000 + 100 * 199     # the last position too
     failed = [e for e in events if e["event"] == "recording_failed"]
-    assert len(failed) == 1 and failed[0]["file"] == "fleet.tlog" and "No space left" in failed[0]["reason"]
+    assert len(failed) == 1 and failed[0]["file"] == "full" and "No space left" in failed[0]["reason"]   # /dev/full
     assert link.receiver_errors == 0

@@ -81,17 +81,21 @@ def test_a_spoofed_position_from_elsewhere_never_moves_the_track(link, plane):
     spoof.close()
 
 
-def test_absurd_clocks_are_dropped_and_the_clock_estimate_stays_physical(link, plane):
+def test_absurd_clocks_never_move_the_clock_estimate_beyond_physics(link, plane):
     spoof = attacker(link)
     for _ in range(80):                                        # the probe: time_boot_ms 2^32 - 1 from elsewhere
         spoof.mav.global_position_int_send(2**32 - 1, round(ORIGIN[0] * 1e7), round(ORIGIN[1] * 1e7), 0, 0, 0, 0,
                                            0, 0)
     assert wait_for(lambda: link.vehicle(1).foreign_packets >= 80)
     assert link.vehicle(1).time_boot_ms < 2**31
-    # the same stamp from the aircraft's own address (a corrupt sender): dropped, counted, the clock unmoved
+    # the same stamp from the aircraft's own address (a corrupt sender): a new timeline, counted; the aircraft's next
+    # honest stamp goes back: a reboot once, an inconsistency (two clocks) if it repeats
     plane.send_position(time_boot_ms=2**32 - 1)
     assert wait_for(lambda: link.vehicle(1).clock_jumps >= 1)
-    assert link.vehicle(1).time_boot_ms < 2**31
+    assert wait_for(lambda: link.vehicle(1).time_boot_ms < 2**31 and link.vehicle(1).reboots == 1)
+    assert [e for e in link.events if e["event"] == "clock_jump"] and not link.vehicle(1).duplicate
+    plane.send_position(time_boot_ms=2**32 - 1)
+    assert wait_for(lambda: link.vehicle(1).duplicate)                       # back and forth again: not one clock
     clock = ClockRate()
     for k in range(40):                                        # what the loop's estimate does with such stamps
         clock.add(100.0 + 0.05 * k, 10_000 + (2**32 - 1 if k == 39 else 50 * k))

@@ -20,9 +20,10 @@ reported once, and again each time it is heard over one more aircraft's link (`o
 the latest one heard through it, which a vehicle's snapshot carries (`other_gcs_on_link`); the supervisor does not
 engage an aircraft already in GUIDED while another GCS is on its link (it may be flying it), nor before it has
 listened OTHER_GCS_LISTEN_S for one.
-time_boot_ms may advance by at most MAX_CLOCK_RATE times the wall time since the last position (plus
-CLOCK_JUMP_MARGIN_MS): a packet beyond that is dropped as absurd, so no stamp moves the clock estimate further (and
-counts as an inconsistency: the clock going back and forth is two aircraft interleaving).
+time_boot_ms advancing by more than MAX_CLOCK_RATE times the wall time since the last position (plus
+CLOCK_JUMP_MARGIN_MS) starts a new timeline (`clock_jump`), as a reboot does: a stale backlog flushed at once, or a
+corrupt stamp. The clock estimate is clamped at MAX_CLOCK_RATE (station/timing.py), and a clock that then goes back
+counts as an inconsistency (two clocks interleaving).
 """
 
 import copy
@@ -457,11 +458,13 @@ class VehicleRegistry:
             return     # reordered (older) packet: keep the newer state
         elif continuous and t_ms - old_ms > (MAX_CLOCK_RATE * max(0.0, wall_s - track.last_position_wall_s) * 1e3
                                              + CLOCK_JUMP_MARGIN_MS):
+            # faster than any clock runs: a stale backlog flushed at once (a serial buffer), a sender's restart, or a
+            # corrupt stamp. A new timeline, as after a reboot: no jump test across it, and should the clock then go
+            # back, that counts as an inconsistency (two clocks interleaving)
             track.clock_jumps += 1
-            what = f"time_boot_ms jumped {t_ms - old_ms} ms ahead in {wall_s - track.last_position_wall_s:.2f} s"
-            self._bad(track, what)
-            self._inconsistent(track, checks.back_jumps, wall_s, "time_boot_ms jumped", events)
-            return     # absurd (a spoof, a corrupt stamp): neither the position nor the clock estimate may use it
+            events.append(dict(event="clock_jump", sysid=track.sysid, ahead_ms=int(t_ms - old_ms),
+                               wall_s_since=round(wall_s - track.last_position_wall_s, 3)))
+            continuous = False
         if continuous and track.has_position:
             dist_m = _ground_distance_m(track.lat_deg, track.lon_deg, update["lat_deg"], update["lon_deg"])
             dt_s = (t_ms - old_ms) * 1e-3

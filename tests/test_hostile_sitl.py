@@ -1,5 +1,5 @@
 """The real `dscvf-gcs` flying the real JSBSim fleet (dscvf-sitl, one UDP port, --connect) while its link is attacked
-or degraded (AUTOPILOT_MAVLINK.md, Identity and hostile links). Probes of issue 19, re-run:
+or degraded (AUTOPILOT_MAVLINK.md, Identity and hostile links):
 - spoofed HEARTBEATs for mission sysids from another address (one in MANUAL, one in GUIDED), a spoofed
   GLOBAL_POSITION_INT 200 m off, 80 datagrams with time_boot_ms 2^32 - 1, and a 5,000-datagram flood registering 100
   vehicles nobody flies: every aircraft stays engaged and is handed back to LOITER, no false take-over, duplicate,

@@ -1,4 +1,4 @@
-"""The mutated-mission corpus (issue 19, item 7): over 1,000 files made from the shipped missions (sim/bench/
+"""The mutated-mission corpus: over 1,000 files made from the shipped missions (sim/bench/
 mission_corpus.py, fixed seed). Each is validated in-process by the function the CLI calls; validate accepts it or
 refuses it, every refusal one line per problem that names a field (or the file's line) and the fix, nothing escapes,
 and every file of a class known to be unsafe or malformed is refused. A handful go through the real CLI."""

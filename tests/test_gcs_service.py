@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, compass_course_deg, heading_setpoint_rad
+from dscvf_gcs.station.report import aircraft_summaries
 from dscvf_gcs.supervisor import State
 from fakes import engage_all
 
@@ -65,6 +66,9 @@ def test_takeover_stops_commanding_only_that_aircraft(station):
     st.release_all("test")
     assert link.commanders[2].modes == ["GUIDED"]                 # never handed back by us
     assert link.commanders[1].modes == ["GUIDED", "LOITER"]
+    link.tracks[2].mode = "LOITER"                                # the pilot parks it later
+    entry = {a["sysid"]: a for a in aircraft_summaries(st)}[2]
+    assert (entry["final_mode"], entry["takeover_mode"], entry["state"]) == ("LOITER", "FBWA", "taken_over")
 
 
 def test_watchdog_releases_a_stalled_loop(station):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from dscvf_gcs.station.laws import turn_limit_rps
+from dscvf_gcs.supervisor import State
 
 
 def nearest_labels(pos_m, known, r_c, setup, sysids) -> list[str]:
@@ -52,8 +53,10 @@ def aircraft_summaries(station) -> list[dict]:
         m["turn_rate_limit_min_dps"] = m["turn_rate_limit_dps"]
         m["turn_rate_limit_dps"] = math.degrees(u_bar)
         entry.update(m)
-        entry.update({"commands_sent": sent, "commands_rejected": rejected,
-                      "final_mode": sup.final_mode or (track.mode if track is not None else None),
+        last_mode = track.mode if track is not None and track.mode else None   # as last heard: the pilot may
+        entry.update({"commands_sent": sent, "commands_rejected": rejected,   # have moved on after a take-over
+                      "final_mode": last_mode or sup.final_mode,
+                      "takeover_mode": sup.final_mode if sup.state is State.TAKEN_OVER else None,
                       "state": sup.state.value, "release_result": sup.release_result})
         out.append(entry)
     return out

@@ -51,6 +51,7 @@ class FakeTrack:
 
 class FakeCommander:
     def __init__(self, link, sysid):
+        self.airspeeds = []
         self.link, self.sysid = link, sysid
         self.courses, self.banks, self.modes, self.vehicle_times_s = [], [], [], []
         self.commands_sent = self.commands_rejected = 0
@@ -79,6 +80,7 @@ class FakeCommander:
         return True
 
     def set_airspeed(self, airspeed_mps, timeout_s=3.0):
+        self.airspeeds.append(airspeed_mps)
         return True
 
     def send_course(self, course_deg, accel_mps2, vehicle_time_s=None):

@@ -358,3 +358,36 @@ def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(st
     off = dataclasses.replace(st.setup.options, guard="off")
     np.testing.assert_array_equal(static_safety_radius_m(st.safety_radius_m, st.field_radius_m, off),
                                   st.field_radius_m)
+
+
+def test_the_speed_law_stays_inside_the_autopilots_airspeed_range():
+    """AIRSPEED_MAX read from the autopilot below the profile's 30 m/s: the speed setpoints stay SPEED_MARGIN_MPS
+    inside it (a setpoint outside AIRSPEED_MIN..MAX FAILS on ArduPlane), not inside the profile's range."""
+    from dscvf_gcs.mission import load_plan
+    from dscvf_gcs.station.loop import GroundStation
+    from dscvf_gcs.station.setup import setup_from_plan
+    from fakes import LOITER_MISSION, FakeLink
+
+    setup = setup_from_plan(load_plan(LOITER_MISSION))
+    link = FakeLink(setup)
+    link.commanders[1].params = {**link.commanders[1].params, "AIRSPEED_MAX": 23.0}
+    st = GroundStation(setup, link, lambda kind, **f: None, duration_s=None, clock_rate_hint=1.0,
+                       watchdog_wall_s=5.0)
+    try:
+        st.prepare(wait_wall_s=0.1)
+        assert (st.live[0].airspeed_min_mps, st.live[0].airspeed_max_mps) == (17.0, 23.0)
+        assert st.live[1].airspeed_max_mps == setup.aircraft[1].max_airspeed_mps
+        engage_all(st, link)
+        track = link.vehicle(1)
+        for k in range(40):                            # a ground speed far below the target: the law pushes up
+            link.advance(0.5)
+            st.live[0].t_now_s = 0.5 * (k + 1)
+            st._schedule_speed(0, track, track.course_rad_enu, 10.0, 35.0)
+            deadline = time.monotonic() + 2.0
+            while st.live[0].speed_in_flight and time.monotonic() < deadline:
+                time.sleep(0.005)
+        speeds = link.commanders[1].airspeeds
+        assert speeds and max(speeds) == pytest.approx(23.0 - SPEED_MARGIN_MPS)
+    finally:
+        st.watchdog.stop()
+        st._workers.shutdown(wait=True)

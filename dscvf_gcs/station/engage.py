@@ -93,7 +93,14 @@ class EngagementMixin:
         roll_deg = min(profile_deg, float(ap_deg)) if ap_deg and ap_deg > 0 else profile_deg
         self.live[i].roll_limit_deg = roll_deg
         self.live[i].lateral_accel_mps2 = G_MPS2 * math.tan(math.radians(roll_deg))
+        a = self.setup.aircraft[i]       # the speed law stays inside the autopilot's airspeed range too: a setpoint
+        lo_name, hi_name = ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX") if dialect == "px4" else ("AIRSPEED_MIN", "AIRSPEED_MAX")
+        ap_lo, ap_hi = params.get(lo_name), params.get(hi_name)          # outside it FAILS
+        lo = max(a.min_airspeed_mps, float(ap_lo)) if ap_lo and 0 < ap_lo < a.max_airspeed_mps else a.min_airspeed_mps
+        hi = min(a.max_airspeed_mps, float(ap_hi)) if ap_hi and ap_hi > lo else a.max_airspeed_mps
+        self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps = lo, hi
         self.event("limits", sysid=sysid, roll_limit_deg=roll_deg, profile_roll_limit_deg=profile_deg,
+                   airspeed_range_mps=[self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps],
                    autopilot_params={k: float(v) for k, v in params.items()})
 
     # -- the preflight audit (station/audit.py; AUTOPILOT_MAVLINK.md "The preflight audit") --------------------

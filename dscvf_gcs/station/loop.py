@@ -66,6 +66,8 @@ class AircraftLive:
     roll_limit_deg: float
     lateral_accel_mps2: float
     clock: ClockRate
+    airspeed_min_mps: float = 0.0          # the speed law's range: the profile's, within the autopilot's
+    airspeed_max_mps: float = math.inf     # AIRSPEED_MIN/MAX when read (engage.py _read_limits)
     t_now_s: float | None = None           # vehicle time of the last step
     w_ready: bool = False
     joined: bool = False                   # has been within r_c of f(w): the progress feed-forward's gate
@@ -143,7 +145,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
                                      limits or SupervisionLimits(), self._supervisor_event)
         self.live = [AircraftLive(roll_limit_deg=a.roll_limit_deg,
                                   lateral_accel_mps2=G_MPS2 * math.tan(math.radians(a.roll_limit_deg)),
-                                  clock=ClockRate(clock_rate_hint)) for a in setup.aircraft]
+                                  clock=ClockRate(clock_rate_hint), airspeed_min_mps=a.min_airspeed_mps,
+                                  airspeed_max_mps=a.max_airspeed_mps) for a in setup.aircraft]
         self.clock_rate_hint = clock_rate_hint
         self.w_star = np.array([a.w_star for a in setup.aircraft], dtype=float)
         self.memory = fld.FieldMemory.initial(self.w_star.copy())

@@ -57,10 +57,10 @@ class SpeedHoldMixin:
         """Ground-speed hold: airspeed setpoints that keep the ground speed at target_mps (the planned airspeed
         plus the spacing term) — the wind triangle for the coming course, plus a PI on the measured ground speed
         for what the triangle misses (gusts, the wind estimate, EAS vs TAS)."""
-        lv, a = self.live[i], self.setup.aircraft[i]
+        lv = self.live[i]
         if lv.t_now_s is None:
             return
-        lo, hi = a.min_airspeed_mps + SPEED_MARGIN_MPS, a.max_airspeed_mps - SPEED_MARGIN_MPS
+        lo, hi = lv.airspeed_min_mps + SPEED_MARGIN_MPS, lv.airspeed_max_mps - SPEED_MARGIN_MPS
         wind = self._wind_vector(track)
         v_sched = float(airspeed_for_ground_speed_mps(target_mps, course_rad, wind))
         dt = 0.0 if lv.ground_speed_t_s is None else float(np.clip(lv.t_now_s - lv.ground_speed_t_s, 0.0, 1.0))

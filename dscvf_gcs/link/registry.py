@@ -292,6 +292,9 @@ class VehicleRegistry:
             return
         checks = self._checks[sysid]
         if (connection, tuple(address), compid) != checks.bound:
+            if (connection, tuple(address)) == checks.bound[:2]:
+                self.unregistered_packets += 1       # another component of the vehicle (camera, gimbal): not its
+                return                               # telemetry, not foreign either
             self._foreign(track, checks, (connection, tuple(address), compid), mtype, wall_s, events)
             return
         checks.bound_rx_wall_s = wall_s

@@ -51,6 +51,10 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="preflight audit: engage aircraft whose failsafe would let them fly on if this GCS died "
                         "(or whose parameters could not be read) anyway, with a warning in the log and "
                         "summary.json")
+    p.add_argument("--firmware", choices=("jsbsim", "arduplane"), default="jsbsim",
+                   help="the embedded SITL: jsbsim (the project's rig, default) or arduplane (real ArduPlane SITL "
+                        "instances from --binary, taken up to LOITER first; docs/design/ARDUPILOT_SITL.md)")
+    p.add_argument("--binary", metavar="PATH", help="--firmware arduplane: the arduplane SITL executable")
     p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -72,6 +76,11 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
         p.error(f"--duration must be > 0 vehicle seconds (got {args.duration}). Fix: e.g. --duration 300")
     if not args.speedup > 0:
         p.error(f"--speedup must be > 0 (got {args.speedup}). Fix: e.g. --speedup 10")
+    if args.firmware == "arduplane" and (args.binary is None or args.connect):
+        p.error("--firmware arduplane starts ArduPlane SITL instances itself: it needs --binary PATH and no "
+                "--connect. Fix: e.g. --firmware arduplane --binary ardupilot/build/sitl/bin/arduplane")
+    if args.binary is not None and args.firmware != "arduplane":
+        p.error("--binary goes with --firmware arduplane. Fix: add --firmware arduplane, or drop --binary")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -157,7 +166,9 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
     recorder.event("start", mission=setup.name, argv=argv, duration_s=duration_s, speedup=args.speedup,
                    connect=args.connect or "embedded")
     run["setup"] = setup
+    sitl_args = ["--firmware", "arduplane", "--binary", args.binary] if args.firmware == "arduplane" else []
     run["opts"] = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
+                                sitl_args=sitl_args,
                                 speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,
                                 status=not args.quiet and sys.stderr.isatty(), set_failsafe=args.set_failsafe,
                                 no_failsafe_ok=args.no_failsafe_ok,

@@ -37,6 +37,9 @@ def sitl_command() -> list[str]:
     return [exe] if exe else [sys.executable, "-m", "sim.rig.fleet"]
 
 
+ARDUPLANE_READY_WALL_S = 420.0   # ArduPlane instances boot, arm (~20 vehicle s) and climb before the ready line
+
+
 class EmbeddedSitl:
     """Context manager: `with EmbeddedSitl(mission, speedup=10) as sitl: urls = sitl.urls`."""
 
@@ -65,10 +68,14 @@ class EmbeddedSitl:
     # -- lifecycle -----------------------------------------------------------------------------------------------
     def start(self) -> list[str]:
         port = self.gcs_port or free_udp_port()
-        # the whole fleet on one UDP socket towards the GCS; TCP endpoints on free ports for other clients
-        cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}",
-                                "--single-port", str(port), "--gcs-host", "127.0.0.1", "--tcp",
-                                "--base-port", "0"] + self.extra_args
+        if "arduplane" in self.extra_args:      # real firmware: its own TCP ports (5760+10*i), a long take-up
+            cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}"] + self.extra_args
+            self.ready_timeout_s = max(self.ready_timeout_s, ARDUPLANE_READY_WALL_S)
+        else:
+            # the whole fleet on one UDP socket towards the GCS; TCP endpoints on free ports for other clients
+            cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}",
+                                    "--single-port", str(port), "--gcs-host", "127.0.0.1", "--tcp",
+                                    "--base-port", "0"] + self.extra_args
         env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
         if self.log_path:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)

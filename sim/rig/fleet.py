@@ -797,6 +797,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--param", action="append", default=[], metavar="[SYSID:]NAME=VALUE",
                         help="start with this autopilot parameter (repeatable), every aircraft or only SYSID's; "
                              "e.g. --param 2:FS_GCS_ENABL=0 (ArduPlane's default, for the preflight audit)")
+    parser.add_argument("--firmware", choices=("jsbsim", "arduplane"), default="jsbsim",
+                        help="jsbsim: this rig (default); arduplane: real ArduPlane SITL instances from --binary, "
+                             "SERIAL0 on tcp 5760+10*i (sim/rig/arduplane.py)")
+    parser.add_argument("--binary", metavar="PATH", help="--firmware arduplane: the arduplane SITL executable")
+    parser.add_argument("--defaults", metavar="FILE",
+                        help="--firmware arduplane: parameter defaults (default: plane.parm of the binary's tree)")
+    parser.add_argument("--workdir", metavar="DIR", help="--firmware arduplane: instances' working directories")
     parser.add_argument("--slew-commands-long", action="store_true",
                         help="accept GUIDED_CHANGE_* and DO_REPOSITION as COMMAND_LONG (firmware >= 4.5); "
                              "default: COMMAND_INT only, COMMAND_LONG -> UNSUPPORTED")
@@ -854,6 +861,27 @@ def _check_port(name: str, port: int | None, allow_zero: bool) -> None:
         raise SitlError(f"{name} {port}: must be in {low}..65535")
 
 
+def _run_arduplane(fleet: FleetSpec, args) -> int:
+    """--firmware arduplane (sim/rig/arduplane.py): the same fleet and ready line, real firmware."""
+    from sim.rig import arduplane
+    if args.binary is None:
+        raise SitlError("--firmware arduplane needs --binary PATH (an ArduPlane SITL build, e.g. "
+                        "ardupilot/build/sitl/bin/arduplane; docs/design/ARDUPILOT_SITL.md)")
+    if args.single_port is not None or args.signing_key is not None:
+        raise SitlError("--firmware arduplane serves one TCP port per aircraft (5760+10*i) and no signing key; fix: "
+                        "drop --single-port / --signing-key")
+    params: dict = {}
+    for text in args.param:
+        sysid, name, value = parse_param(text)
+        params.setdefault(sysid, {})[name] = value
+    try:
+        arduplane.start_altitude_ok(fleet)
+        return arduplane.run(fleet, args.binary, args.speedup, args.defaults, args.workdir, params)
+    except arduplane.FirmwareError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -879,6 +907,11 @@ def main(argv: list[str] | None = None) -> int:
         for spec in fleet.aircraft:
             if spec.type not in fleet.profiles:
                 fleet.profiles[spec.type] = load_profile(spec.type)
+        if args.firmware == "arduplane":
+            return _run_arduplane(fleet, args)
+        if args.binary or args.defaults or args.workdir:
+            raise SitlError("--binary, --defaults and --workdir go with --firmware arduplane; fix: add it, or drop "
+                            "them for the JSBSim rig")
         apply_params(fleet, args.param)
         if args.workers is not None and args.workers < 1:
             raise SitlError(f"--workers {args.workers}: must be >= 1")

@@ -37,6 +37,7 @@ from gcs_process import (  # noqa: E402
     start_gcs,
     wait_events,
 )
+from relays import DropRelay  # noqa: E402
 from rig import single_port_rig, tcp_rig  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
@@ -190,82 +191,6 @@ def test_sigint_releases_every_aircraft(tmp_path):
     released = {e["sysid"]: e for e in events if e["event"] == "release"}
     assert set(released) == set(SYSIDS) and all(e["confirmed"] for e in released.values())
     assert sitl_pid_gone(events)
-
-
-class DropRelay:
-    """UDP relay rig ⇄ GCS on loopback that can drop every packet of one sysid (a telemetry loss)."""
-
-    def __init__(self, gcs_port):
-        self.rig_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.rig_side.bind(("127.0.0.1", 0))
-        self.gcs_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.gcs_side.bind(("127.0.0.1", 0))
-        self.gcs_addr = ("127.0.0.1", gcs_port)
-        self.rig_addr = None
-        self.drop_sysid = None
-        self.dropped = 0
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._up, daemon=True),
-                         threading.Thread(target=self._down, daemon=True)]
-        for sock in (self.rig_side, self.gcs_side):
-            sock.settimeout(0.1)
-
-    @property
-    def rig_port(self):
-        return self.rig_side.getsockname()[1]
-
-    def start(self):
-        for th in self._threads:
-            th.start()
-        return self
-
-    @staticmethod
-    def _packets(data):
-        i = 0
-        while i < len(data):
-            if data[i] == 0xFD and i + 10 <= len(data):
-                n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-                yield data[i + 5], data[i:i + n]
-                i += n
-            elif data[i] == 0xFE and i + 6 <= len(data):
-                n = 8 + data[i + 1]
-                yield data[i + 3], data[i:i + n]
-                i += n
-            else:
-                yield None, data[i:]
-                return
-
-    def _up(self):                           # rig → GCS, filtered
-        while not self._stop.is_set():
-            try:
-                data, addr = self.rig_side.recvfrom(65536)
-            except (socket.timeout, OSError):
-                continue
-            self.rig_addr = addr
-            kept = b""
-            for sysid, pkt in self._packets(data):
-                if sysid is not None and sysid == self.drop_sysid:
-                    self.dropped += 1
-                else:
-                    kept += pkt
-            if kept:
-                self.gcs_side.sendto(kept, self.gcs_addr)
-
-    def _down(self):                         # GCS → rig, untouched
-        while not self._stop.is_set():
-            try:
-                data, _ = self.gcs_side.recvfrom(65536)
-            except (socket.timeout, OSError):
-                continue
-            if self.rig_addr is not None:
-                self.rig_side.sendto(data, self.rig_addr)
-
-    def close(self):
-        self._stop.set()
-        for th in self._threads:
-            th.join(timeout=1.0)
-        self.rig_side.close()
-        self.gcs_side.close()
 
 
 def free_port():

@@ -6,12 +6,9 @@ or degraded (AUTOPILOT_MAVLINK.md, Identity and hostile links):
   position jump or violation, a bounded number of events;
 - 10 % datagram loss both ways plus 200 ms (vehicle time) of latency: the fleet flies and is handed back safely.
 """
-import heapq
 import os
-import random
 import signal
 import socket
-import threading
 import time
 
 import pytest
@@ -20,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from dscvf_gcs.link import mav  # noqa: E402
 from dscvf_gcs.link.registry import FOREIGN_EVENT_PERIOD_S  # noqa: E402
 from gcs_process import MISSION, SPEEDUP, SYSIDS, all_engaged, finish, load_summary, read_events, start_gcs, wait_events  # noqa: E402,E501
+from relays import LossyRelay  # noqa: E402
 from rig import single_port_rig  # noqa: E402
 
 mavlink = mav.mavlink
@@ -111,78 +109,6 @@ def test_spoofed_heartbeats_positions_clocks_and_a_flood_leave_the_fleet_flying(
     assert set(map(int, link["unknown_sysids"])) == set(range(100, 200))
     assert summary["sim_time_s"] >= 70.0 and summary["stop_reason"] == "duration"
     assert attack_s < 60.0                                                 # the flood came during the flight
-
-
-class LossyRelay:
-    """UDP relay rig ⇄ GCS on loopback: each datagram dropped with probability `loss`, the rest delayed `delay_s`."""
-
-    def __init__(self, gcs_port, loss, delay_s, seed=19):
-        self.rig_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.rig_side.bind(("127.0.0.1", 0))
-        self.gcs_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.gcs_side.bind(("127.0.0.1", 0))
-        for sock in (self.rig_side, self.gcs_side):
-            sock.settimeout(0.05)
-        self.gcs_addr, self.rig_addr = ("127.0.0.1", gcs_port), None
-        self.loss, self.delay_s = loss, delay_s
-        self._rng = random.Random(seed)
-        self.relayed = self.dropped = 0
-        self._queue, self._cond = [], threading.Condition()
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._pump, args=(self.rig_side, True), daemon=True),
-                         threading.Thread(target=self._pump, args=(self.gcs_side, False), daemon=True),
-                         threading.Thread(target=self._deliver, daemon=True)]
-
-    @property
-    def rig_port(self):
-        return self.rig_side.getsockname()[1]
-
-    def start(self):
-        for th in self._threads:
-            th.start()
-        return self
-
-    def _pump(self, sock, up):
-        while not self._stop.is_set():
-            try:
-                data, addr = sock.recvfrom(65536)
-            except (socket.timeout, OSError):
-                continue
-            if up:
-                self.rig_addr = addr
-            with self._cond:
-                self.relayed += 1
-                if self._rng.random() < self.loss:
-                    self.dropped += 1
-                    continue
-                heapq.heappush(self._queue, (time.monotonic() + self.delay_s, self.relayed, up, data))
-                self._cond.notify()
-
-    def _deliver(self):
-        while not self._stop.is_set():
-            with self._cond:
-                while not self._queue or self._queue[0][0] > time.monotonic():
-                    wait = 0.05 if not self._queue else max(0.0, self._queue[0][0] - time.monotonic())
-                    self._cond.wait(wait)
-                    if self._stop.is_set():
-                        return
-                _, _, up, data = heapq.heappop(self._queue)
-            try:
-                if up:
-                    self.gcs_side.sendto(data, self.gcs_addr)
-                elif self.rig_addr is not None:
-                    self.rig_side.sendto(data, self.rig_addr)
-            except OSError:
-                pass
-
-    def close(self):
-        self._stop.set()
-        with self._cond:
-            self._cond.notify_all()
-        for th in self._threads:
-            th.join(timeout=1.0)
-        self.rig_side.close()
-        self.gcs_side.close()
 
 
 def test_ten_percent_loss_and_200_ms_latency_both_ways_fly_and_hand_back_safely(tmp_path):

@@ -307,9 +307,8 @@ class FleetLink:
         """A vehicle acknowledging a command of another ground station (COMMAND_ACK's target is not us): someone else
         commands it. Reported per vehicle, at most once per FOREIGN_ACK_EVENT_PERIOD_S."""
         target = (int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0)))
-        if target[0] == 0 or target == (mav.GCS_SYSID, mav.GCS_COMPID) or (target[0] == mav.GCS_SYSID
-                                                                            and target[1] == 0):
-            return
+        if target[0] == 0 or (target[0] == mav.GCS_SYSID and target[1] in (0, mav.GCS_COMPID)):
+            return                       # unaddressed, or ours
         sysid = msg.get_srcSystem()
         try:
             track = self.registry.snapshot(sysid)

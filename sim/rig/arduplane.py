@@ -25,12 +25,13 @@ from pathlib import Path
 
 from dscvf_gcs.protocol import ready_line
 from sim.rig.autopilot import EquirectangularFrame
+from sim.rig.mavlink_endpoint import MODE_NUMBERS
 
 PROG = "dscvf-sitl"
 ARDUPILOT_BASE_PORT = 5760            # ArduPilot SITL: SERIAL0 of instance i on 5760 + 10·i, SERIAL1 on 5762 + 10·i
 RIG_PARAMS = {"FS_GCS_ENABL": 1, "FS_LONG_ACTN": 1}   # the JSBSim rig's failsafe defaults (AUTOPILOT_MAVLINK.md)
 TAKEUP_WALL_S = 300.0                 # boot, arming and climb of every instance at most this long (wall)
-MODE_TAKEOFF, MODE_LOITER = 13, 12
+MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 176, 400
 ALTITUDE_REACHED = 0.8                # LOITER once above this fraction of the start altitude
 
 
@@ -81,6 +82,11 @@ def _connect(port: int, timeout_s: float):
         time.sleep(0.5)
 
 
+def _command(conn, command: int, *params: float) -> None:
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(conn.target_system, 1, command, 0, *p)
+
+
 def take_up(conns, altitudes_m, timeout_s: float = TAKEUP_WALL_S) -> None:
     """TAKEOFF, arm, LOITER at altitude (module docstring); raises FirmwareError naming the aircraft left behind."""
     for conn, alt in zip(conns, altitudes_m):
@@ -97,13 +103,13 @@ def take_up(conns, altitudes_m, timeout_s: float = TAKEUP_WALL_S) -> None:
                         state[i] = "climbing"
                 elif msg.get_type() == "GLOBAL_POSITION_INT" and state[i] == "climbing":
                     if msg.relative_alt * 1e-3 > ALTITUDE_REACHED * altitudes_m[i]:
-                        conn.mav.command_long_send(conn.target_system, 1, 176, 0, 1, MODE_LOITER, 0, 0, 0, 0, 0)
+                        _command(conn, MAV_CMD_DO_SET_MODE, 1, MODE_NUMBERS["LOITER"])
                         state[i] = "up"
                 msg = conn.recv_match(blocking=False)
             if state[i] == "arming" and time.monotonic() >= next_try[i]:
                 next_try[i] = time.monotonic() + 1.0
-                conn.mav.command_long_send(conn.target_system, 1, 176, 0, 1, MODE_TAKEOFF, 0, 0, 0, 0, 0)
-                conn.mav.command_long_send(conn.target_system, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)   # arm
+                _command(conn, MAV_CMD_DO_SET_MODE, 1, MODE_NUMBERS["TAKEOFF"])
+                _command(conn, MAV_CMD_COMPONENT_ARM_DISARM, 1)
         time.sleep(0.02)
     left = [f"sysid {c.target_system} ({s})" for c, s in zip(conns, state) if s != "up"]
     if left:

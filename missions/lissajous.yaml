@@ -10,8 +10,7 @@ path: {type: lissajous, amplitude_m: [1300, 1300], frequency: [3, 2], phase_rad:
 field:
   length_scale_m: auto     # l, m, auto | > 0: auto = extent / 5 = 260 m (length-scale.md)
   # k_c (coordination), k_theta (1/s), k_s (r_Q = k_s r + r_c): Fig. 5's gains, normalised by l (mission-gains.md)
-  k_c: 1
-  k_theta: 5
+  # law, k_theta, k1, k2, k_c left out: derived from the aircraft and the path (derived-gains.md; validate prints them)
   k_s: 1.25
   avoidance: paper         # paper (yields to aircraft listed before) | symmetric | off (DSCVF.md section 4)
   trigger: relative        # static | relative: other aircraft judged by their motion (relative-trigger.md)

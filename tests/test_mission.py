@@ -168,12 +168,16 @@ def test_paper_robot_radius_is_speed_over_turn_limit(profile_dir):
 
 # ---------------------------------------------------------------- defaults and derived values
 def test_field_defaults_are_the_field_librarys(profile_dir):
+    """Except the gains of an aircraft mission, which are derived from its physics (test_mission_gains.py)."""
     plan = resolve(base_mission(), profile_dir)
     defaults = FieldOptions()
-    for name in ("k1", "k2", "k_c", "k_r", "k_s", "k_theta", "gamma", "reactive", "bump", "law", "avoidance",
+    for name in ("k_r", "k_s", "gamma", "reactive", "bump", "avoidance",
                  "wdot_max", "exit_margin", "sensing_range_m", "trigger", "trigger_horizon_turns", "gamma_margin_m",
                  "w_episode", "guard"):
         assert getattr(plan.options, name) == getattr(defaults, name), name
+    d = plan.derivation
+    assert (plan.options.law, plan.options.k_theta, plan.options.k1, plan.options.k2, plan.options.k_c) == (
+        d.law, d.k_theta, d.k_path, d.k_path, d.k_c)
     assert plan.options.length_scale_m == pytest.approx(250.0 / 5.0)   # auto ℓ = extent / 5
 
 

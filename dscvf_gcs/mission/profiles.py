@@ -30,6 +30,7 @@ class AircraftProfile(BaseModel):
     safety_radius_m: Positive
     jsbsim_model: str
     loiter_radius_m: Positive | None = None     # the autopilot's own loiter radius (release, WP_LOITER_RAD)
+    heading_lag_s: Positive | None = None       # turn-command lag (roll-in + link); unset: 0.8 s (gains.py)
     sitl: dict | None = None
 
     @model_validator(mode="after")

@@ -14,6 +14,24 @@ def _num(x: float) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.4g}"
 
 
+def _gains_lines(plan) -> list[str]:
+    """The derived defaults (aircraft missions) and the loops of the gains flown (mission/gains.py)."""
+    d = plan.derivation
+    if d is None:
+        return []
+    given = sorted(set(plan.mission.field.model_dump(exclude_none=True)) & {"law", "k_theta", "k1", "k2", "k_c"})
+    lines = ["gains: " + ("derived (none given)" if not given else
+                          f"given {', '.join(given)}; derived for the rest") + ":"]
+    lines += [f"  {note}" for note in d.notes]
+    p = d.prediction
+    if p is not None:
+        path_pm = "no crossover" if math.isnan(p.path_margin_deg) else f"{p.path_margin_deg:.0f} deg"
+        lines.append(f"  predicted with the gains flown: heading-loop phase margin {p.heading_margin_deg:.0f} deg, "
+                     f"path loop {path_pm}, convergence within {p.convergence_m:.4g} m, field turn "
+                     f"{p.field_turn_share:.2f} of the limit, w update rate x period {p.w_rate_period:.2f}")
+    return lines
+
+
 def plan_text(plan) -> str:
     m = plan.mission
     o = plan.options
@@ -33,6 +51,7 @@ def plan_text(plan) -> str:
                  f"k_r {o.k_r:g}, k_s {o.k_s:g}, k_theta {o.k_theta:g}, gamma {gamma}, reactive {o.reactive}, "
                  f"bump {o.bump}, law {o.law}, avoidance {o.avoidance}, sensing {o.sensing_range_m:g} m, "
                  f"trigger {o.trigger}, gamma margin {o.gamma_margin_m:g} m, w_episode {o.w_episode}, guard {o.guard}")
+    lines += _gains_lines(plan)
     w = m.wind
     lines.append(f"wind: {w.speed_mps:g} m/s from {w.from_deg:g} deg, turbulence {w.turbulence}; "
                  f"control: {m.control.command} at {m.control.rate_hz:g} Hz, {m.control.duration_s:g} s "

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 from dscvf_gcs.field import Coordination, FieldOptions, Obstacles, RobotStates, edges_graph, even_offsets
 from dscvf_gcs.field.paths import Path, make_path, nearest_w
 
-from . import checks
+from . import checks, gains
 from . import limits as L
 from .errors import MissionError, Problem
 from .frame import LocalFrame
@@ -64,6 +64,7 @@ class Plan:
     frame: LocalFrame | None
     profiles: dict[str, AircraftProfile] = field(default_factory=dict)
     warnings: list[Problem] = field(default_factory=list)
+    derivation: gains.Derivation | None = None   # the derived default gains (aircraft missions), with the reasons
 
     @property
     def n(self) -> int:
@@ -120,8 +121,8 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
         problems.append(Problem("error", "origin", "is required when vehicles are aircraft (type: ...). Fix: add "
                                 "origin: {lat_deg: ..., lon_deg: ..., alt_amsl_m: ...}"))
     problems += checks.check_sysids([v.sysid for v in vehicles])
-    options = _options(mission, paths[0], problems)
     edges = _edges(mission, problems)
+    options, derivation = _options(mission, paths, limits, edges, problems)
     problems += checks.check_connected(n, edges, limits.labels)
     w_star = _offsets(mission, paths[0], problems)
 
@@ -164,7 +165,7 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
                 altitude_m=limits.altitude_m, start_pos_m=start_pos, start_course_rad=start_course,
                 start_alt_m=start_alt, obstacle_center_m=obstacle_center, obstacle_radius_m=obstacle_radius,
                 obstacle_names=obstacle_names, edges=edges, laplacian=edges_graph(n, edges), w_star=w_star, w0=w0,
-                frame=frame, profiles=limits.profiles, warnings=problems)
+                frame=frame, profiles=limits.profiles, warnings=problems, derivation=derivation)
 
 
 def _paths(mission: Mission, problems: list[Problem]):
@@ -317,16 +318,108 @@ def _aircraft_problems(i, type_name, profile, airspeed, roll, wind_mps, label, f
     return out
 
 
-def _options(mission: Mission, path: Path, problems: list[Problem]) -> FieldOptions | None:
-    """FieldOptions from the keys given (the rest keep the field library's defaults); auto ℓ (R2)."""
+DERIVED_KEYS = ("law", "k_theta", "k1", "k2", "k_c")
+
+
+def _options(mission: Mission, paths: list[Path], limits: "_Limits", edges, problems: list[Problem]):
+    """FieldOptions from the keys given; for an aircraft mission the gains left out are derived from the aircraft's
+    physics and the paths' geometry (gains.py), the rest keep the field library's defaults (the paper's). Auto ℓ is
+    extent/5 (R2), raised where the w update would not stay monotone. Returns (options, derivation or None)."""
     settings = mission.field.model_dump(exclude_none=True, exclude={"length_scale_m"})
     scale = mission.field.length_scale_m
-    length_scale_m = path.extent_m() / AUTO_SCALE_DIVISOR if scale == "auto" else float(scale)
+    auto_scale_m = paths[0].extent_m() / AUTO_SCALE_DIVISOR
+    length_scale_m = auto_scale_m if scale == "auto" else float(scale)
+    aircraft = [i for i, v in enumerate(mission.vehicles) if v.is_aircraft]
+    derivation = None
+    if aircraft and len(aircraft) == len(mission.vehicles) and not np.any(np.isnan(limits.turn_radius_m)):
+        stats = gains.path_stats(paths)
+        vehicles = _derivation_vehicles(limits)
+        lam = gains.laplacian_lambda_max(edges_graph(len(mission.vehicles), edges))
+        derivation = gains.derive(stats, vehicles, lam, mission.control.rate_hz, auto_scale_m)
+        given = set(settings)
+        if "k1" in given and "k2" not in given:
+            settings["k2"] = settings["k1"]
+        if "k2" in given and "k1" not in given:
+            settings["k1"] = settings["k2"]
+        defaults = {"law": derivation.law, "k_theta": derivation.k_theta, "k1": derivation.k_path,
+                    "k2": derivation.k_path, "k_c": derivation.k_c}
+        for key in DERIVED_KEYS:
+            settings.setdefault(key, defaults[key])
+        if scale == "auto" and not given & {"k1", "k2", "k_c"}:
+            length_scale_m = derivation.length_scale_m
+        elif scale == "auto":   # gains given: the floor of ℓ for those gains
+            k_path = max(settings["k1"], settings["k2"])
+            length_scale_m = max(auto_scale_m, gains.min_length_scale_m(
+                vehicles.ground_speed_max_mps, k_path, settings["k_c"], lam, stats, 1.0 / mission.control.rate_hz))
     try:
-        return FieldOptions(length_scale_m=length_scale_m, **settings)
+        options = FieldOptions(length_scale_m=length_scale_m, **settings)
     except ValueError as exc:
         problems.append(Problem("error", "field", f"{exc}. Fix: correct that field setting"))
-        return None
+        return None, derivation
+    if derivation is not None:
+        problems += _loop_problems(mission, paths, limits, edges, options, derivation)
+    return options, derivation
+
+
+def _derivation_vehicles(limits: "_Limits") -> gains.Vehicles:
+    """The fastest ground speed, the widest turn and the longest lag of the fleet: one set of gains for all."""
+    lags = [p.heading_lag_s for p in limits.profiles.values() if p.heading_lag_s is not None]
+    return gains.Vehicles(ground_speed_max_mps=float(np.max(limits.ground_speed_max_mps)),
+                          turn_radius_m=float(np.max(limits.turn_radius_m)),
+                          heading_lag_s=max(lags) if lags else gains.HEADING_LAG_S)
+
+
+def _loop_problems(mission, paths, limits, edges, options: FieldOptions, derivation) -> list[Problem]:
+    """The loops the mission's gains make with its aircraft (gains.predict): an unstable heading loop or w update is
+    an error, a thin margin or a field that asks for more turn than the aircraft has a warning."""
+    stats = gains.path_stats(paths)
+    vehicles = _derivation_vehicles(limits)
+    lam = gains.laplacian_lambda_max(edges_graph(len(mission.vehicles), edges))
+    k_path = max(options.k1, options.k2)
+    pred = gains.predict(options.k_theta, k_path, options.k_c, options.length_scale_m, options.law, stats, vehicles,
+                         lam, mission.control.rate_hz)
+    derivation.prediction = pred
+    out = []
+    lag = vehicles.heading_lag_s
+    if pred.heading_margin_deg <= 0:
+        period_s = 4.0 * lag
+        out.append(Problem("error", "field.k_theta",
+                           f"{options.k_theta:g} 1/s makes the heading loop unstable with the autopilot's {lag:g} s "
+                           f"turn lag (phase margin {pred.heading_margin_deg:.0f} deg): the bank command would swing "
+                           f"between its limits every ~{period_s:.2g} s. Fix: leave k_theta out (derived: "
+                           f"{derivation.k_theta:.3g}) or use at most "
+                           f"{math.radians(90.0 - gains.HEADING_MARGIN_WARN_DEG) / lag:.3g}"))
+    elif pred.heading_margin_deg < gains.HEADING_MARGIN_WARN_DEG:
+        out.append(Problem("warning", "field.k_theta",
+                           f"{options.k_theta:g} 1/s leaves the heading loop {pred.heading_margin_deg:.0f} deg of "
+                           f"phase margin against the {lag:g} s turn lag (the bank command will ring). Fix: leave it "
+                           f"out (derived: {derivation.k_theta:.3g})"))
+    if not math.isnan(pred.path_margin_deg) and pred.path_margin_deg < gains.HEADING_MARGIN_WARN_DEG:
+        level = "error" if pred.path_margin_deg <= 0 else "warning"
+        out.append(Problem(level, "field.k1",
+                           f"k1/k2 {k_path:g} converge onto the path within {pred.convergence_m:.3g} m, too fast for "
+                           f"the heading loop (path-loop phase margin {pred.path_margin_deg:.0f} deg): the aircraft "
+                           f"would weave about its path. Fix: leave k1 and k2 out (derived: {derivation.k_path:.3g})"))
+    given = set(mission.field.model_dump(exclude_none=True))
+    if pred.field_turn_share > 1.0 and given & {"k1", "k2"}:   # derived: only a path near ρ (checks.py warns)
+        out.append(Problem("warning", "field.k1",
+                           f"k1/k2 {k_path:g} (convergence within {pred.convergence_m:.3g} m) plus the path's own "
+                           f"curvature ask for {pred.field_turn_share:.2f} x the turn an aircraft of radius "
+                           f"{vehicles.turn_radius_m:.3g} m can fly: it will saturate and overshoot its path. Fix: "
+                           f"leave k1 and k2 out (derived: {derivation.k_path:.3g}) or give a path with wider turns"))
+    if pred.w_rate_period >= 2.0:
+        out.append(Problem("error", "field",
+                           f"the w update is unstable at {mission.control.rate_hz:g} Hz: with k1/k2 {k_path:g}, k_c "
+                           f"{options.k_c:g} and length scale {options.length_scale_m:.4g} m its rate times the "
+                           f"control period is {pred.w_rate_period:.2f} (>= 2), so w would run away. Fix: leave the "
+                           f"gains and length_scale_m out (derived), or raise control.rate_hz"))
+    elif pred.w_rate_period > gains.W_RATE_PERIOD_MAX:
+        out.append(Problem("warning", "field",
+                           f"the w update overshoots at {mission.control.rate_hz:g} Hz (rate x period "
+                           f"{pred.w_rate_period:.2f} > {gains.W_RATE_PERIOD_MAX:g}): spacing errors will alternate in "
+                           f"sign step to step. Fix: leave the gains and length_scale_m out (derived), or raise "
+                           f"control.rate_hz"))
+    return out
 
 
 def _edges(mission: Mission, problems: list[Problem]) -> list[tuple[int, int]]:

@@ -18,6 +18,8 @@ from dscvf_gcs.station.laws import (
     compass_course_deg,
     course_to_heading_rate_rps,
     dead_reckon,
+    ground_speed_band_mps,
+    planned_ground_speed_mps,
     turn_limit_rps,
     turn_rate_from_roll_rps,
     wrap_pi,
@@ -143,6 +145,30 @@ def test_course_rate_becomes_heading_rate_in_wind():
     # never beyond ū, whatever the wind
     assert float(course_to_heading_rate_rps(0.45, 30.0, 20.0, 0.5)) == pytest.approx(0.5)
     assert float(course_to_heading_rate_rps(-0.45, 30.0, 20.0, 0.5)) == pytest.approx(-0.5)
+
+
+def test_the_flyable_ground_speed_band_of_a_closed_path_in_wind():
+    """Every course of a circle: downwind needs V_g ≥ lo + W, upwind allows V_g ≤ hi − W; crosswind courses are
+    inside that (the wind triangle). The Aerosonde's 17.5..29.5 m/s (0.5 m/s inside its limits)."""
+    courses = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+    wind_east = np.array([6.0, 0.0])
+    lo, hi = ground_speed_band_mps(17.5, 29.5, wind_east, courses)
+    assert (lo, hi) == (pytest.approx(23.5), pytest.approx(23.5))
+    # each course's own range holds the band
+    for course in (0.0, 0.5 * math.pi, math.pi, -2.0):
+        c_lo, c_hi = ground_speed_band_mps(17.5, 29.5, wind_east, np.array([course]))
+        assert c_lo <= lo + 1e-9 and hi - 1e-9 <= c_hi
+        air = np.hypot(23.5 * math.cos(course) - 6.0, 23.5 * math.sin(course))    # the wind triangle
+        assert 17.5 - 1e-9 <= air <= 29.5 + 1e-9
+    # a line flown east only (downwind): any V_g from lo + W to hi + W
+    assert ground_speed_band_mps(17.5, 29.5, wind_east, np.array([0.0])) == (pytest.approx(23.5),
+                                                                               pytest.approx(35.5))
+
+
+def test_the_planned_ground_speed_is_the_nearest_one_the_path_can_fly():
+    assert planned_ground_speed_mps(22.0, (20.5, 26.5)) == 22.0        # 3 m/s: the cruise airspeed is flyable
+    assert planned_ground_speed_mps(22.0, (23.5, 23.5)) == 23.5        # 6 m/s: only 23.5 m/s flies every course
+    assert planned_ground_speed_mps(22.0, (27.5, 19.5)) == 23.5        # 10 m/s: none does: the middle
 
 
 def test_heartbeat_period_keeps_two_beats_per_vehicle_second():

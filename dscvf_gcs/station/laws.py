@@ -124,6 +124,29 @@ def airspeed_for_ground_speed_mps(ground_speed_mps, course_rad, wind_enu_mps):
     return np.hypot(air[..., 0], air[..., 1])
 
 
+def ground_speed_band_mps(airspeed_lo_mps, airspeed_hi_mps, wind_enu_mps, course_rad):
+    """The ground speeds an aircraft holds on every one of `course_rad` (its path's courses) in wind W with an
+    airspeed in [lo, hi]: [max over courses of V_g(lo), min over courses of V_g(hi)], V_g(V_a) = W·t +
+    √(V_a² − (W×t)²). Empty (lo > hi) when no one ground speed is flyable on all of them."""
+    t = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)
+    w = np.asarray(wind_enu_mps, dtype=float)
+    along = t @ w
+    cross_sq = np.maximum(float(w @ w) - along ** 2, 0.0)
+    low = along + np.sqrt(np.maximum(airspeed_lo_mps ** 2 - cross_sq, 0.0))
+    high = along + np.sqrt(np.maximum(airspeed_hi_mps ** 2 - cross_sq, 0.0))
+    return float(np.max(low)), float(np.min(high))
+
+
+def planned_ground_speed_mps(planned_mps: float, band_mps: tuple[float, float]) -> float:
+    """The ground speed the field and the spacing term centre on: the planned airspeed where the whole path can
+    fly it in this wind, else the nearest speed that it can; the middle of the band when no one speed is flyable
+    everywhere (the ground speed must then swing each lap, and the spacing with it: decisions/wind-spacing.md)."""
+    lo, hi = band_mps
+    if lo > hi:
+        return 0.5 * (lo + hi)
+    return float(np.clip(planned_mps, lo, hi))
+
+
 def spacing_ground_speed_mps(planned_mps, consensus, degree, metres_per_w):
     """Planned ground speed plus the spacing term: c_i/deg_i is the mean w-lag on the graph edges, in metres
     along the path through |f′(w)|."""

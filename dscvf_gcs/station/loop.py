@@ -423,7 +423,9 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
             safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
             priority=np.arange(n), path_index=self.path_index)
-        coordination = self.fld.Coordination(laplacian=self._laplacian_for(pic.controlled), w_star=self.w_star)
+        laplacian = self._laplacian_for(pic.controlled)
+        coordination = self.fld.Coordination(laplacian=laplacian, w_star=self.w_star,
+                                             consensus=self._phase_consensus(w_field, laplacian, pic.tracks))
         w_before = np.array(self.memory.w, dtype=float)
         self.memory.w = w_field
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
@@ -458,7 +460,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         joined = np.array([lv.joined for lv in self.live])
         progress = self._ground_per_progress(w, pic.pos_dr, pic.course_dr,
                                              pic.controlled & joined & ~np.asarray(commands.avoiding, dtype=bool))
-        return metres_per_w, self._ground_speed_targets(commands.coordination_error, metres_per_w) * progress
+        return metres_per_w, self._ground_speed_targets(commands.coordination_error, metres_per_w, w,
+                                                        pic.tracks) * progress
 
     def _command(self, pic: Picture, dec: Decision) -> None:
         """Setpoints to the commanded aircraft (one aircraft's failure never stops the others'), then the blind."""

@@ -13,6 +13,7 @@ import numpy as np
 
 from dscvf_gcs.mission.frame import wind_velocity_mps
 from dscvf_gcs.station.engage import describe
+from dscvf_gcs.station.phase import PhaseMap
 from dscvf_gcs.station.laws import (
     GROUND_SPEED_FILTER_S,
     GROUND_SPEED_INT_MAX_MPS,
@@ -24,20 +25,80 @@ from dscvf_gcs.station.laws import (
     SPEED_MIN_PERIOD_S,
     SPEED_RESEND_MPS,
     airspeed_for_ground_speed_mps,
+    ground_speed_band_mps,
+    planned_ground_speed_mps,
     spacing_ground_speed_mps,
 )
 
 log = logging.getLogger("dscvf_gcs.station")
 
+PATH_COURSE_SAMPLES = 256     # tangent courses per path for the flyable ground-speed band
+PHASE_WIND_TOL_MPS = 0.5      # the phase maps are rebuilt when the fleet's wind estimate moves by more
+
 
 class SpeedHoldMixin:
     """Ground-speed targets and the airspeed setpoints that hold them."""
 
-    def _ground_speed_targets(self, consensus, metres_per_w) -> np.ndarray:
-        """Planned ground speed plus the spacing term (laws.spacing_ground_speed_mps)."""
-        planned = np.array([a.airspeed_mps for a in self.setup.aircraft], dtype=float)
+    def _ground_speed_targets(self, consensus, metres_per_w, w, tracks) -> np.ndarray:
+        """The planned ground speed — the nearest one the path's courses can fly in the wind, or on a closed path
+        where none can, the phase map's profile g(w) (phase.py) — plus the spacing term
+        (laws.spacing_ground_speed_mps), whose lag is in metres per unit of the consensus' phase."""
+        planned = np.empty(self.n)
+        metres_per_c = np.asarray(metres_per_w, dtype=float).copy()
+        maps = self._phase_maps(tracks)
+        for k in range(len(self.setup.paths)):
+            rows = np.flatnonzero(self.path_index == k)
+            phase = maps[k]
+            if phase is None:        # open path: its own courses' band, per aircraft
+                for i in rows:
+                    planned[i] = self._planned_ground_speed_mps(i, tracks[i])
+                continue
+            w_k = np.where(np.isfinite(w[rows]), w[rows], 0.0)
+            planned[rows] = phase.ground_speed_mps(w_k)
+            metres_per_c[rows] = metres_per_c[rows] / phase.ds_dw(w_k)
         return spacing_ground_speed_mps(planned, consensus, np.asarray(self._lap_sub.diagonal()).ravel(),
-                                        metres_per_w)
+                                        metres_per_c)
+
+    def _planned_ground_speed_mps(self, i: int, track) -> float:
+        lv = self.live[i]
+        lo, hi = lv.airspeed_min_mps + SPEED_MARGIN_MPS, lv.airspeed_max_mps - SPEED_MARGIN_MPS
+        courses = self._path_courses_rad[self.path_index[i]]
+        return planned_ground_speed_mps(self.setup.aircraft[i].airspeed_mps,
+                                        ground_speed_band_mps(lo, hi, self._wind_vector(track), courses))
+
+    def _phase_maps(self, tracks) -> list:
+        """One PhaseMap per closed path (None for open ones), for the fleet's mean wind and the airspeed band every
+        aircraft on that path can fly; rebuilt when the wind moves by more than PHASE_WIND_TOL_MPS."""
+        wind = np.mean([self._wind_vector(tr) for tr in tracks], axis=0) if len(tracks) else np.zeros(2)
+        cached = getattr(self, "_phase_cache", None)
+        if cached is not None and np.linalg.norm(cached[0] - wind) <= PHASE_WIND_TOL_MPS:
+            return cached[1]
+        maps = []
+        for k, path in enumerate(self.setup.paths):
+            rows = np.flatnonzero(self.path_index == k)
+            if path.period_w is None or len(rows) == 0:
+                maps.append(None)
+                continue
+            lo = max(self.live[i].airspeed_min_mps for i in rows) + SPEED_MARGIN_MPS
+            hi = min(self.live[i].airspeed_max_mps for i in rows) - SPEED_MARGIN_MPS
+            planned = float(np.median([self.setup.aircraft[i].airspeed_mps for i in rows]))
+            maps.append(PhaseMap(path, wind, lo, hi, planned))
+        self._phase_cache = (wind, maps)
+        return maps
+
+    def _phase_consensus(self, w, laplacian, tracks):
+        """c = −L(s(w) − w*) on the phase of each closed path (phase.py); None where every map is the identity
+        (the field then takes the paper's c = −L(w − w*))."""
+        maps = self._phase_maps(tracks)
+        if all(m is None or m.identity for m in maps):
+            return None
+        s = np.array(w, dtype=float)
+        for k, phase in enumerate(maps):
+            rows = np.flatnonzero((self.path_index == k) & np.isfinite(s))
+            if phase is not None and len(rows):
+                s[rows] = phase.s(s[rows])
+        s = np.where(np.isfinite(s), s, self.w_star)
+        return -(laplacian @ (s - self.w_star))
 
     def _ground_per_progress(self, w, pos_m, course_rad, active) -> np.ndarray:
         """Progress feed-forward of the speed law: the ground speed that moves f(w) along the path at the target

@@ -36,6 +36,11 @@ def stats_rms_p95_max(samples, empty=None) -> dict:
     return {"rms": float(np.sqrt(np.mean(x * x))), "p95": float(np.percentile(x, 95)), "max": float(np.max(x))}
 
 
+def _rms_max(samples) -> dict:
+    stats = stats_rms_p95_max(samples)
+    return {"rms": stats["rms"], "max": stats["max"]}
+
+
 def _min_or_none(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
@@ -62,6 +67,7 @@ class StepSample:
     bank_cmd_rad: np.ndarray         # (N,) bank the command corresponds to, atan(u·V_air/g)
     bank_limit_rad: np.ndarray       # (N,) φ_max
     metres_per_w: np.ndarray         # (N,) |f'(w)|: path metres per unit of w
+    phase: np.ndarray | None = None  # (N,) the consensus' phase s(w) (station/phase.py: spacing in time); None: w
 
 
 @dataclass
@@ -83,6 +89,8 @@ class FleetMetrics:
     _path_err_free: list = field(default_factory=list)
     _coord_w_free: list = field(default_factory=list)
     _coord_m_free: list = field(default_factory=list)
+    _spacing: list = field(default_factory=list)
+    _spacing_free: list = field(default_factory=list)
     _last_avoid_t_s: np.ndarray = field(default=None)  # type: ignore[assignment]
     _min_sep_m: np.ndarray = field(default=None)  # type: ignore[assignment]
     _min_clear_m: np.ndarray = field(default=None)  # type: ignore[assignment]
@@ -116,6 +124,8 @@ class FleetMetrics:
         self._path_err_free = [[] for _ in range(n)]
         self._coord_w_free = [[] for _ in range(n)]
         self._coord_m_free = [[] for _ in range(n)]
+        self._spacing = [[] for _ in range(n)]
+        self._spacing_free = [[] for _ in range(n)]
         self._last_avoid_t_s = np.full(n, -np.inf)
         self.recover_time_s = np.broadcast_to(np.asarray(self.recover_time_s, dtype=float), (n,)).copy()
         if np.any(~np.isfinite(self.recover_time_s)) or np.any(self.recover_time_s < 0):
@@ -175,18 +185,26 @@ class FleetMetrics:
         settled = self._settled(s)
         a, b = self.edges[:, 0], self.edges[:, 1]
         live = settled[a] & settled[b]
-        err_w = np.abs(s.w[a] - s.w[b] - (self.w_star[a] - self.w_star[b]))
-        n = len(s.w)
-        worst_w = np.full(n, -np.inf)
-        np.maximum.at(worst_w, a[live], err_w[live])
-        np.maximum.at(worst_w, b[live], err_w[live])
+        worst_w = self._worst_edge(s.w, a, b, live)
+        phase = s.w if s.phase is None else s.phase
+        worst_s = worst_w if s.phase is None else self._worst_edge(phase, a, b, live)
         fleet_free = not np.any(s.controlled & s.avoiding)
         for i in np.flatnonzero(np.isfinite(worst_w)):
             self._coord_w[i].append(float(worst_w[i]))
             self._coord_m[i].append(float(worst_w[i] * s.metres_per_w[i]))
+            self._spacing[i].append(float(worst_s[i]))
             if fleet_free:
                 self._coord_w_free[i].append(float(worst_w[i]))
                 self._coord_m_free[i].append(float(worst_w[i] * s.metres_per_w[i]))
+                self._spacing_free[i].append(float(worst_s[i]))
+
+    def _worst_edge(self, x, a, b, live) -> np.ndarray:
+        """Per aircraft, the largest |x_a − x_b − Δ_ab| over its live graph edges (−inf without one)."""
+        err = np.abs(x[a] - x[b] - (self.w_star[a] - self.w_star[b]))
+        worst = np.full(len(x), -np.inf)
+        np.maximum.at(worst, a[live], err[live])
+        np.maximum.at(worst, b[live], err[live])
+        return worst
 
     def _record_separation(self, p: StepSample, s: StepSample) -> None:
         n = len(s.w)
@@ -245,6 +263,8 @@ class FleetMetrics:
             "path_error_free_m": stats_rms_p95_max(self._path_err_free[i]),
             "coordination_error_free": {"rms": free_w["rms"], "max": free_w["max"],
                                         "rms_m": free_m["rms"], "max_m": free_m["max"]},
+            "spacing_error": _rms_max(self._spacing[i]),
+            "spacing_error_free": _rms_max(self._spacing_free[i]),
             "free_recover_time_s": float(self.recover_time_s[i]),
             "path_error_samples": {"settled": len(self._path_err[i]), "free": len(self._path_err_free[i])},
             "coordination_samples": {"settled": len(self._coord_w[i]), "free": len(self._coord_w_free[i])},
@@ -264,6 +284,8 @@ class FleetMetrics:
             "path_error_free_p95_m": worst("p95", self._path_err_free),
             "coordination_error_max": worst("max", self._coord_w),
             "coordination_error_free_max": worst("max", self._coord_w_free),
+            "spacing_error_max": worst("max", self._spacing),
+            "spacing_error_free_max": worst("max", self._spacing_free),
             "min_separation_m": _min_or_none(np.min(self._min_sep_m, initial=np.inf)),
             "min_obstacle_clearance_m": _min_or_none(np.min(self._min_clear_m, initial=np.inf)),
             "separation_violations": int(self.separation_violations),

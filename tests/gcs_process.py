@@ -80,7 +80,7 @@ def finish(proc, timeout_wall_s=120.0):
     return proc.returncode, out, err
 
 
-def load_summary(out_dir):
+def load_summary(out_dir, sysids=SYSIDS):
     summary = json.loads((Path(out_dir) / "summary.json").read_text())
     assert TOP_KEYS <= set(summary)
     rate = summary["control_rate_hz"]
@@ -94,7 +94,7 @@ def load_summary(out_dir):
         assert rate["starved"] == (rate["missed_steps"] > STARVED_FRACTION * rate["expected_steps"]
                                    or rate["late_steps"] > STARVED_FRACTION * rate["steps"])
     assert FLEET_KEYS <= set(summary["fleet"])
-    assert [a["sysid"] for a in summary["aircraft"]] == SYSIDS
+    assert [a["sysid"] for a in summary["aircraft"]] == list(sysids)
     for a in summary["aircraft"]:
         assert AIRCRAFT_KEYS <= set(a), AIRCRAFT_KEYS - set(a)
         assert {"rms", "p95", "max"} <= set(a["path_error_m"]) and {"rms", "p95", "max"} <= set(a["path_error_free_m"])

@@ -57,7 +57,7 @@ CIRCLE_RADIUS_M = 250.0                       # the loiter circle (w is its angl
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE_SPEEDUP):
+def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE_SPEEDUP, sysids=SYSIDS):
     """A whole flight to its --duration, judged only once its loop kept up (control_rate_hz.starved false: at most
     STARVED_FRACTION of its periods missed or late): the figures are then the field's, not a starved loop's. A
     starved flight (a slow or busy host) is reported and flown again at the next of SLOWER_SPEEDUPS; the summary
@@ -72,7 +72,7 @@ def fly_on_time(out_dir, duration_s, *extra, mission=MISSION, speedup=ACCEPTANCE
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
         assert rc == 0, err[-3000:]
-        summary = load_summary(out)
+        summary = load_summary(out, sysids)
         assert summary["stop_reason"] == "duration" and summary["sim_time_s"] >= duration_s
         rate = summary["control_rate_hz"]
         if not rate["starved"]:
@@ -448,3 +448,54 @@ def test_free_tracking_in_wind_and_turbulence_meets_the_acceptance(tmp_path):
         assert a["path_error_free_m"]["p95"] <= PATH_ERROR_P95_MAX_M, a
         assert a["coordination_samples"]["settled"] >= 0.9 * 60 * summary["control_rate_hz"]["target"]
         assert a["coordination_error"]["max"] <= COORDINATION_MAX_W, a
+
+
+def _without_gains(mission: dict) -> dict:
+    for key in ("law", "k_theta", "k1", "k2", "k_c"):
+        mission["field"].pop(key, None)
+    return mission
+
+
+def test_tracking_and_spacing_in_strong_wind_with_the_derived_gains(tmp_path):
+    """The loiter circle without its tower in 10 m/s wind, the gains left to the derivation (mission/gains.py). No
+    one ground speed flies every course there (the Aerosonde's 17.5..29.5 m/s: ≥ 27.5 downwind, ≤ 19.5 upwind), so
+    the aircraft are spaced in time (station/phase.py): the acceptance's 10 m path-error p95 and 5° of spacing, the
+    spacing measured in time (spacing_error: the phase, w's angle in calm)."""
+    import yaml
+
+    mission = _without_gains(yaml.safe_load(MISSION.read_text()))
+    mission.update(name="loiter-wind-10", obstacles=[])
+    mission["wind"]["speed_mps"] = 10.0
+    mission_path = tmp_path / "loiter_wind_10.yaml"
+    mission_path.write_text(yaml.safe_dump(mission))
+    summary, _ = fly_on_time(tmp_path / "run", 180.0, "--no-plots", mission=mission_path)
+    assert_safe(summary)
+    fleet = summary["fleet"]
+    assert fleet["path_error_free_p95_m"] <= PATH_ERROR_P95_MAX_M, fleet
+    assert fleet["spacing_error_free_max"] <= COORDINATION_MAX_W, fleet
+    # the w spacing swings with the ground speed: more than the time spacing, as the wind's profile makes it
+    assert fleet["coordination_error_free_max"] > fleet["spacing_error_free_max"]
+
+
+def test_the_derived_gains_fly_a_large_circle(tmp_path):
+    """Eight Aerosondes on a 1,200 m circle (gains left out, so derived: k1 = k2 = R/d with d = 127 m): with the
+    250 m loiter's gains the convergence distance would be 600 m and the aircraft would drift ~100 m off after
+    engaging. The acceptance's 10 m and 5°, 0 violations."""
+    import yaml
+
+    radius_m, n = 1200.0, 8
+    mission = _without_gains(yaml.safe_load(MISSION.read_text()))
+    mission.update(name="circle-1200", obstacles=[])
+    mission["path"]["radius_m"] = radius_m
+    mission["vehicles"] = [{"sysid": i + 1, "type": "aerosonde",
+                            "start": {"pos_m": [round(radius_m * math.sin(2 * math.pi * i / n), 3),
+                                                round(radius_m * math.cos(2 * math.pi * i / n), 3)],
+                                      "course_deg": -360.0 * i / n}} for i in range(n)]
+    mission_path = tmp_path / "circle_1200.yaml"
+    mission_path.write_text(yaml.safe_dump(mission))
+    summary, _ = fly_on_time(tmp_path / "run", 180.0, "--no-plots", mission=mission_path,
+                             sysids=list(range(1, n + 1)))
+    assert_safe(summary)
+    fleet = summary["fleet"]
+    assert fleet["path_error_free_p95_m"] <= PATH_ERROR_P95_MAX_M, fleet
+    assert fleet["coordination_error_free_max"] <= COORDINATION_MAX_W, fleet

@@ -493,7 +493,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             avoiding=np.asarray(c.avoiding, dtype=bool), roll_rad=pic.roll,
             turn_rate_cmd_rps=np.asarray(c.turn_rate_cmd_rps, dtype=float), turn_limit_rps=dec.u_bar,
             bank_cmd_rad=np.abs(dec.bank_cmd), bank_limit_rad=np.radians(dec.roll_limit),
-            metres_per_w=dec.metres_per_w)
+            metres_per_w=dec.metres_per_w, phase=self._phase_of(dec.w, pic.tracks))
         self.metrics.record(sample)
         if self.history is not None:
             self.history.append(self.t_ctrl_s, np.where(known[:, None], pic.pos_dr, np.nan), pic.controlled,

@@ -86,9 +86,8 @@ class SpeedHoldMixin:
         self._phase_cache = (wind, maps)
         return maps
 
-    def _phase_consensus(self, w, laplacian, tracks):
-        """c = −L(s(w) − w*) on the phase of each closed path (phase.py); None where every map is the identity
-        (the field then takes the paper's c = −L(w − w*))."""
+    def _phase_of(self, w, tracks):
+        """s(w) of every aircraft on its path's phase map (phase.py), or None when every map is the identity."""
         maps = self._phase_maps(tracks)
         if all(m is None or m.identity for m in maps):
             return None
@@ -97,6 +96,14 @@ class SpeedHoldMixin:
             rows = np.flatnonzero((self.path_index == k) & np.isfinite(s))
             if phase is not None and len(rows):
                 s[rows] = phase.s(s[rows])
+        return s
+
+    def _phase_consensus(self, w, laplacian, tracks):
+        """c = −L(s(w) − w*) on the phase of each closed path (phase.py); None where every map is the identity
+        (the field then takes the paper's c = −L(w − w*))."""
+        s = self._phase_of(w, tracks)
+        if s is None:
+            return None
         s = np.where(np.isfinite(s), s, self.w_star)
         return -(laplacian @ (s - self.w_star))
 

@@ -358,6 +358,23 @@ def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(st
     off = dataclasses.replace(st.setup.options, guard="off")
     np.testing.assert_array_equal(static_safety_radius_m(st.safety_radius_m, st.field_radius_m, off),
                                   st.field_radius_m)
+    both = dataclasses.replace(st.setup.options, guard="towers+aircraft")
+    np.testing.assert_array_equal(static_safety_radius_m(st.safety_radius_m, st.field_radius_m, both),
+                                  st.safety_radius_m)
+
+
+def test_the_separation_guard_carries_the_stations_lag_in_its_pair_margin():
+    """guard: aircraft takes the true r_c (its margin (v_i + v_j)·(dt + lag) is the lag allowance): the station
+    raises separation_lag_s to TRACKING_LAG_S, never lowers a larger one, and leaves other guards alone."""
+    import dataclasses
+
+    from dscvf_gcs.field import FieldOptions
+    from dscvf_gcs.station.laws import TRACKING_LAG_S, separation_options
+    assert separation_options(FieldOptions(guard="aircraft")).separation_lag_s == TRACKING_LAG_S
+    assert separation_options(FieldOptions(guard="towers+aircraft", separation_lag_s=3.0)).separation_lag_s == 3.0
+    towers = FieldOptions(guard="towers")
+    assert separation_options(towers) is towers
+    assert dataclasses.replace(towers).separation_lag_s == 0.0
 
 
 def test_the_speed_law_stays_inside_the_autopilots_airspeed_range():

@@ -394,7 +394,9 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         u = np.where(degenerate, sign * robots.turn_limit_rps, u)
         saturated = saturated | degenerate
     if options.guard in ("aircraft", "towers+aircraft"):
-        u, changed = guard_separation(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, rc_n,
+        # the pair margin carries the lag (separation_lag_s): the certificate takes the r_c given against static
+        # obstacles, which a caller with a lag-margin radius sets to the true r_c (station/laws.py)
+        u, changed = guard_separation(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, rc_static_n,
                                       _cooperative_robots(robots, sensed), dt_s, options.separation_lag_s,
                                       options.sensing_range_m / scale)
         saturated = saturated | (changed & (np.abs(u) >= robots.turn_limit_rps))

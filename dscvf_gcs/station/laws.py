@@ -45,13 +45,23 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
 
 
 def static_safety_radius_m(safety_radius_m, field_radius_m, options):
-    """r_c against the towers (RobotStates.static_safety_radius_m): with `guard: towers` the true r_c, else the
-    lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's barrier closes on a tower's Q no faster than
+    """r_c against the towers (RobotStates.static_safety_radius_m): with the tower guard (`guard: towers` or
+    `towers+aircraft`) the true r_c, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's barrier closes on a tower's Q no faster than
     e^(−ū·t), so the roll-in lag costs a share of the clearance left, not a fixed V·lag (DSCVF's trigger alone fires
     with a full turn grazing Q: it needs the margin; docs/design/decisions/lag-margin.md). The discs of other
     aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
-    (step())."""
-    return np.asarray(safety_radius_m if options.guard == "towers" else field_radius_m, dtype=float)
+    (step()). The separation guard takes this radius too: its pair margin carries the lag (separation_options)."""
+    guarded = options.guard in ("towers", "towers+aircraft")
+    return np.asarray(safety_radius_m if guarded else field_radius_m, dtype=float)
+
+
+def separation_options(options):
+    """With the separation guard the station's lag (TRACKING_LAG_S) is in the pair certificate's margin
+    m = (v_i + v_j)·(dt + lag), at least (field/separation.py): the lag-margin radius would count it twice."""
+    if options.guard not in ("aircraft", "towers+aircraft") or options.separation_lag_s >= TRACKING_LAG_S:
+        return options
+    from dataclasses import replace
+    return replace(options, separation_lag_s=TRACKING_LAG_S)
 
 
 def engage_clearance_m(pos_m, course_rad, ground_speed_mps, rho_m, center_m, repulsive_m) -> np.ndarray:

@@ -36,6 +36,7 @@ from dscvf_gcs.station.laws import (
     course_to_heading_rate_rps,
     dead_reckon,
     heading_setpoint_rad,
+    separation_options,
     static_safety_radius_m,
     turn_limit_rps,
     turn_rate_from_roll_rps,
@@ -184,8 +185,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
         # a step longer than W_SUBSTEP_PERIODS integrates w in sub-steps of that (dscvf.py step 10)
-        self.field_options = replace(setup.options, w_substep_s=min(setup.options.w_substep_s,
-                                                                    W_SUBSTEP_PERIODS / setup.rate_hz))
+        self.field_options = replace(separation_options(setup.options),
+                                     w_substep_s=min(setup.options.w_substep_s, W_SUBSTEP_PERIODS / setup.rate_hz))
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:

@@ -93,3 +93,67 @@ def test_shallow_crossings_keep_separation_with_the_guard_and_the_certificate_ho
         c = right_centres(pos, course, rho)
         h = np.hypot(*(c[0] - c[1])) - rho.sum() - rb.safety_radius_m.sum() - margin
         assert h >= -2 * rb.speed_mps[0] * sc.dt_s        # sampled: within one step's motion of the centres
+
+
+def test_a_certified_pair_backing_up_to_the_left_never_comes_within_both_radii():
+    """The same certificate on the left circles (the outside of a clockwise loop): u = +ū holds the centres."""
+    from dscvf_gcs.field.separation import side_centres
+    rng = np.random.default_rng(5)
+    checked = 0
+    for pos, course in random_pairs(rng, 400):
+        c = side_centres(pos, course, np.full(2, RHO_M), 1.0)
+        if np.hypot(*(c[0] - c[1])) - 2 * RHO_M - 2 * RC_M < 0.0:
+            continue
+        checked += 1
+        p, th = pos.copy(), course.copy()
+        closest = np.inf
+        for _ in range(int(2 * np.pi / U_BAR / DT_S) + 2):
+            p, th = arc_step(p, th, np.full(2, V_MPS), np.full(2, U_BAR), DT_S)
+            closest = min(closest, float(np.hypot(*(p[0] - p[1]))))
+        assert closest >= 2 * RC_M - 1e-6
+    assert checked > 100
+
+
+def test_a_left_backup_floor_always_allows_the_full_left_turn():
+    from dscvf_gcs.field.separation import separation_floor
+    rng = np.random.default_rng(6)
+    for pos, course in random_pairs(rng, 400):
+        floor, h_min = separation_floor(*fleet(pos, course), np.ones(2, bool), DT_S, 0.0, np.inf, 1.0)
+        if np.isfinite(h_min[0]):
+            assert np.all(floor <= U_BAR + 1e-12)
+
+
+def test_backup_sides_are_the_outside_of_each_closed_path():
+    from dscvf_gcs.field.paths import make_path
+    from dscvf_gcs.field.separation import backup_sides
+    cw = make_path({"type": "circle", "radius_m": 250, "center_m": [0, 0], "clockwise": True})
+    ccw = make_path({"type": "circle", "radius_m": 250, "center_m": [0, 0], "clockwise": False})
+    line = make_path({"type": "line", "start_m": [0, 0], "end_m": [1000, 0]})
+    eight = make_path({"type": "lissajous", "amplitude_m": [500, 300], "frequency": [1, 2], "phase_rad": [0, 0],
+                       "center_m": [0, 0]})
+    turning = [p.turning_sign() for p in (cw, ccw, line, eight)]
+    assert turning == [-1, 1, 0, 0]
+    assert backup_sides(turning).tolist() == [1.0, -1.0, -1.0, -1.0]
+
+
+def test_a_loiter_formation_is_certified_on_the_outside_and_not_on_the_inside():
+    """Four aircraft a quarter lap apart on a clockwise 250 m circle, ρ = 76 m, r_c = 10 m, a 1.6 s lag margin:
+    the inside (right) circles' centres are 246 m apart, too close to certify; the outside ones 461 m, so the
+    guard leaves the formation alone while it holds."""
+    from dscvf_gcs.field.separation import separation_floor
+    radius, rho, v = 250.0, 76.0, 25.0
+    w = np.arange(4) * np.pi / 2
+    pos = np.stack([radius * np.sin(w), radius * np.cos(w)], axis=-1)
+    course = -w                                              # the clockwise tangent, CCW from east
+    args = (pos, course, np.full(4, v), np.full(4, v / rho), np.full(4, 10.0), np.ones(4, bool), 0.1, 1.5, np.inf)
+    from dscvf_gcs.field.separation import side_centres
+    margin_m = 2 * v * (0.1 + 1.5)
+    for side, expected in ((-1.0, 246.0), (1.0, 461.0)):
+        c = side_centres(pos, course, np.full(4, rho), side)
+        assert np.hypot(*(c[0] - c[1])) == pytest.approx(expected, abs=1.0)
+    h_inside = 246.0 - 2 * rho - 2 * 10.0 - margin_m
+    assert h_inside < 0                                      # the inside circles cannot certify the formation
+    floor_in, h_in = separation_floor(*args, -1.0)
+    assert np.all(np.isinf(h_in))                            # ... so no neighbour pair is certified there
+    floor_out, h_out = separation_floor(*args, 1.0)
+    assert np.all(floor_out == -np.inf)                      # outside: 209 m of h, beyond the reach where it binds

@@ -49,7 +49,7 @@ from .reactive import (
     reactive_field,
     start_gamma,
 )
-from .separation import guard_separation
+from .separation import backup_sides, guard_separation
 
 FD_STEP_N = 1e-6   # feed-forward finite-difference displacement, normalised units
 
@@ -396,9 +396,10 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     if options.guard in ("aircraft", "towers+aircraft"):
         # the pair margin carries the lag (separation_lag_s): the certificate takes the r_c given against static
         # obstacles, which a caller with a lag-margin radius sets to the true r_c (station/laws.py)
+        side = backup_sides(np.array([p.turning_sign() for p in paths])[robots.path_index])
         u, changed = guard_separation(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, rc_static_n,
                                       _cooperative_robots(robots, sensed), dt_s, options.separation_lag_s,
-                                      options.sensing_range_m / scale)
+                                      options.sensing_range_m / scale, side)
         saturated = saturated | (changed & (np.abs(u) >= robots.turn_limit_rps))
         avoiding = avoiding | changed
     if options.guard in ("towers", "towers+aircraft"):

@@ -50,25 +50,53 @@ DECAY_TURN_RATES = 4.0   # λ = this · ū: h may decay at most that fast (a lar
 
 def right_centres(pos, course, rho):
     """(N, 2) centres of the right (clockwise) limit circles."""
-    return pos + rho[:, None] * np.stack([np.sin(course), -np.cos(course)], axis=-1)
+    return side_centres(pos, course, rho, -1.0)
 
 
-def separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range):
+def side_centres(pos, course, rho, side):
+    """(N, 2) centres of the limit circles on each robot's backup side (+1 left, −1 right)."""
+    side = np.broadcast_to(np.asarray(side, dtype=float), np.shape(course))
+    return pos + (side * rho)[:, None] * np.stack([-np.sin(course), np.cos(course)], axis=-1)
+
+
+def backup_sides(path_turning: np.ndarray) -> np.ndarray:
+    """Each robot's backup side: the outside of its closed path (left on a clockwise loop, right on a
+    counter-clockwise one), where aircraft flying the path in formation keep their circles apart; right (the rules
+    of the air) on open paths and figures whose turning cancels. Constant per path, so never switched in flight."""
+    turning = np.asarray(path_turning, dtype=float)
+    return np.where(turning < 0, 1.0, -1.0)
+
+
+def separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,
+                     side=None):
     """Per robot the largest turn rate the guard allows (+inf: unconstrained) and its smallest certified h (+inf
-    when it has no certified pair). One unit system throughout; cooperative (N,) bool: robots that apply the rule."""
+    when it has no certified pair), all robots backing up to the right (see separation_floor)."""
     n = len(pos)
-    bound, h_min = np.full(n, np.inf), np.full(n, np.inf)
+    floor, h_min = separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s,
+                                    sensing_range, np.full(n, -1.0) if side is None else side)
+    return -floor, h_min
+
+
+def separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,
+                     side):
+    """Per robot the least σ·u the guard allows (σ its backup side; −inf: unconstrained) and its smallest certified
+    h (+inf when it has no certified pair). One unit system throughout; cooperative (N,) bool: robots that apply the
+    rule. With the backup u = σ·ū the centre c = p + σρ·n stands still (ċ = (v − σρu)·t); robot i's share of ḣ,
+    (v − σρu)·k ≥ −(λ/2)·h, holds for any u when k ≥ 0 and needs σu ≥ ū·(1 − λh/(2v|k|)) when k < 0."""
+    n = len(pos)
+    floor, h_min = np.full(n, -np.inf), np.full(n, np.inf)
     coop = np.flatnonzero(cooperative)
     if len(coop) < 2:
-        return bound, h_min
+        return floor, h_min
     rho = speed / turn_limit
-    centre = right_centres(pos, course, rho)
+    side = np.broadcast_to(np.asarray(side, dtype=float), (n,))
+    centre = side_centres(pos, course, rho, side)
     margin_step = speed * (dt_s + lag_s)
     # the bound is below +ū only while λh < 4·v·|k|, i.e. h < 4ρ/DECAY_TURN_RATES: farther pairs never bind
     reach = (2.0 + 4.0 / DECAY_TURN_RATES) * rho.max() + 2.0 * safety_radius.max() + 2.0 * margin_step.max()
     pairs = cKDTree(centre[coop]).query_pairs(min(reach, sensing_range + 2.0 * rho.max()), output_type="ndarray")
     if len(pairs) == 0:
-        return bound, h_min
+        return floor, h_min
     i, j = coop[pairs[:, 0]], coop[pairs[:, 1]]
     gap = centre[i] - centre[j]
     dist = np.hypot(gap[:, 0], gap[:, 1])
@@ -76,22 +104,26 @@ def separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative,
     h = dist - rho[i] - rho[j] - safety_radius[i] - safety_radius[j] - margin_step[i] - margin_step[j]
     ok = in_range & (h >= 0.0) & (dist > 0.0)
     if not np.any(ok):
-        return bound, h_min
+        return floor, h_min
     i, j, h = i[ok], j[ok], h[ok]
     n_hat = gap[ok] / dist[ok][:, None]
     for a, sign in ((i, 1.0), (j, -1.0)):                   # each robot of the pair, its own share
         k = sign * (n_hat[:, 0] * np.cos(course[a]) + n_hat[:, 1] * np.sin(course[a]))
         lam = DECAY_TURN_RATES * turn_limit[a]
-        limit = np.where(k < 0.0, turn_limit[a] * (lam * h / (2.0 * speed[a] * np.maximum(-k, 1e-12)) - 1.0),
-                         np.inf)
-        np.minimum.at(bound, a, limit)
+        need = np.where(k < 0.0, turn_limit[a] * (1.0 - lam * h / (2.0 * speed[a] * np.maximum(-k, 1e-12))),
+                        -np.inf)
+        np.maximum.at(floor, a, need)
         np.minimum.at(h_min, a, h)
-    return bound, h_min
+    return floor, h_min
 
 
-def guard_separation(u, pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range):
-    """u (N,) lowered to the separation bound; returns (u, changed (N,) bool)."""
-    bound, _ = separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s,
-                                sensing_range)
-    new_u = np.maximum(np.minimum(u, bound), -turn_limit)
-    return new_u, new_u < u - 1e-12
+def guard_separation(u, pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,
+                     side=None):
+    """u (N,) moved to the separation floor on each robot's backup side (default: right); returns (u, changed)."""
+    n = len(u)
+    side = np.full(n, -1.0) if side is None else np.broadcast_to(np.asarray(side, dtype=float), (n,))
+    floor, _ = separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s,
+                                sensing_range, side)
+    signed = np.minimum(np.maximum(side * u, floor), turn_limit)
+    new_u = side * signed
+    return new_u, np.abs(new_u - u) > 1e-12

@@ -27,6 +27,21 @@ class Path:
         raise NotImplementedError
 
     # Derived quantities shared by every family.
+    def turning_sign(self) -> int:
+        """+1 for a closed path that winds counter-clockwise (its total turning +2π per lap), −1 clockwise, 0 for
+        an open path or a figure whose turning cancels (a figure eight). Cached: a path does not change."""
+        cached = getattr(self, "_turning_sign", None)
+        if cached is None:
+            cached = 0
+            if self.period_w is not None:
+                w = np.linspace(0.0, self.period_w, 4097)
+                d1 = self.df(w)
+                heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
+                turns = (heading[-1] - heading[0]) / (2.0 * np.pi)
+                cached = int(np.sign(round(turns)))
+            self._turning_sign = cached
+        return cached
+
     def curvature_1pm(self, w: np.ndarray) -> np.ndarray:
         """Unsigned curvature |f′ × f″| / |f′|³ in 1/m."""
         w = np.asarray(w, dtype=float)

@@ -3,11 +3,11 @@
 Each step, at the mission's control rate in VEHICLE time (time_boot_ms):
 1. sense: snapshot every mission aircraft from the link, estimate each vehicle clock's rate, supervise (engage /
    take-over / stale, supervisor.py), dead-reckon each sample to the vehicle's "now", measure the vehicle dt;
-2. decide: one `dscvf_step` for the whole fleet, w integrated with the measured dt (R11); aircraft not commanded
-   keep their w frozen, leave the graph and are sensed as non-cooperative discs; silent ones are steered blind
-   (blind.py);
+2. decide (decide.py, pure: the kinematic model runs the same code): one `dscvf_step` for the whole fleet, w
+   integrated with the measured dt (R11); aircraft not commanded keep their w frozen, leave the graph and are sensed
+   as non-cooperative discs; silent ones are steered blind (blind.py);
 3. command: heading (course θ + τ·ψ̇) or bank (φ = atan(ψ̇·V_air/g)), where ψ̇ = u·V_g/V_air turns the ground course
-   at the field's u in wind (R1), and the ground-speed target of the speed law (speed.py);
+   at the field's u in wind (R1), and the ground-speed target of the speed law (decide.py, speed.py);
 4. record: metrics, history and the live status rows.
 """
 from __future__ import annotations
@@ -18,26 +18,20 @@ import statistics
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from dscvf_gcs.field.cooperative import laplacian_edges, sub_laplacian
-from dscvf_gcs.field.paths import lap_aligned, nearest_w
+from dscvf_gcs.field.cooperative import laplacian_edges
 from dscvf_gcs.metrics import FleetMetrics, StepSample
 from dscvf_gcs.station.blind import BlindSteeringMixin
+from dscvf_gcs.station.decide import Decider, Decision, FleetPicture, SpeedHold
 from dscvf_gcs.station.engage import EngagementMixin
 from dscvf_gcs.station.laws import (
     G_MPS2,
     SPEED_LEAD_S,
-    TRACKING_LAG_S,
-    bank_for_turn_rate_rad,
     compass_course_deg,
-    course_to_heading_rate_rps,
     dead_reckon,
-    heading_setpoint_rad,
-    static_safety_radius_m,
-    turn_limit_rps,
     turn_rate_from_roll_rps,
     wrap_pi,
 )
@@ -47,7 +41,6 @@ from dscvf_gcs.station.speed import SpeedHoldMixin
 from dscvf_gcs.station.timing import (
     MAX_DT_PERIODS,
     TICK_WINDOW_PERIODS,
-    W_SUBSTEP_PERIODS,
     ClockRate,
     LoopTiming,
     heartbeat_period_s,
@@ -75,9 +68,7 @@ class AircraftLive:
     last_speed_mps: float | None = None
     last_speed_t_s: float = -math.inf
     speed_in_flight: bool = False
-    ground_speed_filt_mps: float | None = None   # low-passed measured ground speed
-    ground_speed_int_mps: float = 0.0            # integral of the ground-speed error (anti-windup clamped)
-    ground_speed_t_s: float | None = None
+    speed_hold: SpeedHold = field(default_factory=SpeedHold)   # the ground-speed PI (decide.ground_speed_hold)
     failsafe_params: dict = field(default_factory=dict)   # FS_* / RTL_RADIUS read at start (silent.py)
     silent: object | None = None                 # silent.SilentTrack while its telemetry is lost
     silent_sample: int | None = None             # the time_boot_ms it was built from
@@ -104,21 +95,6 @@ class Picture:
     pos_dr: np.ndarray           # dead-reckoned to the vehicle's now
     course_dr: np.ndarray
     dt_s: float                  # vehicle time since the last step (clipped, R11)
-
-
-@dataclass
-class Decision:
-    """What one step commands (decide)."""
-    commands: object             # dscvf_gcs.field.Commands
-    w: np.ndarray
-    blind: np.ndarray
-    robot_course: np.ndarray
-    u_bar: np.ndarray
-    roll_limit: np.ndarray
-    heading_rate: np.ndarray
-    bank_cmd: np.ndarray
-    metres_per_w: np.ndarray
-    speed_target: np.ndarray
 
 
 class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
@@ -150,15 +126,13 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.clock_rate_hint = clock_rate_hint
         self.w_star = np.array([a.w_star for a in setup.aircraft], dtype=float)
         self.memory = fld.FieldMemory.initial(self.w_star.copy())
+        self.decider = Decider.from_setup(setup)     # the decision law (decide.py)
         self.metrics = FleetMetrics(
             safety_radius_m=np.array([a.safety_radius_m for a in setup.aircraft]),
             obstacle_center_m=setup.obstacle_center_m, obstacle_radius_m=setup.obstacle_radius_m,
             edges=laplacian_edges(setup.laplacian), w_star=self.w_star, settle_time_s=setup.settle_time_s,
             recover_time_s=recover_time_s(setup))
-        self.obstacles = fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
-                                       radius_m=np.asarray(setup.obstacle_radius_m, dtype=float))
-        self._lap_keep: np.ndarray | None = None
-        self._lap_sub = None
+        self.obstacles = self.decider.obstacles
         self.t_ctrl_s = 0.0                     # vehicle time under control
         self.timing = LoopTiming(setup.rate_hz)  # steps, late and missed ones (timing.py)
         self.iterations = 0
@@ -177,15 +151,11 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.wall_first_engage_s: float | None = None
         self.rows: list[dict] = []              # live status rows (read by the status display)
         self.last_commands = None
-        self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
-                                        for a in setup.aircraft], dtype=float)
-        self.safety_radius_m = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)   # r_c
-        self.path_index = np.array([a.path_index for a in setup.aircraft], dtype=int)
-        self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
+        self.field_radius_m = self.decider.field_radius_m          # r_c + V_ground,max·TRACKING_LAG_S
+        self.safety_radius_m = self.decider.safety_radius_m        # r_c
+        self.path_index = self.decider.path_index
+        self.static_radius_m = self.decider.static_radius_m
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
-        # a step longer than W_SUBSTEP_PERIODS integrates w in sub-steps of that (dscvf.py step 10)
-        self.field_options = replace(setup.options, w_substep_s=min(setup.options.w_substep_s,
-                                                                    W_SUBSTEP_PERIODS / setup.rate_hz))
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -398,67 +368,36 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         return float(statistics.median(dts)) if dts else 0.0
 
     def _decide(self, pic: Picture) -> Decision:
-        """One dscvf_step for the fleet; the turn, bank and ground-speed commands that realise it."""
-        setup, n = self.setup, self.n
-        wind = np.array([self._wind_speed(tr) for tr in pic.tracks])
-        roll_limit = np.array([lv.roll_limit_deg for lv in self.live])
-        v_cmd = np.maximum(pic.airspeed, np.array([a.airspeed_mps for a in setup.aircraft]))
-        u_bar = turn_limit_rps(roll_limit, v_cmd, wind)
-        silent_extra_m = self._silent_discs(pic.tracks, pic.states, pic.known & ~pic.old_data, pic.pos, pic.course,
-                                            pic.speed, u_bar, wind, pic.age_s, pic.pos_dr)
-        sensed = self._sensed(pic.pos_dr, pic.known, pic.controlled, pic.stale, pic.age_s, silent_extra_m,
-                              pic.course_dr, pic.speed, np.clip(pic.turn_rate, -u_bar, u_bar))
+        """The decision of this step (decide.py) on the sensed picture, with the silent aircraft's discs and blind
+        rows (blind.py: they need the link's records); the station keeps its outputs."""
+        n = self.n
+        fp = FleetPicture(
+            pos_m=pic.pos_dr, course_rad=pic.course_dr, ground_speed_mps=pic.speed, airspeed_mps=pic.airspeed,
+            turn_rate_rps=pic.turn_rate, known=pic.known, stale=pic.stale, controlled=pic.controlled,
+            age_s=pic.age_s, wind_speed_mps=np.array([self._wind_speed(tr) for tr in pic.tracks]),
+            roll_limit_deg=np.array([lv.roll_limit_deg for lv in self.live]), dt_s=pic.dt_s)
+        u_bar = self.decider.turn_limits(fp)
+        # moves the rows of silent aircraft in pic.pos_dr (= fp.pos_m) to their disc's centre
+        fp.silent_extra_m = self._silent_discs(pic.tracks, pic.states, pic.known & ~pic.old_data, pic.pos,
+                                               pic.course, pic.speed, u_bar, fp.wind_speed_mps, pic.age_s,
+                                               pic.pos_dr)
         # blind steering (blind.py): a silent aircraft is steered on its hypothesis, on a w of its own (its w stays
         # frozen, R11), with its own r_c: the hypothesis' uncertainty is in the others' disc only
-        blind, robot_pos, robot_course, robot_speed, w_field = self._blind_rows(
+        fp.blind, fp.robot_pos_m, fp.robot_course_rad, fp.robot_speed_mps, fp.w_field = self._blind_rows(
             pic.states, pic.stale, pic.age_s, np.where(pic.known[:, None], pic.pos_dr, self._virtual_points()),
             pic.course_dr, np.maximum(pic.speed, 1.0))
-        # against the towers a blind aircraft's r_c grows with the hypothesis' radius, up to the lag-margin radius
-        static_radius = self.static_radius_m.copy()
-        for i in np.flatnonzero(blind):
-            static_radius[i] = min(self.field_radius_m[i],
-                                   static_radius[i] + self.live[i].silent.steered_radius(float(pic.age_s[i])))
-        self.static_radius_step_m = static_radius
-        robots = self.fld.RobotStates(
-            pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
-            safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
-            priority=np.arange(n), path_index=self.path_index)
-        coordination = self.fld.Coordination(laplacian=self._laplacian_for(pic.controlled), w_star=self.w_star)
-        w_before = np.array(self.memory.w, dtype=float)
-        self.memory.w = w_field
-        commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
-                                               coordination, self.field_options, pic.dt_s)
-        w_after = np.array(memory.w, dtype=float)
-        for i in np.flatnonzero(blind & np.isfinite(w_after)):
-            self.live[i].w_blind = float(w_after[i])
-        frozen = ~pic.controlled | ~np.isfinite(w_after)       # frozen: not commanded, stale, taken over (R11)
-        w_after[frozen] = w_before[frozen]
-        memory.w = w_after
-        self.memory, self.last_commands = memory, commands
-        self.t_ctrl_s += pic.dt_s
-        # wind (R1): the autopilot's bank turns the HEADING at g·tanφ/V_air; the course turns V_air/V_g of that
-        heading_rate = course_to_heading_rate_rps(commands.turn_rate_cmd_rps, pic.speed, pic.airspeed, u_bar)
-        bank_cmd = np.clip(bank_for_turn_rate_rad(heading_rate, pic.airspeed), -np.radians(roll_limit),
-                           np.radians(roll_limit))
-        metres_per_w, speed_target = self._speed_targets(pic, commands, w_after)
-        return Decision(commands=commands, w=w_after, blind=blind, robot_course=robot_course, u_bar=u_bar,
-                        roll_limit=roll_limit, heading_rate=heading_rate, bank_cmd=bank_cmd,
-                        metres_per_w=metres_per_w, speed_target=speed_target)
-
-    def _speed_targets(self, pic: Picture, commands, w) -> tuple[np.ndarray, np.ndarray]:
-        """|f′(w)| (one call per path) and the speed law's ground-speed targets (speed.py)."""
-        metres_per_w = np.empty(self.n)
-        for k, path in enumerate(self.setup.paths):
-            rows = self.path_index == k
-            d1 = path.df(w[rows])
-            metres_per_w[rows] = np.hypot(d1[:, 0], d1[:, 1])
-        path_error_m = np.asarray(commands.path_error_m, dtype=float)
-        for i in np.flatnonzero(pic.controlled & (path_error_m <= self.safety_radius_m)):
+        fp.blind_radius_m = np.full(n, np.nan)
+        for i in np.flatnonzero(fp.blind):
+            fp.blind_radius_m[i] = self.live[i].silent.steered_radius(float(pic.age_s[i]))
+        dec = self.decider.decide(fp, self.memory, np.array([lv.joined for lv in self.live]))
+        for i in np.flatnonzero(dec.blind & np.isfinite(dec.w_stepped)):
+            self.live[i].w_blind = float(dec.w_stepped[i])
+        for i in np.flatnonzero(dec.joined):
             self.live[i].joined = True
-        joined = np.array([lv.joined for lv in self.live])
-        progress = self._ground_per_progress(w, pic.pos_dr, pic.course_dr,
-                                             pic.controlled & joined & ~np.asarray(commands.avoiding, dtype=bool))
-        return metres_per_w, self._ground_speed_targets(commands.coordination_error, metres_per_w) * progress
+        self.static_radius_step_m = dec.static_radius_m
+        self.memory, self.last_commands = dec.memory, dec.commands
+        self.t_ctrl_s += pic.dt_s
+        return dec
 
     def _command(self, pic: Picture, dec: Decision) -> None:
         """Setpoints to the commanded aircraft (one aircraft's failure never stops the others'), then the blind."""
@@ -471,8 +410,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
                 self.event_limited("setpoint_rejected", sysid=sysid, reason="non-finite field output")
                 continue
             try:
-                self._send(i, dec.heading_rate[i], dec.bank_cmd[i], pic.course_dr[i],
-                           pic.tracks[i].time_boot_ms * 1e-3)
+                self._send(i, dec.bank_cmd[i], dec.course_setpoint_rad[i], pic.tracks[i].time_boot_ms * 1e-3)
                 self._schedule_speed(i, pic.tracks[i], pic.course_dr[i] + SPEED_LEAD_S * pic.turn_rate[i],
                                      pic.speed[i], dec.speed_target[i])
             except Exception as exc:
@@ -532,58 +470,24 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         new = [i for i in engaged_idx if not self.live[i].w_ready]
         if not new:
             return
-        w = np.array(self.memory.w, dtype=float)
         ready = [j for j in range(self.n) if self.live[j].w_ready]
+        w = self.decider.initial_w(self.memory.w, ready, new, pos_m)
         for i in new:
-            a = self.setup.aircraft[i]
-            path = self.setup.paths[a.path_index]
-            w_near = nearest_w(path, pos_m[i])
-            if ready:
-                target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
-            else:
-                target = self.w_star[i]
-            w[i] = lap_aligned(w_near, target, path.period_w)
             self.live[i].w_ready = True
-            ready.append(i)
-            self.event("w_initialised", sysid=a.sysid, w=float(w[i]), w_star=float(self.w_star[i]))
+            self.event("w_initialised", sysid=self.sysids[i], w=float(w[i]), w_star=float(self.w_star[i]))
         self.memory.w = w
 
-    def _laplacian_for(self, controlled: np.ndarray):
-        if self._lap_keep is None or not np.array_equal(self._lap_keep, controlled):
-            self._lap_keep = controlled.copy()
-            self._lap_sub = sub_laplacian(self.setup.laplacian, controlled)
-        return self._lap_sub
-
     def _sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps, turn_rate_rps):
-        """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
-        everybody avoids: silent ones the GCS steered with their dead-reckoned disc (silent.py), the rest (not
-        engaged, taken over, old data) with r_c + v_max·age at their last position. Ground velocities (for the
-        field's `trigger: relative`): the dead-reckoned course at the measured ground speed; zero when stale.
-        Turn rates (the same trigger predicts a turning disc on its arc): the coordinated turn of the measured
-        roll, clipped to the aircraft's ū, for the aircraft the GCS does not command (a loiter, an RTL, a pilot's
-        turn); zero for the commanded ones (they avoid, and their next turn is the field's) and when stale."""
-        idx = np.flatnonzero(known)
-        # the other aircraft's own safety radius: the lag margin is the avoider's (its r_c in RobotStates), counted
-        # once (twice flung crowded joins across the circle into each other) ... but an aircraft that does not avoid
-        # (taken over, not engaged, silent) moves on during the avoider's lag as well: its own lag margin is added
-        # (docs/design/decisions/lag-margin.md)
-        r_c = np.where(controlled, self.safety_radius_m, self.field_radius_m)
-        v_max = np.array([a.max_airspeed_mps for a in self.setup.aircraft], dtype=float) + self.setup.wind_speed_mps
-        blind = np.where(stale, v_max * age_s, 0.0)
-        radius = r_c + np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)   # NaN: not a silent track
-        heading = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)
-        vel = np.where((known & ~stale)[:, None], np.asarray(speed_mps, dtype=float)[:, None] * heading, 0.0)
-        turn = np.where(known & ~stale & ~controlled, np.asarray(turn_rate_rps, dtype=float), 0.0)
-        return self.fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
-                               cooperative=controlled[idx], vel_mps=vel[idx], turn_rate_rps=turn[idx])
+        """The sensed discs of the step (Decider.sensed)."""
+        return self.decider.sensed(pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps,
+                                   turn_rate_rps)
 
     # -- setpoints -----------------------------------------------------------------------------------------------
-    def _send(self, i: int, heading_rate_rps: float, bank_rad: float, course_now_rad: float,
-              sample_vehicle_s: float) -> None:
-        """Bank every step, or the course θ + τ·u; sample_vehicle_s (the time_boot_ms of this step's sample) is
-        the course's stamp on the vehicle clock for the commander's rate limits, both dialects (ARCHITECTURE.md
-        Time). The sample's own stamp, not time_boot_ms + age: that estimate jitters with the receive latency
-        times the speed-up and sent fewer commands (docs/design/decisions/heading-setpoint.md)."""
+    def _send(self, i: int, bank_rad: float, course_setpoint_rad: float, sample_vehicle_s: float) -> None:
+        """Bank every step, or the course θ + τ·u (decide.py); sample_vehicle_s (the time_boot_ms of this step's
+        sample) is the course's stamp on the vehicle clock for the commander's rate limits, both dialects
+        (ARCHITECTURE.md Time). The sample's own stamp, not time_boot_ms + age: that estimate jitters with the
+        receive latency times the speed-up and sent fewer commands (docs/design/decisions/heading-setpoint.md)."""
         lv = self.live[i]
         sysid = self.sysids[i]
         cmd = self.link.commander(sysid)
@@ -592,7 +496,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             cmd.send_bank(float(bank_rad))      # every step: the control rate is >= BANK_MIN_RATE_HZ
             lv.last_bank_t_s = t
             return
-        hdg = float(compass_course_deg(heading_setpoint_rad(course_now_rad, heading_rate_rps)))
+        hdg = float(compass_course_deg(course_setpoint_rad))
         cmd.send_course(hdg, lv.lateral_accel_mps2, vehicle_time_s=sample_vehicle_s)   # sent when due
 
     def _update_rows(self, pic: Picture, commands) -> None:

@@ -1,9 +1,9 @@
-"""The speed law (DSCVF.md section 5 assumes a constant speed; docs/design/decisions/speed-law-spacing.md): a ground-
-speed target of the planned speed plus the spacing term, times the progress feed-forward outside episodes, held
-by airspeed setpoints from the wind triangle plus a PI on the measured ground speed.
+"""The speed law's airspeed setpoints (DSCVF.md section 5 assumes a constant speed;
+docs/design/decisions/speed-law-spacing.md): the ground-speed target (decide.py: the planned speed plus the spacing
+term, times the progress feed-forward outside episodes) held by airspeed setpoints from the wind triangle plus a PI
+on the measured ground speed (decide.ground_speed_hold), sent when they changed enough.
 
-A mixin of GroundStation (loop.py): it uses the station's setup, link, live, n, path_index, _lap_sub, _workers and
-event."""
+A mixin of GroundStation (loop.py): it uses the station's setup, link, live, sysids, _workers and event."""
 from __future__ import annotations
 
 import logging
@@ -12,45 +12,15 @@ import math
 import numpy as np
 
 from dscvf_gcs.mission.frame import wind_velocity_mps
+from dscvf_gcs.station.decide import ground_speed_hold
 from dscvf_gcs.station.engage import describe
-from dscvf_gcs.station.laws import (
-    GROUND_SPEED_FILTER_S,
-    GROUND_SPEED_INT_MAX_MPS,
-    GROUND_SPEED_KI_PS,
-    GROUND_SPEED_KP,
-    PROGRESS_COS_MIN,
-    PROGRESS_RATIO_MAX,
-    SPEED_MARGIN_MPS,
-    SPEED_MIN_PERIOD_S,
-    SPEED_RESEND_MPS,
-    airspeed_for_ground_speed_mps,
-    spacing_ground_speed_mps,
-)
+from dscvf_gcs.station.laws import SPEED_MARGIN_MPS, SPEED_MIN_PERIOD_S, SPEED_RESEND_MPS
 
 log = logging.getLogger("dscvf_gcs.station")
 
 
 class SpeedHoldMixin:
     """Ground-speed targets and the airspeed setpoints that hold them."""
-
-    def _ground_speed_targets(self, consensus, metres_per_w) -> np.ndarray:
-        """Planned ground speed plus the spacing term (laws.spacing_ground_speed_mps)."""
-        planned = np.array([a.airspeed_mps for a in self.setup.aircraft], dtype=float)
-        return spacing_ground_speed_mps(planned, consensus, np.asarray(self._lap_sub.diagonal()).ravel(),
-                                        metres_per_w)
-
-    def _ground_per_progress(self, w, pos_m, course_rad, active) -> np.ndarray:
-        """Progress feed-forward of the speed law: the ground speed that moves f(w) along the path at the target
-        speed (Path.ground_per_progress), within 1/PROGRESS_RATIO_MAX..PROGRESS_RATIO_MAX, where `active`; 1
-        elsewhere (only commanded aircraft are sent speeds): in an avoidance episode (the spacing term alone
-        answers the detour; a faster turn is a wider one), before the aircraft first joined its path (a join from
-        its loiter loses no progress: w starts at its nearest point) and without a w."""
-        ratio = np.ones(self.n)
-        for k, path in enumerate(self.setup.paths):
-            rows = np.flatnonzero((self.path_index == k) & np.isfinite(w) & active)
-            if len(rows):
-                ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
-        return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)
 
     def _schedule_speed(self, i: int, track, course_rad: float, ground_speed_mps: float,
                         target_mps: float) -> None:
@@ -61,18 +31,8 @@ class SpeedHoldMixin:
         if lv.t_now_s is None:
             return
         lo, hi = lv.airspeed_min_mps + SPEED_MARGIN_MPS, lv.airspeed_max_mps - SPEED_MARGIN_MPS
-        wind = self._wind_vector(track)
-        v_sched = float(airspeed_for_ground_speed_mps(target_mps, course_rad, wind))
-        dt = 0.0 if lv.ground_speed_t_s is None else float(np.clip(lv.t_now_s - lv.ground_speed_t_s, 0.0, 1.0))
-        lv.ground_speed_t_s = lv.t_now_s
-        if lv.ground_speed_filt_mps is None:
-            lv.ground_speed_filt_mps = float(ground_speed_mps)
-        lv.ground_speed_filt_mps += dt / (GROUND_SPEED_FILTER_S + dt) * (ground_speed_mps - lv.ground_speed_filt_mps)
-        error = target_mps - lv.ground_speed_filt_mps
-        v_raw = v_sched + GROUND_SPEED_KP * error + lv.ground_speed_int_mps
-        if lo < v_raw < hi or error * (v_raw - 0.5 * (lo + hi)) < 0:      # anti-windup: not pushing a limit
-            lv.ground_speed_int_mps = float(np.clip(lv.ground_speed_int_mps + GROUND_SPEED_KI_PS * error * dt,
-                                                    -GROUND_SPEED_INT_MAX_MPS, GROUND_SPEED_INT_MAX_MPS))
+        v_raw = ground_speed_hold(lv.speed_hold, lv.t_now_s, target_mps, course_rad, ground_speed_mps,
+                                  self._wind_vector(track), lo, hi)
         if lv.speed_in_flight:
             return
         v_cmd = float(np.clip(v_raw, lo, hi))

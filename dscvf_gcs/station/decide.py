@@ -1,0 +1,294 @@
+"""The ground station's decision of one control step, pure: the fleet picture in, the commands out.
+
+No link, no clocks, no events: the same code steers the SITL and real fleets (loop.py) and the kinematic model that
+predicts their flights (sim/kinematic/gcs.py). One step (ARCHITECTURE.md "Time", DSCVF.md sections 4-5):
+1. ū of each aircraft at V_air + |W| (R1); the sensed discs: commanded aircraft cooperative with their r_c, the rest
+   non-cooperative with their lag margin, stale ones grown by v_max·age, every disc with its ground velocity;
+2. one `dscvf_step` for the fleet with the lag-margin radii (docs/design/decisions/lag-margin.md), w integrated with
+   the measured vehicle dt (R11); w of an aircraft not commanded stays frozen;
+3. the heading rate that turns the ground course at u in wind (R1), its bank φ = atan(ψ̇·V_air/g) and its course
+   setpoint θ + τ·ψ̇ (docs/design/decisions/heading-setpoint.md);
+4. the speed law's ground-speed targets (docs/design/decisions/speed-law-spacing.md, speed-progress-feedforward.md)
+   and the ground-speed hold that turns one into an airspeed setpoint (ground_speed_hold).
+
+Silent aircraft (blind.py, silent.py) need the link's own records: the station computes their discs and blind rows
+and hands them in through FleetPicture's optional fields.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from dscvf_gcs.field.cooperative import sub_laplacian
+from dscvf_gcs.field.paths import lap_aligned, nearest_w
+from dscvf_gcs.station.laws import (
+    GROUND_SPEED_FILTER_S,
+    GROUND_SPEED_INT_MAX_MPS,
+    GROUND_SPEED_KI_PS,
+    GROUND_SPEED_KP,
+    PROGRESS_COS_MIN,
+    PROGRESS_RATIO_MAX,
+    TRACKING_LAG_S,
+    airspeed_for_ground_speed_mps,
+    bank_for_turn_rate_rad,
+    course_to_heading_rate_rps,
+    heading_setpoint_rad,
+    spacing_ground_speed_mps,
+    static_safety_radius_m,
+    turn_limit_rps,
+)
+from dscvf_gcs.station.timing import W_SUBSTEP_PERIODS
+
+
+@dataclass
+class FleetPicture:
+    """What one step knows of the fleet, (N,) arrays in mission order, dead-reckoned to the vehicles' now."""
+    pos_m: np.ndarray                # (N, 2) ENU; rows of unknown aircraft are ignored
+    course_rad: np.ndarray           # ground course
+    ground_speed_mps: np.ndarray
+    airspeed_mps: np.ndarray         # measured, else the planned airspeed
+    turn_rate_rps: np.ndarray        # the coordinated turn of the measured roll
+    known: np.ndarray                # bool: a usable position
+    stale: np.ndarray                # bool: old data (a disc r_c + v_max·age, never extrapolated)
+    controlled: np.ndarray           # bool: engaged with a w, commanded this step
+    age_s: np.ndarray                # age of each sample
+    wind_speed_mps: np.ndarray       # |W| of each aircraft: its autopilot's estimate, at least the mission's
+    roll_limit_deg: np.ndarray       # φ_max of each aircraft (the profile's, or the autopilot's stricter one)
+    dt_s: float                      # vehicle time since the last step (clipped, R11)
+    # silent aircraft (blind.py): the extra radius of their disc (NaN: not silent) and the field's rows of the ones
+    # steered blind; None: nobody silent
+    silent_extra_m: np.ndarray | None = None
+    blind: np.ndarray | None = None              # bool
+    robot_pos_m: np.ndarray | None = None        # the field's inputs with the blind rows swapped in
+    robot_course_rad: np.ndarray | None = None
+    robot_speed_mps: np.ndarray | None = None
+    w_field: np.ndarray | None = None            # w given to the field (a blind aircraft's own w_blind)
+    blind_radius_m: np.ndarray | None = None     # the blind hypothesis' radius (NaN: not blind)
+
+
+@dataclass
+class Decision:
+    """What one step commands."""
+    commands: object                 # dscvf_gcs.field.Commands
+    memory: object                   # the FieldMemory after the step (w of the aircraft not commanded frozen)
+    w: np.ndarray                    # memory.w
+    w_stepped: np.ndarray            # w as the field advanced it (before freezing: a blind aircraft's new w_blind)
+    joined: np.ndarray               # bool: has been within r_c of f(w) (the progress feed-forward's gate)
+    blind: np.ndarray
+    robot_course: np.ndarray
+    u_bar: np.ndarray
+    roll_limit: np.ndarray           # deg
+    static_radius_m: np.ndarray      # r_c against the towers given to the field
+    heading_rate: np.ndarray         # ψ̇ that turns the course at u in wind
+    bank_cmd: np.ndarray             # rad, MAVLink sign (positive rolls right)
+    course_setpoint_rad: np.ndarray  # θ + τ·ψ̇ (ENU, CCW from east) of the robot course
+    metres_per_w: np.ndarray         # |f′(w)|
+    speed_target: np.ndarray         # ground-speed target of the speed law
+
+
+@dataclass
+class Decider:
+    """The station's decision law for one resolved mission (constant over a flight)."""
+    paths: list
+    path_index: np.ndarray           # (N,) int
+    w_star: np.ndarray
+    safety_radius_m: np.ndarray      # r_c (metrics, the commanded aircraft's own disc)
+    field_radius_m: np.ndarray       # r_c + V_ground,max·TRACKING_LAG_S (the field's radius)
+    static_radius_m: np.ndarray      # r_c against the towers (laws.static_safety_radius_m)
+    planned_airspeed_mps: np.ndarray
+    max_airspeed_mps: np.ndarray
+    mission_wind_mps: float
+    laplacian: object
+    obstacles: object                # dscvf_gcs.field.Obstacles
+    options: object                  # FieldOptions, w sub-steps of at most W_SUBSTEP_PERIODS control periods
+    _lap_keep: np.ndarray | None = field(default=None, repr=False)
+    _lap_sub: object = field(default=None, repr=False)
+
+    @classmethod
+    def from_setup(cls, setup) -> "Decider":
+        """From a station ControlSetup (setup.py)."""
+        from dscvf_gcs import field as fld
+
+        planned = np.array([a.airspeed_mps for a in setup.aircraft], dtype=float)
+        safety = np.array([a.safety_radius_m for a in setup.aircraft], dtype=float)
+        field_radius = safety + (planned + setup.wind_speed_mps) * TRACKING_LAG_S
+        return cls(
+            paths=list(setup.paths), path_index=np.array([a.path_index for a in setup.aircraft], dtype=int),
+            w_star=np.array([a.w_star for a in setup.aircraft], dtype=float), safety_radius_m=safety,
+            field_radius_m=field_radius,
+            static_radius_m=static_safety_radius_m(safety, field_radius, setup.options),
+            planned_airspeed_mps=planned,
+            max_airspeed_mps=np.array([a.max_airspeed_mps for a in setup.aircraft], dtype=float),
+            mission_wind_mps=float(setup.wind_speed_mps), laplacian=setup.laplacian,
+            obstacles=fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
+                                    radius_m=np.asarray(setup.obstacle_radius_m, dtype=float)),
+            options=replace(setup.options, w_substep_s=min(setup.options.w_substep_s,
+                                                           W_SUBSTEP_PERIODS / setup.rate_hz)))
+
+    @property
+    def n(self) -> int:
+        return len(self.w_star)
+
+    # -- pieces (public: the station's silent discs need ū before the step) -----------------------------------
+    def turn_limits(self, pic: FleetPicture) -> np.ndarray:
+        """ū at max(V_air, V_planned) + |W| (R1)."""
+        v_cmd = np.maximum(pic.airspeed_mps, self.planned_airspeed_mps)
+        return turn_limit_rps(pic.roll_limit_deg, v_cmd, pic.wind_speed_mps)
+
+    def laplacian_for(self, controlled: np.ndarray):
+        """The graph of the commanded aircraft (cached while the set does not change)."""
+        if self._lap_keep is None or not np.array_equal(self._lap_keep, controlled):
+            self._lap_keep = np.array(controlled, dtype=bool)
+            self._lap_sub = sub_laplacian(self.laplacian, controlled)
+        return self._lap_sub
+
+    def sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps, turn_rate_rps):
+        """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
+        everybody avoids: silent ones the GCS steered with their dead-reckoned disc (silent.py), the rest (not
+        engaged, taken over, old data) with r_c + v_max·age at their last position. Ground velocities (for the
+        field's `trigger: relative`): the dead-reckoned course at the measured ground speed; zero when stale.
+        Turn rates (the same trigger predicts a turning disc on its arc): the coordinated turn of the measured
+        roll, clipped to the aircraft's ū, for the aircraft the GCS does not command (a loiter, an RTL, a pilot's
+        turn); zero for the commanded ones (they avoid, and their next turn is the field's) and when stale."""
+        from dscvf_gcs import field as fld
+
+        idx = np.flatnonzero(known)
+        # the other aircraft's own safety radius: the lag margin is the avoider's (its r_c in RobotStates), counted
+        # once (twice flung crowded joins across the circle into each other) ... but an aircraft that does not avoid
+        # (taken over, not engaged, silent) moves on during the avoider's lag as well: its own lag margin is added
+        # (docs/design/decisions/lag-margin.md)
+        r_c = np.where(controlled, self.safety_radius_m, self.field_radius_m)
+        v_max = self.max_airspeed_mps + self.mission_wind_mps
+        blind = np.where(stale, v_max * age_s, 0.0)
+        radius = r_c + np.where(np.isfinite(silent_extra_m), silent_extra_m, blind)   # NaN: not a silent track
+        heading = np.stack([np.cos(course_rad), np.sin(course_rad)], axis=-1)
+        vel = np.where((known & ~stale)[:, None], np.asarray(speed_mps, dtype=float)[:, None] * heading, 0.0)
+        turn = np.where(known & ~stale & ~controlled, np.asarray(turn_rate_rps, dtype=float), 0.0)
+        return fld.Sensed(pos_m=pos_m[idx], radius_m=radius[idx], priority=idx.astype(int),
+                          cooperative=controlled[idx], vel_mps=vel[idx], turn_rate_rps=turn[idx])
+
+    # -- the step ----------------------------------------------------------------------------------------------
+    def decide(self, pic: FleetPicture, memory, joined: np.ndarray) -> Decision:
+        """One dscvf_step for the fleet; the turn, bank, course and ground-speed commands that realise it.
+        memory: the FieldMemory before the step (not modified); joined: (N,) bool before the step."""
+        from dscvf_gcs import field as fld
+
+        n = self.n
+        u_bar = self.turn_limits(pic)
+        silent_extra = pic.silent_extra_m if pic.silent_extra_m is not None else np.full(n, np.nan)
+        sensed = self.sensed(pic.pos_m, pic.known, pic.controlled, pic.stale, pic.age_s, silent_extra,
+                             pic.course_rad, pic.ground_speed_mps, np.clip(pic.turn_rate_rps, -u_bar, u_bar))
+        blind = pic.blind if pic.blind is not None else np.zeros(n, dtype=bool)
+        robot_pos = pic.robot_pos_m if pic.robot_pos_m is not None else pic.pos_m
+        robot_course = pic.robot_course_rad if pic.robot_course_rad is not None else pic.course_rad
+        robot_speed = (pic.robot_speed_mps if pic.robot_speed_mps is not None
+                       else np.maximum(pic.ground_speed_mps, 1.0))
+        # against the towers a blind aircraft's r_c grows with the hypothesis' radius, up to the lag-margin radius
+        static_radius = self.static_radius_m.copy()
+        if pic.blind_radius_m is not None:
+            for i in np.flatnonzero(blind):
+                static_radius[i] = min(self.field_radius_m[i], static_radius[i] + pic.blind_radius_m[i])
+        robots = fld.RobotStates(
+            pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
+            safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
+            priority=np.arange(n), path_index=self.path_index)
+        coordination = fld.Coordination(laplacian=self.laplacian_for(pic.controlled), w_star=self.w_star)
+        w_before = np.array(memory.w, dtype=float)
+        w_in = pic.w_field if pic.w_field is not None else w_before
+        memory_in = fld.FieldMemory(np.array(w_in, dtype=float), memory.episodes)
+        commands, memory_out = fld.dscvf_step(self.paths, robots, memory_in, self.obstacles, sensed, coordination,
+                                              self.options, pic.dt_s)
+        w_stepped = np.array(memory_out.w, dtype=float)
+        w_after = w_stepped.copy()
+        frozen = ~pic.controlled | ~np.isfinite(w_after)       # frozen: not commanded, stale, taken over (R11)
+        w_after[frozen] = w_before[frozen]
+        memory_out.w = w_after
+        # wind (R1): the autopilot's bank turns the HEADING at g·tanφ/V_air; the course turns V_air/V_g of that
+        heading_rate = course_to_heading_rate_rps(commands.turn_rate_cmd_rps, pic.ground_speed_mps, pic.airspeed_mps,
+                                                  u_bar)
+        roll_limit = np.asarray(pic.roll_limit_deg, dtype=float)
+        bank_cmd = np.clip(bank_for_turn_rate_rad(heading_rate, pic.airspeed_mps), -np.radians(roll_limit),
+                           np.radians(roll_limit))
+        path_error_m = np.asarray(commands.path_error_m, dtype=float)
+        joined = np.array(joined, dtype=bool) | (pic.controlled & (path_error_m <= self.safety_radius_m))
+        metres_per_w, speed_target = self.speed_targets(pic, commands, w_after, joined)
+        return Decision(commands=commands, memory=memory_out, w=w_after, w_stepped=w_stepped, joined=joined,
+                        blind=blind, robot_course=robot_course, u_bar=u_bar, roll_limit=roll_limit,
+                        static_radius_m=static_radius, heading_rate=heading_rate, bank_cmd=bank_cmd,
+                        course_setpoint_rad=heading_setpoint_rad(robot_course, heading_rate),
+                        metres_per_w=metres_per_w, speed_target=speed_target)
+
+    def speed_targets(self, pic: FleetPicture, commands, w, joined) -> tuple[np.ndarray, np.ndarray]:
+        """|f′(w)| (one call per path) and the speed law's ground-speed targets: the planned speed plus the
+        spacing term (laws.spacing_ground_speed_mps), times the progress feed-forward (progress_ratio)."""
+        metres_per_w = np.empty(self.n)
+        for k, path in enumerate(self.paths):
+            rows = self.path_index == k
+            d1 = path.df(w[rows])
+            metres_per_w[rows] = np.hypot(d1[:, 0], d1[:, 1])
+        active = pic.controlled & joined & ~np.asarray(commands.avoiding, dtype=bool)
+        progress = self.progress_ratio(w, pic.pos_m, pic.course_rad, active)
+        degree = np.asarray(self.laplacian_for(pic.controlled).diagonal()).ravel()
+        target = spacing_ground_speed_mps(self.planned_airspeed_mps, commands.coordination_error, degree,
+                                          metres_per_w)
+        return metres_per_w, target * progress
+
+    def progress_ratio(self, w, pos_m, course_rad, active) -> np.ndarray:
+        """Progress feed-forward of the speed law: the ground speed that moves f(w) along the path at the target
+        speed (Path.ground_per_progress), within 1/PROGRESS_RATIO_MAX..PROGRESS_RATIO_MAX, where `active`; 1
+        elsewhere (only commanded aircraft are sent speeds): in an avoidance episode (the spacing term alone
+        answers the detour; a faster turn is a wider one), before the aircraft first joined its path (a join from
+        its loiter loses no progress: w starts at its nearest point) and without a w."""
+        ratio = np.ones(self.n)
+        for k, path in enumerate(self.paths):
+            rows = np.flatnonzero((self.path_index == k) & np.isfinite(w) & active)
+            if len(rows):
+                ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
+        return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)
+
+    def initial_w(self, w, ready, new, pos_m) -> np.ndarray:
+        """w of newly engaged aircraft (`new`, in order): nearest point of its path, on the lap that best matches
+        the aircraft already flying (`ready`) or its own w*_i, so coordination does not chase whole laps
+        (section 1). Returns the new w array."""
+        w = np.array(w, dtype=float)
+        ready = list(ready)
+        for i in new:
+            path = self.paths[int(self.path_index[i])]
+            w_near = nearest_w(path, pos_m[i])
+            if ready:
+                target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
+            else:
+                target = self.w_star[i]
+            w[i] = lap_aligned(w_near, target, path.period_w)
+            ready.append(i)
+        return w
+
+
+@dataclass
+class SpeedHold:
+    """State of one aircraft's ground-speed hold: the low-passed measured ground speed and the PI's integral."""
+    filtered_mps: float | None = None
+    integral_mps: float = 0.0
+    t_s: float | None = None
+
+
+def ground_speed_hold(hold: SpeedHold, t_s: float, target_mps: float, course_rad: float, ground_speed_mps: float,
+                      wind_enu_mps, lo_mps: float, hi_mps: float) -> float:
+    """Ground-speed hold (updates `hold`): the airspeed that keeps the ground speed at target_mps — the wind
+    triangle for the coming course, plus a PI on the low-passed measured ground speed for what the triangle misses
+    (gusts, the wind estimate, EAS vs TAS); the integral is not wound up against lo_mps..hi_mps. Returns the raw
+    airspeed (the caller clips it to lo..hi)."""
+    v_sched = float(airspeed_for_ground_speed_mps(target_mps, course_rad, wind_enu_mps))
+    dt = 0.0 if hold.t_s is None else float(np.clip(t_s - hold.t_s, 0.0, 1.0))
+    hold.t_s = t_s
+    if hold.filtered_mps is None:
+        hold.filtered_mps = float(ground_speed_mps)
+    hold.filtered_mps += dt / (GROUND_SPEED_FILTER_S + dt) * (ground_speed_mps - hold.filtered_mps)
+    error = target_mps - hold.filtered_mps
+    v_raw = v_sched + GROUND_SPEED_KP * error + hold.integral_mps
+    if lo_mps < v_raw < hi_mps or error * (v_raw - 0.5 * (lo_mps + hi_mps)) < 0:   # anti-windup: not at a limit
+        hold.integral_mps = float(np.clip(hold.integral_mps + GROUND_SPEED_KI_PS * error * dt,
+                                          -GROUND_SPEED_INT_MAX_MPS, GROUND_SPEED_INT_MAX_MPS))
+    return v_raw
+

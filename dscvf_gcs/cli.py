@@ -2,7 +2,7 @@
 
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
               [--set-failsafe] [--no-failsafe-ok] [--no-plots] [-v|-q]
-    dscvf-gcs validate FILE
+    dscvf-gcs validate FILE [--simulate [--duration S]]
 
 No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
 Ctrl-C (SIGINT, SIGTERM, SIGHUP) or the end of --duration: every aircraft is released (LOITER, confirmed), the run
@@ -63,12 +63,30 @@ def _run_parser() -> argparse.ArgumentParser:
 
 
 def _validate(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="dscvf-gcs validate", description="check a mission, print the resolved plan")
+    p = argparse.ArgumentParser(
+        prog="dscvf-gcs validate", description="check a mission, print the resolved plan",
+        epilog="exit status: 0 valid (and with --simulate no conflict predicted), 1 invalid, 2 --simulate cannot "
+               "fly this mission (e.g. robots, no origin), 3 internal error, 4 --simulate predicts a separation or "
+               "tower violation")
     p.add_argument("file", metavar="FILE")
+    p.add_argument("--simulate", action="store_true",
+                   help="after the checks pass, fly the mission in the kinematic model running the ground station's "
+                        "own decision code (sim/kinematic/gcs.py) and print the predicted closest pair, tower "
+                        "clearance, curvature violations, free path error p95 and coordination error")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="--simulate: vehicle seconds to fly (default: the mission's control.duration_s)")
     args = p.parse_args(argv)
+    if args.duration is not None and not (args.duration > 0 and args.simulate):
+        p.error(f"--duration {args.duration}: give --simulate and a duration > 0 vehicle seconds. Fix: e.g. "
+                "--simulate --duration 300")
     from dscvf_gcs.mission import validate_main
 
-    return validate_main(args.file)
+    code = validate_main(args.file)
+    if code != 0 or not args.simulate:
+        return code
+    from sim.kinematic.gcs import simulate_main
+
+    return simulate_main(args.file, args.duration)
 
 
 def _check_args(p: argparse.ArgumentParser, args) -> None:

@@ -6,6 +6,7 @@ continuously between steps (sim.kinematic.metrics.ContinuousMonitor). All robots
 sensed discs (section 4).
 
     python -m sim.kinematic --mission missions/paper_circle.yaml --out runs/x [--gamma 2] [--no-plots]
+    python -m sim.kinematic --mission missions/loiter.yaml --model gcs [--wind SPEED FROM_DEG]   (gcs.py)
 """
 from __future__ import annotations
 
@@ -441,11 +442,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-jitter-m", type=float, default=0.0, help="Gaussian start-position noise (m), seeded")
     p.add_argument("--out", default=None, help="output folder (default runs/<mission>-kin-<UTC stamp>)")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--model", choices=["unicycle", "gcs"], default="unicycle",
+                   help="unicycle: constant-speed robots on the bare field (default); gcs: the ground station's "
+                        "decision code on the fixed-wing model with roll-in lag and wind (sim/kinematic/gcs.py; "
+                        "--dt is then the model's step, default 1/40 s)")
+    p.add_argument("--wind", type=float, nargs=2, metavar=("SPEED", "FROM_DEG"),
+                   help="--model gcs: a constant wind instead of the mission's (m/s, compass degrees it blows from)")
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.model == "gcs":
+        if args.start_jitter_m:
+            parser.error("--start-jitter-m goes with --model unicycle. Fix: drop it with --model gcs")
+        from sim.kinematic import gcs
+        return gcs.main_args(args)
+    if args.wind is not None:
+        parser.error("--wind goes with --model gcs (the unicycle model has no wind). Fix: add --model gcs")
     try:
         sc = scenario_from_mission(args.mission, dt_s=args.dt, duration_s=args.duration, seed=args.seed,
                                    start_jitter_m=args.start_jitter_m, gamma=args.gamma, reactive=args.reactive,

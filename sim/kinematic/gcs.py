@@ -295,13 +295,13 @@ def outcome_lines(summary: dict) -> list[str]:
     lines = [f"predicted ({summary['simulator']} model, {summary['sim_time_s']:.0f} s, wind "
              f"{summary['wind']['speed_mps']:g} m/s from {summary['wind']['from_deg']:g} deg, {summary['command']}):"]
     if pair.get("sysids"):
-        lines.append(f"  closest pair: #{pair['sysids'][0]}-#{pair['sysids'][1]} {fmt(pair['separation_m'])} "
-                     f"beyond both safety radii at t = {pair['t_s']:.1f} s")
+        lines.append(f"  closest pair: #{pair['sysids'][0]}-#{pair['sysids'][1]}, separation (distance less both "
+                     f"safety radii) {fmt(pair['separation_m'])} at t = {pair['t_s']:.1f} s")
     else:
         lines.append("  closest pair: - (one aircraft)")
     if tower.get("obstacle") is not None:
-        lines.append(f"  closest tower: {tower['obstacle']} {fmt(tower['clearance_m'])} from #{tower['sysid']} "
-                     f"beyond its safety radius at t = {tower['t_s']:.1f} s")
+        lines.append(f"  closest tower: {tower['obstacle']} and #{tower['sysid']}, clearance (less the tower's and "
+                     f"the safety radius) {fmt(tower['clearance_m'])} at t = {tower['t_s']:.1f} s")
     lines.append(f"  curvature violations {f['curvature_violations']}, free path error p95 "
                  f"{fmt(f['path_error_free_p95_m'])}, free coordination error max "
                  f"{fmt3(f['coordination_error_free_max'])} (all samples: p95 {fmt(f['path_error_p95_m'])}, "

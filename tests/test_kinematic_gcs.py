@@ -47,6 +47,15 @@ def _fly(fleet, seconds, bank, airspeed, dt=0.025):
 
 
 # ------------------------------------------------------------------------------------------------ the aircraft model
+def test_model_constants_are_the_rigs_autopilot():
+    from sim.kinematic import aircraft
+    from sim.rig import autopilot
+
+    assert aircraft.STEP_S == pytest.approx(autopilot.OUTER_DIVIDER * autopilot.INNER_DT_S)
+    assert aircraft.ROLL_SLEW_RPS == pytest.approx(autopilot.ROLL_SLEW_RPS)
+    assert aircraft.COURSE_TAU_S == autopilot.COURSE_TAU_S
+
+
 @pytest.mark.parametrize("bank_deg, airspeed", [(30.0, 22.0), (-20.0, 27.0)])
 def test_steady_coordinated_turn_has_radius_v2_over_g_tan_phi(bank_deg, airspeed):
     phi = math.radians(bank_deg)

@@ -20,14 +20,18 @@ import numpy as np
 
 from dscvf_gcs.field.heading import wrap_angle
 from dscvf_gcs.field.physics import G_MPS2
-from sim.rig.autopilot import COURSE_TAU_S, OUTER_DIVIDER, ROLL_SLEW_RPS
+from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S
 
-STEP_S = OUTER_DIVIDER / 120.0   # the rig's navigation rate, 40 Hz: the bank demand is recomputed at this step
-ROLL_SLEW_DPS = float(np.degrees(ROLL_SLEW_RPS))   # bank-demand slew of the rig's roll loop, 90°/s
-ROLL_TAU_S = 0.21                # bank after the slewed demand, first order: fitted to the rig's bank steps
+# the rig's autopilot (sim/rig/autopilot.py; not imported: `dscvf-gcs validate --simulate` never loads the rig, and
+# tests/test_kinematic_gcs.py checks these against it)
+STEP_S = 1.0 / 40.0              # its navigation rate: the bank demand is recomputed at this step
+ROLL_SLEW_DPS = 90.0             # its bank-demand slew
+ROLL_SLEW_RPS = float(np.radians(ROLL_SLEW_DPS))
+COURSE_TAU_S = HEADING_LOOP_TAU_S   # its GUIDED course loop, first order: the station's assumption, 2.5 s
+ROLL_TAU_S = 0.215               # bank after the slewed demand, first order: fitted to the rig's bank steps
                                  # (63 % of a 30° step in 0.42 s: 0.33 s of slew plus this lag)
-AIRSPEED_TAU_S = 1.0             # the rig's airspeed loop (throttle/pitch): first order ...
-AIRSPEED_ACCEL_MPS2 = 2.3        # ... with its rate bounded (fitted to ±4 m/s steps about cruise)
+AIRSPEED_TAU_S = 0.95            # the rig's airspeed loop (throttle/pitch): first order ...
+AIRSPEED_ACCEL_MPS2 = 2.2        # ... with its rate bounded (fitted to ±4 m/s steps about cruise)
 
 
 @dataclass

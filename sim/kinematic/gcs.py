@@ -42,12 +42,12 @@ from sim.kinematic import metrics
 from sim.kinematic.aircraft import (
     AIRSPEED_ACCEL_MPS2,
     AIRSPEED_TAU_S,
+    COURSE_TAU_S,
     ROLL_SLEW_DPS,
     ROLL_TAU_S,
     STEP_S,
     FixedWingFleet,
 )
-from sim.rig.autopilot import COURSE_TAU_S
 
 
 @dataclasses.dataclass

@@ -3,6 +3,7 @@
 - laws.py: pure setpoint laws (heading, bank, speed law, dead-reckoning, engage-gate geometry, margins)
 - timing.py: vehicle clocks, the GCS heartbeat period, late and missed steps
 - setup.py: the station's view of a resolved mission (ControlSetup)
+- decide.py: the decision of one step, pure (Decider: picture in, commands out; also flown by sim/kinematic/gcs.py)
 - loop.py: GroundStation, the control loop (sense → decide → command → record)
 - engage.py, blind.py, speed.py: engagement and hand-back, blind steering of silent aircraft, the speed law
 - report.py: summary.json; flight.py: one flight start to end (run_mission)

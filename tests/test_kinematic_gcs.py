@@ -1,6 +1,7 @@
 """The fixed-wing model (sim/kinematic/aircraft.py), the station's decision code flying it (sim/kinematic/gcs.py)
 and `dscvf-gcs validate --simulate`."""
 import copy
+import json
 import math
 import time
 
@@ -196,3 +197,28 @@ def test_validate_duration_needs_simulate(capsys):
         cli.main(["validate", str(LOITER_MISSION), "--duration", "30"])
     assert exc.value.code == 2
     assert "--duration 30.0: give --simulate" in capsys.readouterr().err
+
+
+def test_cli_model_gcs_writes_the_run_folder(tmp_path, capsys):
+    from sim.kinematic.simulator import main
+
+    out = tmp_path / "run"
+    assert main(["--mission", str(LOITER_MISSION), "--model", "gcs", "--duration", "5", "--wind", "6", "90",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["simulator"] == "kinematic-gcs" and summary["sim_time_s"] == pytest.approx(5.0)
+    assert summary["wind"] == {"speed_mps": 6.0, "from_deg": 90.0}
+    assert {"min_separation_m", "min_obstacle_clearance_m", "separation_violations", "obstacle_violations",
+            "repulsive_disc_entries", "curvature_violations", "path_error_free_p95_m",
+            "coordination_error_free_max"} <= set(summary["fleet"])
+    traj = np.load(out / "trajectories.npz")
+    assert traj["pos_m"].shape == (51, 4, 2)         # 10 Hz records, both ends
+    assert (out / "plots" / "trajectories.png").stat().st_size > 5000
+    assert "predicted (kinematic-gcs model, 5 s, wind 6 m/s from 90 deg" in capsys.readouterr().out
+
+
+def test_validate_simulate_names_why_the_model_cannot_fly_a_mission(capsys):
+    robots = LOITER_MISSION.parent / "paper_circle.yaml"
+    assert cli.main(["validate", str(robots), "--simulate"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--simulate: vehicles[0]" in err[0] and "Fix:" in err[0]

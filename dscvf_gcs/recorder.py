@@ -362,17 +362,32 @@ class History:
         return Path(path)
 
 
+def gamma_plot_note(history: History) -> str | None:
+    """Why gamma.png is not written (None: it has content): no commanded step of the flight had an avoidance
+    episode with a latched γ (DSCVF.md R5; the tower guard alone latches none)."""
+    if not history.t_s:
+        return "not written: no step was recorded"
+    gam = np.where(history.arrays("controlled"), history.arrays("gamma"), np.nan)
+    if np.isfinite(gam).any():
+        return None
+    return (f"not written: none of the {len(history.t_s)} recorded steps had an avoidance episode with a latched "
+            "γ (the tower guard's corrections latch none)")
+
+
 def write_plots(plots_dir: str | os.PathLike, history: History, path_points_m: list[np.ndarray],
                 obstacle_center_m: np.ndarray, obstacle_radius_m: np.ndarray,
                 repulsive_radius_m: np.ndarray | None = None) -> list[Path]:
     """trajectories.png (ENU with paths, obstacles and repulsive boundaries), errors.png (path and coordination),
-    gamma.png, roll.png. Returns the files written; nothing is written without samples."""
+    gamma.png (only when some episode latched a γ: gamma_plot_note), roll.png; each sysid in its own colour in
+    every plot (palette.py). Returns the files written; nothing is written without samples."""
     if not history.t_s:
         return []
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+
+    from dscvf_gcs.palette import sysid_colour
 
     out = Path(plots_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -381,6 +396,7 @@ def write_plots(plots_dir: str | os.PathLike, history: History, path_points_m: l
     pos = history.arrays("pos_m")
     ctrl = history.arrays("controlled")
     labels = [f"sysid {s}" for s in history.sysids]
+    colours = [sysid_colour(s) for s in history.sysids]
     written = []
 
     fig, ax = plt.subplots(figsize=(7, 7))
@@ -391,8 +407,8 @@ def write_plots(plots_dir: str | os.PathLike, history: History, path_points_m: l
         if repulsive_radius_m is not None:
             ax.add_patch(plt.Circle(c, float(repulsive_radius_m[j]), fill=False, ls=":", color="tab:red"))
     for i, label in enumerate(labels):
-        ax.plot(pos[:, i, 0], pos[:, i, 1], lw=1.0, label=label)
-        ax.plot(pos[-1, i, 0], pos[-1, i, 1], "o", ms=4)
+        ax.plot(pos[:, i, 0], pos[:, i, 1], lw=1.0, label=label, color=colours[i])
+        ax.plot(pos[-1, i, 0], pos[-1, i, 1], "o", ms=4, color=colours[i])
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
@@ -404,29 +420,32 @@ def write_plots(plots_dir: str | os.PathLike, history: History, path_points_m: l
     pe = np.where(ctrl, history.arrays("path_error_m"), np.nan)
     ce = np.where(ctrl, history.arrays("coordination_error"), np.nan)
     for i, label in enumerate(labels):
-        a1.plot(t, pe[:, i], lw=0.8, label=label)
-        a2.plot(t, ce[:, i], lw=0.8, label=label)
+        a1.plot(t, pe[:, i], lw=0.8, label=label, color=colours[i])
+        a2.plot(t, ce[:, i], lw=0.8, label=label, color=colours[i])
     a1.set_ylabel("path error [m]")
     a2.set_ylabel("coordination error c_i [w]")
     a2.set_xlabel("vehicle time [s]")
     a1.legend(loc="best", fontsize=8)
     written.append(_save(fig, out / "errors.png"))
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    gam = history.arrays("gamma")
-    for i, label in enumerate(labels):
-        ax.plot(t, gam[:, i], ".", ms=2, label=label)
-    ax.set_ylabel("latched γ (normalised)")
-    ax.set_xlabel("vehicle time [s]")
-    ax.legend(loc="best", fontsize=8)
-    written.append(_save(fig, out / "gamma.png"))
+    if gamma_plot_note(history) is None:
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        gam = np.where(ctrl, history.arrays("gamma"), np.nan)
+        for i, label in enumerate(labels):
+            if np.isfinite(gam[:, i]).any():
+                ax.plot(t, gam[:, i], ".", ms=3, label=label, color=colours[i])
+        ax.set_ylabel("latched γ (normalised)")
+        ax.set_xlabel("vehicle time [s]")
+        ax.set_xlim(t[0], max(t[-1], t[0] + 1e-3))
+        ax.legend(loc="best", fontsize=8)
+        written.append(_save(fig, out / "gamma.png"))
 
     fig, ax = plt.subplots(figsize=(8, 3.5))
     roll = history.arrays("roll_deg")
     bank = np.where(ctrl, history.arrays("bank_cmd_deg"), np.nan)
     for i, label in enumerate(labels):
-        line, = ax.plot(t, roll[:, i], lw=0.8, label=f"{label} roll")
-        ax.plot(t, bank[:, i], lw=0.6, ls="--", color=line.get_color())
+        ax.plot(t, roll[:, i], lw=0.8, label=f"{label} roll", color=colours[i])
+        ax.plot(t, bank[:, i], lw=0.6, ls="--", color=colours[i])
     ax.set_ylabel("roll / bank for u [deg]")
     ax.set_xlabel("vehicle time [s]")
     ax.legend(loc="best", fontsize=8)

@@ -11,14 +11,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dscvf_gcs.palette import sysid_colour  # noqa: E402
 from sim.kinematic import metrics  # noqa: E402
 
-COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 LEGEND_MAX_ROBOTS = 12      # bigger fleets: no per-robot legend, coordination plotted on graph edges only
 
 
-def _color(i):
-    return COLORS[i % len(COLORS)]
+def _color(result, i):
+    """Robot i's colour: its sysid's, the same in every plot (dscvf_gcs/palette.py)."""
+    return sysid_colour(result.scenario.sysids[i])
 
 
 def repulsive_radius_m(result):
@@ -81,15 +82,15 @@ def draw_trajectories(ax, result, title="", show_boundaries=True):
         for i, j, gamma in latched_boundaries(result):
             radius = np.sqrt(r_q[i, j] ** 2 + max(gamma, 0.0) * ell ** 2)
             ax.add_patch(plt.Circle(centers[j], radius, fill=False, ls=":", lw=1.0,
-                                    color=_color(i) if sc.options.gamma_fixed is None else "tab:red",
+                                    color=_color(result, i) if sc.options.gamma_fixed is None else "tab:red",
                                     label="R (reactive, latched)" if first else None))
             first = False
     for i in range(result.pos_m.shape[1]):
         p = result.pos_m[:, i]
         label = f"robot {sc.sysids[i]}" if result.pos_m.shape[1] <= LEGEND_MAX_ROBOTS else None
-        ax.plot(p[:, 0], p[:, 1], color=_color(i), lw=1.0, label=label)
-        ax.plot(p[0, 0], p[0, 1], "o", color=_color(i), ms=4)
-        ax.plot(p[-1, 0], p[-1, 1], "s", color=_color(i), ms=4)
+        ax.plot(p[:, 0], p[:, 1], color=_color(result, i), lw=1.0, label=label)
+        ax.plot(p[0, 0], p[0, 1], "o", color=_color(result, i), ms=4)
+        ax.plot(p[-1, 0], p[-1, 1], "s", color=_color(result, i), ms=4)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
@@ -103,7 +104,8 @@ def _small(result):
 
 def draw_gamma(ax, result, title="γ_i(t)"):
     for i in range(result.gamma.shape[1]):
-        ax.plot(result.t_s, result.gamma[:, i], color=_color(i), lw=1.0, label=f"γ_{i + 1}")
+        ax.plot(result.t_s, result.gamma[:, i], color=_color(result, i), lw=1.0,
+                label=f"γ sysid {result.scenario.sysids[i]}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("latched γ (normalised)")
     ax.set_title(title)
@@ -116,7 +118,8 @@ def draw_gamma(ax, result, title="γ_i(t)"):
 
 def draw_path_error(ax, result, title="√(φ1² + φ2²)"):
     for i in range(result.path_error_m.shape[1]):
-        ax.plot(result.t_s, result.path_error_m[:, i], color=_color(i), lw=1.0, label=f"robot {i + 1}")
+        ax.plot(result.t_s, result.path_error_m[:, i], color=_color(result, i), lw=1.0,
+                label=f"robot {result.scenario.sysids[i]}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance to virtual point (m)")
     ax.set_title(title)
@@ -141,14 +144,22 @@ def draw_coordination(ax, result, title="w_i − w_j − Δ_ij (all pairs)"):
         ax.legend(fontsize=6, ncol=2)
 
 
+def has_gamma(result) -> bool:
+    """A γ plot has content: at least one avoidance episode latched a γ."""
+    return bool(np.isfinite(np.asarray(result.gamma, dtype=float)).any())
+
+
 def plot_run(result, out_dir) -> list:
-    """trajectories.png, gamma.png, path_error.png, coordination.png into out_dir."""
+    """trajectories.png, gamma.png (only when an episode latched a γ: has_gamma), path_error.png,
+    coordination.png into out_dir."""
     out = FsPath(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
     for name, drawer, size in (("trajectories", draw_trajectories, (7, 7)), ("gamma", draw_gamma, (8, 3.5)),
                                ("path_error", draw_path_error, (8, 3.5)),
                                ("coordination", draw_coordination, (8, 3.5))):
+        if name == "gamma" and not has_gamma(result):
+            continue
         fig, ax = plt.subplots(figsize=size)
         drawer(ax, result)
         fig.tight_layout()

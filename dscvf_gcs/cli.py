@@ -1,8 +1,10 @@
 """`dscvf-gcs` command line (ARCHITECTURE.md "Interfaces").
 
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
-              [--set-failsafe] [--no-failsafe-ok] [--no-plots] [-v|-q]
+              [--set-failsafe] [--no-failsafe-ok] [--no-plots] [--web [HOST:]PORT] [--web-tiles URL]
+              [--forward URL ...] [-v|-q]
     dscvf-gcs validate FILE
+    dscvf-gcs replay RUN_FOLDER [--web [HOST:]PORT] [--web-tiles URL]
 
 No --connect: the embedded SITL fleet of the mission is started on loopback and always stopped.
 Ctrl-C (SIGINT, SIGTERM, SIGHUP) or the end of --duration: every aircraft is released (LOITER, confirmed), the run
@@ -56,6 +58,16 @@ def _run_parser() -> argparse.ArgumentParser:
                         "instances from --binary, taken up to LOITER first; docs/design/ARDUPILOT_SITL.md)")
     p.add_argument("--binary", metavar="PATH", help="--firmware arduplane: the arduplane SITL executable")
     p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
+    p.add_argument("--web", default=None, metavar="[HOST:]PORT",
+                   help="serve the live web map there (default host 127.0.0.1; another host has no "
+                        "authentication: a warning is printed); needs the web extra (aiohttp)")
+    p.add_argument("--web-tiles", default=None, metavar="URL",
+                   help="map tiles under the web map, a URL template with {z} {x} {y} (default: none, the "
+                        "mission's local frame alone)")
+    p.add_argument("--forward", action="append", default=[], metavar="URL",
+                   help="relay every aircraft's MAVLink to another ground station (repeatable, pymavlink URL, e.g. "
+                        "udpout:127.0.0.1:14550), as MAVProxy's --out; what it sends goes to the aircraft it "
+                        "addresses and its commands are reported (forward_command events)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     g.add_argument("-q", "--quiet", action="store_true", help="no live status; only errors and the final line")
@@ -81,12 +93,24 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
                 "--connect. Fix: e.g. --firmware arduplane --binary ardupilot/build/sitl/bin/arduplane")
     if args.binary is not None and args.firmware != "arduplane":
         p.error("--binary goes with --firmware arduplane. Fix: add --firmware arduplane, or drop --binary")
+    if args.web is not None:
+        from dscvf_gcs.web.server import WebAddressError, parse_address
+        try:
+            args.web = parse_address(args.web)
+        except WebAddressError as exc:
+            p.error(str(exc))
+    if args.web_tiles is not None and not all(k in args.web_tiles for k in ("{z}", "{x}", "{y}")):
+        p.error(f"--web-tiles {args.web_tiles!r}: a tile URL template needs {{z}}, {{x}} and {{y}}. Fix: e.g. "
+                "--web-tiles 'https://tiles.example/{z}/{x}/{y}.png'")
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "validate":
         return _validate(argv[1:])
+    if argv and argv[0] == "replay":
+        from dscvf_gcs.web.replay import replay_main
+        return replay_main(argv[1:])
     p = _run_parser()
     args = p.parse_args(argv)
     level = logging.DEBUG if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
@@ -172,6 +196,8 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
                                 speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,
                                 status=not args.quiet and sys.stderr.isatty(), set_failsafe=args.set_failsafe,
                                 no_failsafe_ok=args.no_failsafe_ok,
+                                progress=not args.quiet and not sys.stderr.isatty(), web=args.web,
+                                web_tiles=args.web_tiles, forward=args.forward,
                                 audit_print="none" if args.quiet else ("table" if args.connect else "brief"))
     try:
         code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)

@@ -82,3 +82,62 @@ class LiveStatus:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+
+
+PROGRESS_PERIOD_S = 10.0       # vehicle seconds between two progress lines
+
+
+def progress_line(t_s: float, rows: list[dict], duration_s: float | None = None) -> str:
+    """One line of a flight's progress: vehicle time, aircraft engaged, the worst path and coordination errors
+    among the engaged ones (status table rows)."""
+    engaged = [r for r in rows if r.get("state") == "engaged"]
+
+    def worst(key):
+        vals = [abs(float(r[key])) for r in engaged if r.get(key) is not None and math.isfinite(float(r[key]))]
+        return max(vals) if vals else None
+
+    pe, ce = worst("path_error_m"), worst("coordination_error")
+    of = f"/{duration_s:.0f}" if duration_s else ""
+    return (f"dscvf-gcs: t {t_s:.0f}{of} s, engaged {len(engaged)}/{len(rows)}, worst path error "
+            f"{_num(pe, '.1f', ' m')}, worst coordination error {_num(ce, '.3f')}")
+
+
+class ProgressLine:
+    """`with ProgressLine(station, duration_s, enabled): ...` — without a terminal (a log file, CI, a service), one
+    progress_line every PROGRESS_PERIOD_S of vehicle time on stderr, from its own thread (it only reads `rows` and
+    `t_ctrl_s`, as LiveStatus does)."""
+
+    def __init__(self, source, duration_s: float | None, enabled: bool, period_s: float = PROGRESS_PERIOD_S,
+                 stream=None, poll_wall_s: float = 0.25):
+        self.source, self.duration_s, self.enabled = source, duration_s, enabled
+        self.period_s, self.poll_wall_s = float(period_s), float(poll_wall_s)
+        self.stream = stream
+        self.lines = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _write(self, text: str) -> None:
+        try:
+            print(text, file=self.stream or sys.stderr, flush=True)
+            self.lines += 1
+        except (OSError, ValueError):
+            pass
+
+    def _run(self) -> None:
+        next_t = self.period_s
+        while not self._stop.wait(self.poll_wall_s):
+            t = float(getattr(self.source, "t_ctrl_s", 0.0))
+            if t >= next_t:
+                self._write(progress_line(t, list(getattr(self.source, "rows", []) or []), self.duration_s))
+                next_t = (math.floor(t / self.period_s) + 1) * self.period_s
+
+    def __enter__(self) -> "ProgressLine":
+        if self.enabled:
+            self._thread = threading.Thread(target=self._run, name="gcs-progress", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)

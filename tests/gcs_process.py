@@ -108,8 +108,11 @@ def assert_run_folder(out_dir):
     out = Path(out_dir)
     for name in ("mission.resolved.yaml", "fleet.tlog", "events.jsonl", "summary.json"):
         assert (out / name).stat().st_size > 0, name
-    assert sorted(p.name for p in (out / "plots").glob("*.png")) == ["errors.png", "gamma.png", "roll.png",
-                                                                     "trajectories.png"]
+    # gamma.png only when an episode latched a γ; summary.json says which (recorder.py gamma_plot_note)
+    gamma = json.loads((out / "summary.json").read_text())["plots"]["gamma_png"]
+    expected = ["errors.png"] + (["gamma.png"] if gamma == "written" else []) + ["roll.png", "trajectories.png"]
+    assert gamma == "written" or gamma.startswith("not written: "), gamma
+    assert sorted(p.name for p in (out / "plots").glob("*.png")) == expected
 
 
 def sitl_pid_gone(events):

@@ -8,7 +8,8 @@ from datetime import datetime, timezone
 import numpy as np
 import yaml
 
-from dscvf_gcs.recorder import History, RunRecorder, default_run_dir, json_safe, write_plots
+from dscvf_gcs.palette import sysid_colour
+from dscvf_gcs.recorder import History, RunRecorder, default_run_dir, gamma_plot_note, json_safe, write_plots
 
 
 def test_events_are_flushed_per_line(tmp_path):
@@ -65,7 +66,37 @@ def test_plots_written(tmp_path):
     assert sorted(p.name for p in files) == ["errors.png", "gamma.png", "roll.png", "trajectories.png"]
     for p in files:
         assert p.stat().st_size > 1000
+    assert gamma_plot_note(hist) is None
     assert write_plots(tmp_path / "none", History(sysids=[1]), [], np.zeros((0, 2)), np.zeros(0)) == []
+
+
+def _has_colour(png, hex_colour, tol=12):
+    import matplotlib.image as mpimg
+    img = (mpimg.imread(png)[..., :3] * 255).astype(int)
+    rgb = np.array([int(hex_colour[k:k + 2], 16) for k in (1, 3, 5)])
+    return int((np.abs(img - rgb).max(axis=-1) <= tol).sum())
+
+
+def test_plots_colour_each_sysid_alike_and_skip_an_empty_gamma(tmp_path):
+    """sysids 3 and 7 (not the first two of a colour cycle): each in its palette colour in trajectories.png,
+    errors.png and roll.png; no γ latched: gamma.png is not written and the note says why."""
+    hist = History(sysids=[3, 7])
+    for k in range(200):
+        a = 0.03 * k
+        hist.append(k * 0.1, [[250 * np.sin(a), 250 * np.cos(a)], [250 * np.sin(a + 3), 250 * np.cos(a + 3)]],
+                    [True, True], [5 + np.sin(a), 2.0], [0.02 * np.sin(a), -0.01], [np.nan, np.nan],
+                    [10.0 * np.sin(a), -5.0], [12.0, -4.0])
+    files = write_plots(tmp_path / "plots", hist, [], np.zeros((0, 2)), np.zeros(0))
+    assert sorted(p.name for p in files) == ["errors.png", "roll.png", "trajectories.png"]
+    note = gamma_plot_note(hist)
+    assert note.startswith("not written: ") and "200" in note
+    assert sysid_colour(3) != sysid_colour(7)
+    for p in files:
+        for sysid in (3, 7):
+            assert _has_colour(p, sysid_colour(sysid)) > 30, (p.name, sysid)
+    # the colour of a sysid does not depend on the fleet it is drawn with
+    assert sysid_colour(7) == "#e377c2" and sysid_colour(27) == sysid_colour(7)
+    assert len({sysid_colour(s) for s in range(1, 21)}) == 20
 
 
 # ------------------------------------------------------------------------------------------------ no data lost

@@ -45,7 +45,11 @@ def test_cli_writes_summary_trajectories_and_plots(tmp_path):
     assert traj["t_s"][-1] == pytest.approx(1.0)
     # the robots start on the path and fly it at v = 1 m/s
     assert np.linalg.norm(traj["pos_m"][-1] - traj["pos_m"][0], axis=1) == pytest.approx(np.ones(4), abs=0.02)
-    for name in ("trajectories", "gamma", "path_error", "coordination"):
+    # gamma.png only with a latched γ (plots.py has_gamma), as summary.json says
+    gamma = summary["plots"]["gamma_png"]
+    assert gamma == "written" or gamma.startswith("not written: ")
+    assert (out / "plots" / "gamma.png").exists() == (gamma == "written")
+    for name in ("trajectories", "path_error", "coordination") + (("gamma",) if gamma == "written" else ()):
         assert (out / "plots" / f"{name}.png").stat().st_size > 5000
 
 

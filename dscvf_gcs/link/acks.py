@@ -86,6 +86,12 @@ class AckTracker:
                     queue.clear()
         self._finish(finished)
 
+    def waiting(self, sysid: int, command: int) -> bool:
+        """A command of ours to sysid is sent and not yet acknowledged."""
+        with self._lock:
+            queue = self._queues.get((int(sysid), int(command)))
+            return bool(queue) and queue[0].attempts > 0
+
     def handle_ack(self, sysid: int, msg) -> None:
         target = getattr(msg, "target_system", 0)
         if target not in (0, mav.GCS_SYSID):

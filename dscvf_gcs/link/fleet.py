@@ -22,6 +22,7 @@ from dscvf_gcs.link.acks import RETRY_S, AckTracker
 from dscvf_gcs.link.ardupilot import ArduPlaneCommander
 from dscvf_gcs.link.commander import RATE_CLOCKS, Commander, CommandRefused
 from dscvf_gcs.link.connection import Connection
+from dscvf_gcs.link.forward import Forwarder
 from dscvf_gcs.link.px4 import PX4Commander
 from dscvf_gcs.link.registry import VehicleRegistry, VehicleTrack
 from dscvf_gcs.link.tlog import TlogWriter
@@ -40,7 +41,7 @@ class FleetLink:
     def __init__(self, urls: list[str], tlog_path: str | None, allowed_sysids: set[int] | None = None,
                  on_event: Callable[[dict], None] | None = None, log_sent: bool = True,
                  heartbeat_period_s: float = HEARTBEAT_PERIOD_S, course_rate_clock: str = "vehicle",
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, forward: list[str] | None = None):
         if isinstance(urls, str):
             urls = [urls]
         if not urls:
@@ -81,6 +82,10 @@ class FleetLink:
         self.foreign_acks = 0                       # COMMAND_ACKs our vehicles sent to another ground station
         self._foreign_ack_event_s: dict[int, float] = {}
         self.started = False
+        # --forward: the fleet relayed to invited ground stations (forward.py); parses the URLs now
+        self.forwarder = Forwarder(list(forward)) if forward else None
+        if self.forwarder is not None:
+            self.forwarder.attach(self)
 
     # -- lifecycle ---------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -96,6 +101,12 @@ class FleetLink:
             except OSError as exc:
                 self.close()
                 raise OSError(f"cannot open connection {conn.url.text!r}: {exc}; is the port in use?") from exc
+        if self.forwarder is not None:
+            try:
+                self.forwarder.start()
+            except OSError:
+                self.close()
+                raise
         self.started = True
         for conn in self.connections:
             self._spawn(self._receive_loop, conn, name=f"mav-rx-{conn.index}")
@@ -112,6 +123,8 @@ class FleetLink:
         for thread in self._threads:
             thread.join(timeout=2.0)
         self._threads.clear()
+        if self.forwarder is not None:
+            self.forwarder.close()
         self.tracker.cancel_all()
         for conn in self.connections:
             conn.close()
@@ -143,7 +156,9 @@ class FleetLink:
                     other_gcs=[dict(v) for v in self.registry.other_gcs.values()],
                     unmatched_acks=self.tracker.unmatched_acks, foreign_acks=self.foreign_acks,
                     tlog_packets=self._tlog.packets_written if self._tlog is not None else 0,
-                    tlog_failed=(self._tlog.failed or "") if self._tlog is not None else "")
+                    tlog_failed=(self._tlog.failed or "") if self._tlog is not None else "",
+                    invited_gcs_heartbeats=self.registry.invited_heartbeats,
+                    **({"forward": self.forwarder.stats()} if self.forwarder is not None else {}))
 
     @property
     def heartbeat_period_s(self) -> float:
@@ -222,6 +237,34 @@ class FleetLink:
         self._log_tx(buf, sent)
         return sent
 
+    def send_raw(self, sysid: int, buf: bytes) -> bool:
+        """A packet a forward peer sent (forward.py), as it is, to the link and peer sysid was heard on."""
+        try:
+            track = self.registry.snapshot(int(sysid))
+        except KeyError:
+            return False
+        if not track.source:
+            return False
+        index, address = track.source
+        return self.connections[index].send(buf, address)
+
+    def send_raw_all(self, buf: bytes) -> bool:
+        """An unaddressed packet of a forward peer (its heartbeat) to every aircraft's link and peer, once each."""
+        sources = set()
+        for sysid in self.registry.sysids():
+            source = self.vehicle(sysid).source
+            if source:
+                sources.add((source[0], tuple(source[1])))
+        sent = False
+        for index, address in sources:
+            sent = self.connections[index].send(buf, address) or sent
+        return sent
+
+    def log_peer_packet(self, buf: bytes, wall_s: float) -> None:
+        """A forward peer's packet into the tlog (flushed: it is rare)."""
+        if self._tlog is not None:
+            self._tlog.write(buf, wall_s)
+
     def _send_tracked(self, sysid: int, msg) -> bool:
         return self.send(sysid, msg)
 
@@ -266,6 +309,8 @@ class FleetLink:
                 self._receiver_error(exc)
         if kept and self._tlog is not None:
             self._tlog.flush()          # never raises (tlog.py: a failing disk stops the tlog, not the link)
+        if kept and self.forwarder is not None:
+            self.forwarder.relay([msg.get_msgbuf() for _, msg, _ in kept])
         for address, msg, wall_s in kept:
             try:
                 self._handle(conn.index, address, msg, wall_s)
@@ -299,8 +344,13 @@ class FleetLink:
     def _handle(self, index: int, address: tuple, msg, wall_s: float) -> None:
         """wall_s: when the packet reached this host (connection.py), the registry's clock for it."""
         if msg.get_type() == "COMMAND_ACK":
+            sysid, command = msg.get_srcSystem(), int(msg.command)
+            if (self.forwarder is not None and not self.tracker.waiting(sysid, command)
+                    and self.forwarder.claims_ack(sysid, command, wall_s)):
+                self.registry.handle(index, address, msg, wall_s)     # the peer's ACK (forward.py): relayed
+                return
             self._foreign_ack(index, address, msg, wall_s)
-            self.tracker.handle_ack(msg.get_srcSystem(), msg)
+            self.tracker.handle_ack(sysid, msg)
         self.registry.handle(index, address, msg, wall_s)
 
     def _foreign_ack(self, index: int, address: tuple, msg, wall_s: float) -> None:

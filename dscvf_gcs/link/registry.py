@@ -197,6 +197,8 @@ class VehicleRegistry:
         self.foreign_packets = 0
         self.own_gcs = tuple(own_gcs)                 # (sysid, compid, heartbeat token) of this GCS
         self.other_gcs: dict[tuple, dict] = {}        # (sysid, compid, token) -> what was heard of it
+        self.invited_gcs: set[tuple] = set()          # (sysid, compid, token) of --forward peers (forward.py)
+        self.invited_heartbeats = 0                   # their heartbeats heard back over an aircraft's link
         self._gcs_by_source: dict[tuple, tuple] = {}  # (connection, address) -> (wall s, which) of the latest one
 
     # -- reading -----------------------------------------------------------------------------------------
@@ -387,6 +389,9 @@ class VehicleRegistry:
         identity = (sysid, compid, int(msg.custom_mode))
         if identity == self.own_gcs:
             return                                   # our own, echoed back (a broadcast network)
+        if identity in self.invited_gcs:             # a --forward peer routed back by an aircraft: invited
+            self.invited_heartbeats += 1
+            return
         where = (connection, tuple(address))
         if where in self._gcs_by_source or len(self._gcs_by_source) < OTHER_GCS_KEPT:
             self._gcs_by_source[where] = (wall_s, f"sysid {sysid} comp {compid}")

@@ -39,6 +39,10 @@ class FlightOptions:
     set_failsafe: bool = False            # the preflight audit (station/audit.py): set the failsafe where it fails
     no_failsafe_ok: bool = False          # engage despite failsafe refusals, with a warning
     audit_print: str = "table"            # the audit on stdout: "table", "brief" (embedded rig) or "none" (-q)
+    progress: bool = False                # one progress line every 10 vehicle s on stderr (no terminal: status.py)
+    web: tuple | None = None              # (host, port) of the web map (web/server.py), None: none
+    web_tiles: str | None = None          # the map's tile URL template
+    forward: list[str] = field(default_factory=list)   # --forward URLs (link/forward.py)
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
@@ -51,11 +55,11 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
     from dscvf_gcs.embedded_sitl import EmbeddedSitl
     from dscvf_gcs.link import FleetLink
     from dscvf_gcs.recorder import History
-    from dscvf_gcs.status import LiveStatus
+    from dscvf_gcs.status import LiveStatus, ProgressLine
 
     wall0 = time.monotonic()
     teardown = teardown_event if teardown_event is not None else threading.Event()
-    sitl = link = station = checkpoint = None
+    sitl = link = station = checkpoint = web = None
     exit_code = 0
     fatal = None
 
@@ -89,16 +93,26 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                              # before the rate is measured, a sped-up SITL's GCS failsafe (5 vehicle s) would fire
                              # during the parameter reads and send the fleet to RTL
                              heartbeat_period_s=heartbeat_period_s(opts.speedup),
-                             course_rate_clock="vehicle", signing_key=key)
+                             course_rate_clock="vehicle", signing_key=key, forward=opts.forward)
             link.start()
             recorder.event("link_signing", signed=key is not None)
         except ValueError as exc:          # a bad --connect (URL, device, baud): the message names it and the fix
             raise SetupError(str(exc)) from None
+        except OSError as exc:             # a --forward that cannot be opened
+            if not opts.forward:
+                raise
+            raise SetupError(str(exc)) from None
+        if link.forwarder is not None:
+            recorder.event("forward_started", urls=link.forwarder.urls)
         station = GroundStation(setup, link, recorder.event, opts.duration_s,
                                 clock_rate_hint=opts.speedup,
                                 watchdog_wall_s=opts.watchdog_wall_s,
                                 engage_timeout_wall_s=opts.engage_timeout_wall_s, history=History(setup.sysids))
         checkpoint = Checkpoint(setup, station, opts, recorder, wall0)
+        if opts.web is not None:
+            web = _start_web(setup, station, opts, recorder)
+        if link.forwarder is not None:
+            link.forwarder.commanded = station.supervisor.commanded
         if stop_event.is_set():
             raise KeyboardInterrupt
         seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
@@ -117,7 +131,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
         watcher.start()
         station.wall_start_s = time.monotonic()
         teardown.set()            # aircraft may be engaged from here on: no KeyboardInterrupt any more
-        with LiveStatus(station, opts.duration_s, enabled=opts.status, title=setup.name):
+        with LiveStatus(station, opts.duration_s, enabled=opts.status, title=setup.name), \
+                ProgressLine(station, opts.duration_s, enabled=opts.progress):
             station.run()
         if station.fatal:
             exit_code = 1
@@ -141,6 +156,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                 station.wait_released()
             if checkpoint is not None:
                 checkpoint.stop()
+            if web is not None:
+                web.stop()
             if sitl is not None and sitl.log_failed:
                 recorder.record_failure("sitl.log", sitl.log_failed)
             _write_run_folder(setup, station, opts, recorder, time.monotonic() - wall0, fatal)
@@ -153,6 +170,33 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                     code = sitl.stop()
                     recorder.event("sitl_stopped", exit_code=code)
     return exit_code
+
+
+def _start_web(setup: ControlSetup, station, opts: FlightOptions, recorder):
+    """The web map's server on its own thread, fed by the loop's snapshot hook (web/live.py); its address is
+    printed and recorded (`web_started`). A port that cannot be served is a SetupError, before any engagement."""
+    import sys
+
+    try:
+        from dscvf_gcs.web.live import LiveSource
+        from dscvf_gcs.web.server import WebServer, exposure_warning
+        from dscvf_gcs.web.snapshot import mission_view
+    except ImportError as exc:
+        raise SetupError(f"--web needs aiohttp ({exc}). Fix: pip install 'dscvf-gcs[web]'") from None
+    host, port = opts.web
+    source = LiveSource(mission_view(setup), recorder.run_dir)
+    server = WebServer(source, host, port, tiles_url=opts.web_tiles)
+    try:
+        server.start()
+    except OSError as exc:
+        raise SetupError(str(exc)) from None
+    station.snapshot_sink = source.hook
+    warning = exposure_warning(host, server.port)
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
+    print(f"dscvf-gcs: web map on {server.url}", file=sys.stderr, flush=True)
+    recorder.event("web_started", url=server.url, host=host, port=server.port, exposed=warning is not None)
+    return server
 
 
 class Checkpoint:
@@ -251,6 +295,12 @@ def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorde
         write_short_summary(setup, opts, recorder, wall_time_s, fatal, station)
     else:
         _add_audit(summary, station)
+        if opts.plots and station.history is not None:
+            from dscvf_gcs.recorder import gamma_plot_note
+            note = gamma_plot_note(station.history)
+            summary["plots"] = {"gamma_png": note or "written"}
+            if note:
+                recorder.event("plot_skipped", plot="gamma.png", reason=note)
         summary.update(recorder.recording_status())
         summary.update(complete=True, written_wall_s=round(wall_time_s, 3))
         recorder.write_summary(summary)

@@ -176,6 +176,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.wall_start_s = time.monotonic()
         self.wall_first_engage_s: float | None = None
         self.rows: list[dict] = []              # live status rows (read by the status display)
+        self.snapshot_sink = None               # callable(station, pic, dec) after each step (web/live.py)
         self.last_commands = None
         self.field_radius_m = np.array([a.safety_radius_m + (a.airspeed_mps + setup.wind_speed_mps) * TRACKING_LAG_S
                                         for a in setup.aircraft], dtype=float)
@@ -329,10 +330,20 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         pic = self._sense()
         if not np.any(pic.controlled):
             self._update_rows(pic, None)
+            self._hand_snapshot(pic, None)
             return
         dec = self._decide(pic)
         self._command(pic, dec)
         self._record(pic, dec)
+        self._hand_snapshot(pic, dec)
+
+    def _hand_snapshot(self, pic: Picture, dec: Decision | None) -> None:
+        """Hand the step to the web map (it copies what it shows, at most at its update rate; never raises)."""
+        if self.snapshot_sink is not None:
+            try:
+                self.snapshot_sink(self, pic, dec)
+            except Exception as exc:
+                self.event_limited("snapshot_failed", error=f"{type(exc).__name__}: {exc}")
 
     def _sense(self) -> Picture:
         """Snapshot, measure and supervise every aircraft; dead-reckon; the measured vehicle dt (R11)."""

@@ -133,7 +133,7 @@ class ReplaySource:
     def _modes_states(self, t_s: np.ndarray) -> tuple[list[list[str]], list[list[str]]]:
         """Mode and state of each aircraft at each step, from the events in order (vehicle time where an event
         has it, else its wall time mapped onto the flight's span)."""
-        n, steps = len(self.view.sysids), len(t_s)
+        n = len(self.view.sysids)
         index = {s: i for i, s in enumerate(self.view.sysids)}
         stamped = [(ev, _wall_s(ev)) for ev in self.events]
         walls = [w for _, w in stamped if w is not None]

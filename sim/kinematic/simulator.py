@@ -374,6 +374,10 @@ def write_outputs(result: RunResult, out_dir, plots: bool = True) -> dict:
     out = FsPath(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(result)
+    if plots:
+        gamma_written = bool(np.isfinite(np.asarray(result.gamma, dtype=float)).any())
+        summary["plots"] = {"gamma_png": "written" if gamma_written else
+                            "not written: no avoidance episode latched a γ during the run"}
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False))
     np.savez_compressed(out / "trajectories.npz", t_s=result.t_s, pos_m=result.pos_m,
                         course_rad=result.course_rad, w=result.w, gamma=result.gamma,

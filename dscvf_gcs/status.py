@@ -113,6 +113,7 @@ class ProgressLine:
         self.period_s, self.poll_wall_s = float(period_s), float(poll_wall_s)
         self.stream = stream
         self.lines = 0
+        self._next_t = self.period_s
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -123,13 +124,18 @@ class ProgressLine:
         except (OSError, ValueError):
             pass
 
+    def poll(self) -> bool:
+        """One look at the source: a line when its vehicle time passed the next multiple of period_s."""
+        t = float(getattr(self.source, "t_ctrl_s", 0.0))
+        if t < self._next_t:
+            return False
+        self._write(progress_line(t, list(getattr(self.source, "rows", []) or []), self.duration_s))
+        self._next_t = (math.floor(t / self.period_s) + 1) * self.period_s
+        return True
+
     def _run(self) -> None:
-        next_t = self.period_s
         while not self._stop.wait(self.poll_wall_s):
-            t = float(getattr(self.source, "t_ctrl_s", 0.0))
-            if t >= next_t:
-                self._write(progress_line(t, list(getattr(self.source, "rows", []) or []), self.duration_s))
-                next_t = (math.floor(t / self.period_s) + 1) * self.period_s
+            self.poll()
 
     def __enter__(self) -> "ProgressLine":
         if self.enabled:

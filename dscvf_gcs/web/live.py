@@ -62,7 +62,7 @@ class LiveSource:
         self.update_period_s = 1.0 / float(update_hz)
         self._clock = clock
         self._capture: Capture | None = None      # swapped by reference (atomic in CPython)
-        self._last_capture_s = -float("inf")
+        self._next_capture_s = -float("inf")
         self.captures = 0
         self._frame_cache: tuple[int, dict] | None = None
         self._version = 0
@@ -75,9 +75,10 @@ class LiveSource:
     # -- the control loop's side ----------------------------------------------------------------------------------
     def hook(self, station, pic, dec) -> None:
         now = self._clock()
-        if now - self._last_capture_s < self.update_period_s:
+        if now < self._next_capture_s - 1e-6:
             return
-        self._last_capture_s = now
+        behind = now - self._next_capture_s >= self.update_period_s
+        self._next_capture_s = (now if behind else self._next_capture_s) + self.update_period_s
         self._capture = capture_step(station, pic, dec, now)
         self._version += 1
         self.captures += 1

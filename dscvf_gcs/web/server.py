@@ -154,10 +154,23 @@ class WebServer:
         if sockets:
             self.port = int(sockets[0].getsockname()[1])
         self._ready.set()
+        sampler = asyncio.ensure_future(self._sample())
         try:
             await self._stopping.wait()
         finally:
+            sampler.cancel()
             await self._runner.cleanup()
+
+    async def _sample(self) -> None:
+        """Build each new frame (and so the timeline) whether or not a page is open: the slider of a page opened
+        late covers the flight from its start."""
+        while True:
+            if self.source.live:
+                try:
+                    self.source.latest()
+                except Exception as exc:       # noqa: BLE001 - a bad frame must not stop the server
+                    log.error("web map frame failed: %s: %s", type(exc).__name__, exc)
+            await asyncio.sleep(self.push_period_s)
 
     # -- handlers -------------------------------------------------------------------------------------------------
     async def _index(self, request):

@@ -26,6 +26,9 @@ const fleetState = window.fleetState = {
 };
 
 // ---------------------------------------------------------------------------------------------------- helpers
+function escapeHtml(text) {
+  return String(text).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
+}
 function fmt(v, digits, unit) {
   if (v === null || v === undefined || !isFinite(v)) return "–";
   return Number(v).toFixed(digits) + (unit || "");
@@ -206,6 +209,7 @@ function drawMission() {
     ctx.fillText(t.name, x, y + 4); ctx.textAlign = "left";
   }
 }
+const TRAIL_GAP_S = 5.0;
 function drawTrails(tNow) {
   const tl = state.timeline;
   if (!tl.length) return;
@@ -223,7 +227,9 @@ function drawTrails(tNow) {
     let pen = false;
     for (let k = k0; k <= k1; k++) {
       const e = tl[k].east_m[i], nn = tl[k].north_m[i];
-      if (e === null || nn === null) { pen = false; continue; }
+      // a gap in the recording (no position, or more than TRAIL_GAP_S between entries) breaks the trail
+      if (e === null || nn === null || (k > k0 && tl[k].t_s - tl[k - 1].t_s > TRAIL_GAP_S)) { pen = false; }
+      if (e === null || nn === null) continue;
       const [x, y] = toScreen(e, nn);
       pen ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
       pen = true;
@@ -320,11 +326,11 @@ function drawTable(fr) {
     const ceCls = ce !== null && ce !== undefined && Math.abs(ce) > m.coordination_limit ? "bad" : "";
     const ageCls = r.link_age_s > 1.0 ? "bad" : (r.link_age_s > 0.5 ? "warn" : "");
     return `<tr><td><span class="dot" style="background:${colour[r.sysid] || "#888"}"></span>${r.sysid}</td>` +
-      `<td class="state-${r.state}">${r.state}</td><td>${r.mode || "–"}</td>` +
+      `<td class="state-${escapeHtml(r.state)}">${escapeHtml(r.state)}</td><td>${escapeHtml(r.mode || "–")}</td>` +
       `<td>${fmt(r.airspeed_mps, 1, " m/s")}</td><td>${r.roll_deg === null || r.roll_deg === undefined ? "–" :
         (r.roll_deg >= 0 ? "+" : "") + fmt(r.roll_deg, 0, "°")}</td>` +
       `<td>${fmt(pe, 1, " m")}</td><td class="${ceCls}">${ce === null || ce === undefined ? "–" :
-        (ce >= 0 ? "+" : "") + fmt(ce, 3)}</td><td>${r.nearest || "–"}</td>` +
+        (ce >= 0 ? "+" : "") + fmt(ce, 3)}</td><td>${escapeHtml(r.nearest || "–")}</td>` +
       `<td class="${ageCls}">${fmt(r.link_age_s, 2, " s")}</td></tr>`;
   }).join("");
   if (tbody.innerHTML !== html) tbody.innerHTML = html;
@@ -340,12 +346,16 @@ function drawEvents(tNow) {
   const last = list.slice(-40).reverse();
   const html = last.map((e) => {
     const cls = BAD.has(e.event) ? "bad" : (WARN.has(e.event) ? "warn" : "");
-    const t = e.vehicle_time_s !== undefined ? `${Number(e.vehicle_time_s).toFixed(1)} s` :
-      (e.wall_time_utc || "").slice(11, 19);
+    const t = (e.wall_time_utc || "").slice(11, 19);
     const who = e.sysid !== undefined && e.sysid !== null ? ` #${e.sysid}` : "";
-    const detail = e.new ? ` ${e.old || ""}→${e.new}` : (e.mode ? ` ${e.mode}` : (e.reason ? ` ${e.reason}` :
-      (e.command !== undefined ? ` cmd ${e.command}` : (e.error ? ` ${e.error}` : ""))));
-    return `<li class="${cls}"><span class="t">${t}</span><span>${e.event}${who}${detail}</span></li>`;
+    let detail = e.new ? ` ${e.old || ""}→${e.new}` : (e.mode ? ` ${e.mode}` : (e.reason ? ` ${e.reason}` :
+      (e.message ? ` ${e.message}${e.command !== null && e.command !== undefined ? " " + e.command : ""}` :
+        (e.error ? ` ${e.error}` : ""))));
+    if (detail.length > 64) detail = detail.slice(0, 63) + "…";
+    const vt = e.vehicle_time_s !== undefined && e.vehicle_time_s !== null ?
+      ` <span class="vt">t ${Number(e.vehicle_time_s).toFixed(1)} s</span>` : "";
+    return `<li class="${cls}" title="${escapeHtml(JSON.stringify(e))}"><span class="t">${t}</span>` +
+      `<span>${e.event}${who}${escapeHtml(detail)}${vt}</span></li>`;
   }).join("");
   const ol = $("events");
   if (ol.innerHTML !== html) ol.innerHTML = html;

@@ -74,12 +74,21 @@ class LiveSource:
 
     # -- the control loop's side ----------------------------------------------------------------------------------
     def hook(self, station, pic, dec) -> None:
+        if self.due():
+            self.offer(capture_step(station, pic, dec, self._clock()))
+
+    def due(self) -> bool:
+        """True at most update_hz times a wall second (then the caller offers a capture)."""
         now = self._clock()
         if now < self._next_capture_s - 1e-6:
-            return
+            return False
         behind = now - self._next_capture_s >= self.update_period_s
         self._next_capture_s = (now if behind else self._next_capture_s) + self.update_period_s
-        self._capture = capture_step(station, pic, dec, now)
+        return True
+
+    def offer(self, cap: Capture) -> None:
+        """The newest capture, swapped in by reference."""
+        self._capture = cap
         self._version += 1
         self.captures += 1
 

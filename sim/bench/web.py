@@ -5,8 +5,9 @@
 1. page: the page in headless chromium (Debian's, through Playwright) on a live source of N = 64 aircraft fed at a
    50 Hz loop's pace (the hook's 10 Hz limit applies): websocket frames a second the page received and drew, the
    server's cost to build one frame, and the first paint (navigation start → the first frame drawn) on loopback.
-2. loop: `dscvf-gcs` on the embedded rig (loiter.yaml, 4 aircraft) twice, without and with `--web` and the page open
-   in chromium during the flight: summary.json's control_rate_hz (late and missed steps, starved). On a shared
+2. loop: `dscvf-gcs` on the embedded rig (loiter.yaml, 4 aircraft) without `--web`, with it and no page, and with
+   the page open in chromium for the whole flight (the browser then shares the machine):
+   summary.json's control_rate_hz (late and missed steps, starved). On a shared
    2-core machine the two flights differ by the machine's load as much as by the map: compare with the load column.
 3. forward: a FleetLink receiving a 16-aircraft rig (`dscvf-sitl --count 16 --single-port`, streams at 10 Hz as the
    GCS requests them) for a window without forwarding, one with `--forward` to a loopback UDP port, and one without
@@ -121,8 +122,8 @@ def measure_page(count: int, seconds: float) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ 2. the loop
-def _flight(web: bool, duration_s: float, speedup: float, tmp: Path) -> dict:
-    out = tmp / ("run-web" if web else "run-plain")
+def _flight(web: bool, duration_s: float, speedup: float, tmp: Path, page: bool = True) -> dict:
+    out = tmp / (("run-web-page" if page else "run-web") if web else "run-plain")
     cmd = [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(ROOT / "missions" / "loiter.yaml"), "--duration",
            f"{duration_s:g}", "--speedup", f"{speedup:g}", "--out", str(out), "--no-plots", "-q"]
     if web:
@@ -131,7 +132,7 @@ def _flight(web: bool, duration_s: float, speedup: float, tmp: Path) -> dict:
     load0 = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first_paint_ms = None
-    if web:
+    if web and page:
         sync_playwright, exe = _chromium()
         url = _wait_event(out / "events.jsonl", "web_started", proc, 120.0)["url"]
         with sync_playwright() as pw:
@@ -147,7 +148,9 @@ def _flight(web: bool, duration_s: float, speedup: float, tmp: Path) -> dict:
     proc.communicate(timeout=600)
     summary = json.loads((out / "summary.json").read_text())
     rate = summary["control_rate_hz"]
-    return {"web": web, "late_steps": rate["late_steps"], "missed_steps": rate["missed_steps"],
+    if web and not page:
+        _wait_event(out / "events.jsonl", "web_started", proc, 120.0)
+    return {"web": web, "page": bool(web and page), "late_steps": rate["late_steps"], "missed_steps": rate["missed_steps"],
             "steps": rate["steps"], "expected_steps": rate["expected_steps"], "starved": rate["starved"],
             "achieved_hz": rate["achieved"], "longest_step_s": rate["longest_step_s"],
             "first_paint_ms": first_paint_ms, "load_avg_1min": round((load0 + os.getloadavg()[0]) / 2, 2)}
@@ -227,6 +230,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="shorter windows and flights (a smoke run)")
     p.add_argument("--out", default="runs/bench_web.json")
     p.add_argument("--skip", nargs="*", default=[], choices=["page", "loop", "forward"])
+    p.add_argument("--repeat", type=int, default=1, help="loop: flights of each kind (interleaved)")
     args = p.parse_args(argv)
     result = {"benchmark": "web map and forwarding", "cpu_count": os.cpu_count(), "targets": TARGETS}
     if "page" not in args.skip:
@@ -234,7 +238,11 @@ def main(argv=None) -> int:
     if "loop" not in args.skip:
         with tempfile.TemporaryDirectory(prefix="bench-web-loop-") as tmp:
             duration = 60.0 if args.quick else 150.0
-            result["loop"] = [_flight(False, duration, 5.0, Path(tmp)), _flight(True, duration, 5.0, Path(tmp))]
+            result["loop"] = []
+            for _ in range(args.repeat):      # interleaved: the machine's load drifts between flights
+                result["loop"] += [_flight(False, duration, 5.0, Path(tmp)),
+                                   _flight(True, duration, 5.0, Path(tmp), page=False),
+                                   _flight(True, duration, 5.0, Path(tmp), page=True)]
     if "forward" not in args.skip:
         result["forward"] = measure_forward(16, 5.0 if args.quick else 15.0)
     print(report(result))
@@ -255,7 +263,8 @@ def report(r: dict) -> str:
                   f"< {TARGETS['first_paint_ms_max']:g} ms |",
                   f"| server: one frame of {pg['aircraft']} aircraft | {pg['frame_build_ms']:.2f} ms | |"]
     for f in r.get("loop", []):
-        lines.append(f"| loop {'with --web + page' if f['web'] else 'without --web'}: late / missed steps | "
+        kind = "with --web, page open" if f["page"] else ("with --web, no page" if f["web"] else "without --web")
+        lines.append(f"| loop {kind}: late / missed steps | "
                      f"{f['late_steps']} / {f['missed_steps']} of {f['steps']} (starved {f['starved']}, load "
                      f"{f['load_avg_1min']}) | unchanged |")
         if f["first_paint_ms"] is not None:

@@ -11,8 +11,8 @@ import urllib.request
 import pytest
 
 from gcs_process import SYSIDS, assert_run_folder, finish, load_summary, read_events, start_gcs, wait_events
-from pymavlink import mavutil
 from test_web import browser_or_skip, check_screenshot, open_page
+from pymavlink import mavutil
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(400)]
 

@@ -117,8 +117,8 @@ def measure_page(count: int, seconds: float) -> dict:
         finally:
             stop.set()
     span_s = (end[2] - start[2]) / 1e3
-    return {"aircraft": count, "frames_per_s": (end[0] - start[0]) / span_s, "paints_per_s": (end[1] - start[1]) / span_s,
-            "markers": markers, "first_paint_ms": first_paint_ms, "frame_build_ms": build_ms, "window_s": span_s}
+    return {"aircraft": count, "frames_per_s": (end[0] - start[0]) / span_s,
+            "paints_per_s": (end[1] - start[1]) / span_s, "markers": markers, "first_paint_ms": first_paint_ms, "frame_build_ms": build_ms, "window_s": span_s}
 
 
 # ------------------------------------------------------------------------------------------------ 2. the loop
@@ -150,7 +150,8 @@ def _flight(web: bool, duration_s: float, speedup: float, tmp: Path, page: bool 
     rate = summary["control_rate_hz"]
     if web and not page:
         _wait_event(out / "events.jsonl", "web_started", proc, 120.0)
-    return {"web": web, "page": bool(web and page), "late_steps": rate["late_steps"], "missed_steps": rate["missed_steps"],
+    return {"web": web, "page": bool(web and page), "late_steps": rate["late_steps"],
+            "missed_steps": rate["missed_steps"],
             "steps": rate["steps"], "expected_steps": rate["expected_steps"], "starved": rate["starved"],
             "achieved_hz": rate["achieved"], "longest_step_s": rate["longest_step_s"],
             "first_paint_ms": first_paint_ms, "load_avg_1min": round((load0 + os.getloadavg()[0]) / 2, 2)}
@@ -257,7 +258,8 @@ def report(r: dict) -> str:
     lines = ["| measure | value | target |", "|---|---|---|"]
     if "page" in r:
         pg = r["page"]
-        lines += [f"| page frames/s, {pg['aircraft']} aircraft | {pg['frames_per_s']:.1f} (drawn {pg['paints_per_s']:.1f}/s, "
+        lines += [f"| page frames/s, {pg['aircraft']} aircraft | {pg['frames_per_s']:.1f} "
+                  f"(drawn {pg['paints_per_s']:.1f}/s, "
                   f"{pg['markers']} markers) | ≥ {TARGETS['page_hz_min']:g} |",
                   f"| first paint, {pg['aircraft']} aircraft, loopback | {pg['first_paint_ms']:.0f} ms | "
                   f"< {TARGETS['first_paint_ms_max']:g} ms |",

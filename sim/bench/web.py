@@ -118,7 +118,8 @@ def measure_page(count: int, seconds: float) -> dict:
             stop.set()
     span_s = (end[2] - start[2]) / 1e3
     return {"aircraft": count, "frames_per_s": (end[0] - start[0]) / span_s,
-            "paints_per_s": (end[1] - start[1]) / span_s, "markers": markers, "first_paint_ms": first_paint_ms, "frame_build_ms": build_ms, "window_s": span_s}
+            "paints_per_s": (end[1] - start[1]) / span_s, "markers": markers, "first_paint_ms": first_paint_ms,
+            "frame_build_ms": build_ms, "window_s": span_s}
 
 
 # ------------------------------------------------------------------------------------------------ 2. the loop

@@ -124,7 +124,7 @@ def measure_page(count: int, seconds: float) -> dict:
 
 # ------------------------------------------------------------------------------------------------ 2. the loop
 def _flight(web: bool, duration_s: float, speedup: float, tmp: Path, page: bool = True) -> dict:
-    out = tmp / (("run-web-page" if page else "run-web") if web else "run-plain")
+    out = Path(tempfile.mkdtemp(prefix=("web-page-" if page else "web-") if web else "plain-", dir=tmp)) / "run"
     cmd = [sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(ROOT / "missions" / "loiter.yaml"), "--duration",
            f"{duration_s:g}", "--speedup", f"{speedup:g}", "--out", str(out), "--no-plots", "-q"]
     if web:
@@ -132,6 +132,19 @@ def _flight(web: bool, duration_s: float, speedup: float, tmp: Path, page: bool 
     env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0", PYTHONPATH=str(ROOT))
     load0 = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cpu = {"s": 0.0}
+    watcher_stop = threading.Event()
+
+    def watch():                                     # the GCS process's own CPU (not its rig child's)
+        tick = os.sysconf("SC_CLK_TCK")
+        while not watcher_stop.wait(0.2):
+            try:
+                fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                cpu["s"] = (int(fields[11]) + int(fields[12])) / tick      # utime + stime
+            except (OSError, IndexError, ValueError):
+                pass
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
     first_paint_ms = None
     if web and page:
         sync_playwright, exe = _chromium()
@@ -146,7 +159,11 @@ def _flight(web: bool, duration_s: float, speedup: float, tmp: Path, page: bool 
                     time.sleep(0.5)
             finally:
                 ctx.close()
-    proc.communicate(timeout=600)
+    _, err = proc.communicate(timeout=600)
+    watcher_stop.set()
+    watcher.join()
+    if proc.returncode != 0:
+        raise RuntimeError(f"dscvf-gcs failed ({proc.returncode}): {err[-2000:]}")
     summary = json.loads((out / "summary.json").read_text())
     rate = summary["control_rate_hz"]
     if web and not page:
@@ -155,7 +172,9 @@ def _flight(web: bool, duration_s: float, speedup: float, tmp: Path, page: bool 
             "missed_steps": rate["missed_steps"],
             "steps": rate["steps"], "expected_steps": rate["expected_steps"], "starved": rate["starved"],
             "achieved_hz": rate["achieved"], "longest_step_s": rate["longest_step_s"],
-            "first_paint_ms": first_paint_ms, "load_avg_1min": round((load0 + os.getloadavg()[0]) / 2, 2)}
+            "first_paint_ms": first_paint_ms, "gcs_cpu_s": round(cpu["s"], 2),
+            "gcs_cpu_percent": round(100.0 * cpu["s"] / max(summary["wall_time_s"], 1e-9), 1),
+            "load_avg_1min": round((load0 + os.getloadavg()[0]) / 2, 2)}
 
 
 def _wait_event(path: Path, kind: str, proc, timeout_s: float) -> dict:
@@ -269,7 +288,7 @@ def report(r: dict) -> str:
         kind = "with --web, page open" if f["page"] else ("with --web, no page" if f["web"] else "without --web")
         lines.append(f"| loop {kind}: late / missed steps | "
                      f"{f['late_steps']} / {f['missed_steps']} of {f['steps']} (starved {f['starved']}, load "
-                     f"{f['load_avg_1min']}) | unchanged |")
+                     f"{f['load_avg_1min']}, GCS process {f['gcs_cpu_percent']} % CPU) | unchanged |")
         if f["first_paint_ms"] is not None:
             lines.append(f"| first paint, live flight (4 aircraft) | {f['first_paint_ms']:.0f} ms | "
                          f"< {TARGETS['first_paint_ms_max']:g} ms |")

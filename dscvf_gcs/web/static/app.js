@@ -458,24 +458,31 @@ function connect() {
   };
   ws.onclose = () => { fleetState.mode = "disconnected"; schedule(); setTimeout(connect, 1000); };
 }
-async function getJson(path) {
+async function getJson(path, optional) {
   const r = await fetch(path, { cache: "no-store" });
-  if (!r.ok) throw new Error(`${path}: ${r.status}`);
+  if (!r.ok) { if (optional) return null; throw new Error(`${path}: ${r.status}`); }
   return r.json();
 }
 async function start() {
-  const [info, mission] = await Promise.all([getJson("/api/info"), getJson("/api/mission")]);
+  // everything the first paint needs, at once (one round trip on loopback); the live frames then come by websocket
+  const [info, mission, tl, ev, fleet] = await Promise.all([getJson("/api/info"), getJson("/api/mission"),
+    getJson("/api/timeline"), getJson("/api/events"), getJson("/api/fleet", true)]);
   state.info = info; state.mission = mission; state.live = !!info.live;
   fleetState.mode = state.live ? "live" : "replay";
   $("mission-name").textContent = mission.name;
   $("limit-label").textContent = `${(mission.coordination_limit * 180 / Math.PI).toFixed(0)}°`;
   document.title = `dscvf-gcs — ${mission.name}` + (state.live ? " (live)" : " (replay)");
-  const [tl, ev] = await Promise.all([getJson("/api/timeline"), getJson("/api/events")]);
   state.timeline = tl.entries || [];
   state.events = ev.events || [];
   if (!state.live) { state.follow = false; state.index = state.timeline.length - 1; }
-  resize(); fitView(); schedule();
-  if (state.live) connect();
+  resize();
+  if (state.live) {
+    fleetState.lastMessageWall = performance.now();
+    if (fleet) onFrame(fleet);
+    connect();
+  }
+  fitView();
+  render();              // the first paint now, not at the next animation frame
 }
 
 // ---------------------------------------------------------------------------------------------------- input

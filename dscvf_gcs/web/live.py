@@ -16,7 +16,7 @@ from pathlib import Path
 from dscvf_gcs.web.snapshot import Capture, MissionView, Timeline, capture_step, compact, frame
 
 UPDATE_HZ = 10.0             # captures a wall second at most (the page is pushed at PUSH_HZ, web/server.py)
-TIMELINE_WALL_S = 0.5        # one timeline entry every this many wall seconds
+TIMELINE_WALL_S = 0.2        # one timeline entry every this many wall seconds
 EVENTS_KEPT = 2000           # the newest events the page can list
 
 

@@ -210,7 +210,7 @@ function drawMission() {
   }
 }
 const TRAIL_GAP_S = 5.0;
-function drawTrails(tNow) {
+function drawTrails(tNow, fr) {
   const tl = state.timeline;
   if (!tl.length) return;
   const n = state.mission.aircraft.length;
@@ -234,6 +234,8 @@ function drawTrails(tNow) {
       pen ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
       pen = true;
     }
+    const a = fr.aircraft[i];                 // on to where the aircraft is drawn
+    if (pen && a && a.east_m !== null) { const [x, y] = toScreen(a.east_m, a.north_m); ctx.lineTo(x, y); }
     ctx.stroke();
   }
   ctx.globalAlpha = 1;
@@ -415,7 +417,7 @@ function render() {
   drawMission();
   const fr = displayed();
   if (fr) {
-    drawTrails(fr.t_s);
+    drawTrails(fr.t_s, fr);
     drawFleet(fr);
   }
   drawTable(fr);
@@ -437,7 +439,7 @@ function onFrame(fr) {
   fleetState.frameTimes.push(now);
   if (fleetState.frameTimes.length > 200) fleetState.frameTimes.shift();
   const last = state.timeline.length ? state.timeline[state.timeline.length - 1].t_s : -Infinity;
-  if (fr.t_s > last && now - state.lastTimelineAdd >= 500) {
+  if (fr.t_s > last && now - state.lastTimelineAdd >= 200) {
     state.timeline.push(compact(fr));
     state.lastTimelineAdd = now;
   }

@@ -28,7 +28,7 @@ from .profiles import (
     turn_radius_m,
     turn_rate_limit_rps,
 )
-from .schema import EdgesGraph, Mission
+from .schema import EdgesGraph, Mission, SpacingOffsets
 
 AUTO_SCALE_DIVISOR = 5.0   # auto ℓ = path.extent_m() / 5: a 5 m-radius circle (the paper's Fig. 4) gets ℓ = 1 (R2)
 
@@ -101,7 +101,9 @@ def start_w(path: Path, point_m: np.ndarray, w_near: float, course_rad: float | 
 
 
 def named_edges(graph, n: int) -> list[tuple[int, int]]:
-    """Edge lists of the named graphs (the same as dscvf_gcs.field's ring/line/complete builders)."""
+    """Edge lists of the named graphs (the same as dscvf_gcs.field's ring/line/complete builders; none: no edge)."""
+    if graph == "none":
+        return []
     if graph == "line" or (graph == "ring" and n <= 2):
         return [(i, i + 1) for i in range(n - 1)]
     if graph == "ring":
@@ -122,7 +124,9 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
     problems += checks.check_sysids([v.sysid for v in vehicles])
     options = _options(mission, paths[0], problems)
     edges = _edges(mission, problems)
-    problems += checks.check_connected(n, edges, limits.labels)
+    independent = mission.coordination.graph == "none"     # no consensus: each vehicle flies its own field
+    if not independent:
+        problems += checks.check_connected(n, edges, limits.labels)
     w_star = _offsets(mission, paths[0], problems)
 
     start_pos = np.array([v.start.pos_m for v in vehicles], dtype=float)
@@ -150,7 +154,8 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
         problems += checks.check_starts_vs_obstacles(start_pos, start_course, rho, rc, labels, obstacle_center,
                                                      obstacle_radius, obstacle_names, options.k_s)
         problems += checks.check_start_separation(start_pos, rc, labels)
-        problems += checks.check_planned_conflicts(paths, path_index, w_star, rc, options.k_s, labels)
+        if not independent:     # without consensus the offsets are not held: no planned meeting to warn of
+            problems += checks.check_planned_conflicts(paths, path_index, w_star, rc, options.k_s, labels)
 
     if any(p.level == "error" for p in problems):
         raise MissionError(mission.source, problems)
@@ -352,22 +357,57 @@ def _edges(mission: Mission, problems: list[Problem]) -> list[tuple[int, int]]:
 
 
 def _offsets(mission: Mission, path: Path, problems: list[Problem]) -> np.ndarray:
-    """w* (section 1): even over one period of the mission's path, or the list given (vehicle order)."""
+    """w* (section 1): even over one period of the mission's path, by arc-length spacing, or the list given (vehicle
+    order)."""
     n = len(mission.vehicles)
     offsets = mission.coordination.offsets
     if offsets == "even":
         if path.period_w is None:
             problems.append(Problem("error", "coordination.offsets",
-                                    "even offsets need a closed path, but the path is open (a line). Fix: give a "
+                                    "even offsets need a closed path, but the path is open (a line). Fix: give "
+                                    "{spacing_m: 150} (metres along the path between consecutive vehicles) or a "
                                     "list with one w* per vehicle"))
             return np.zeros(n)
         return even_offsets(n, path.period_w)
+    if isinstance(offsets, SpacingOffsets):
+        return _spacing_offsets(path, n, offsets.spacing_m, problems)
     if len(offsets) != n:
         problems.append(Problem("error", "coordination.offsets",
                                 f"has {len(offsets)} values for {n} vehicles. Fix: give exactly one w* per vehicle, "
                                 "in vehicle order (or use even)"))
         return np.zeros(n)
     return np.asarray(offsets, dtype=float)
+
+
+SPACING_SAMPLES = 8192    # samples of |f′| for the arc length of offsets: {spacing_m}
+
+
+def _spacing_offsets(path: Path, n: int, spacing_m: float, problems: list[Problem]) -> np.ndarray:
+    """w*_i with arc length s(w*_i) = i·spacing_m from w = 0, s(w) = ∫|f′| (trapezoids). On a closed path the
+    N spacings must fit in one lap (the last vehicle stays a spacing behind the first)."""
+    want_m = np.arange(n, dtype=float) * spacing_m
+    if path.period_w is None:
+        w_end = max(want_m[-1] / max(float(np.hypot(*path.df(np.zeros(1))[0])), 1e-12), 1.0)
+        for _ in range(60):       # extend the grid until it covers the last offset
+            w = np.linspace(0.0, w_end, SPACING_SAMPLES)
+            s = _arc_length_m(path, w)
+            if s[-1] >= want_m[-1]:
+                break
+            w_end *= 2.0
+        return np.interp(want_m, s, w)
+    w = np.linspace(0.0, path.period_w, SPACING_SAMPLES)
+    s = _arc_length_m(path, w)
+    if n * spacing_m > s[-1]:
+        problems.append(Problem("error", "coordination.offsets.spacing_m",
+                                f"{n} vehicles x {spacing_m:g} m = {n * spacing_m:.5g} m does not fit in the path's "
+                                f"lap length {s[-1]:.5g} m. Fix: give spacing_m <= {s[-1] / n:.5g} m, or use even"))
+        return even_offsets(n, path.period_w)      # a stand-in, so the checks after it stay quiet
+    return np.interp(want_m, s, w)
+
+
+def _arc_length_m(path: Path, w: np.ndarray) -> np.ndarray:
+    speed = np.hypot(*path.df(w).T)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(w))])
 
 
 def _load_profile(type_name: str, dirs: list[FsPath], i: int, problems: list[Problem]) -> AircraftProfile | None:

@@ -241,16 +241,27 @@ def _str_or(other: str):
     return Discriminator(lambda v: "by-name" if isinstance(v, str) else other)
 
 
-GraphSpec = Annotated[Union[Annotated[Literal["ring", "complete", "line"], Tag("by-name")],
+class SpacingOffsets(Strict):
+    """Offsets by arc length: vehicle i's virtual point starts spacing_m·i metres along the path ahead of vehicle
+    0's (w*_i from the path's own |f′|); on a closed path the N − 1 gaps must fit in one lap."""
+    spacing_m: Length
+
+
+GraphSpec = Annotated[Union[Annotated[Literal["ring", "complete", "line", "none"], Tag("by-name")],
                             Annotated[EdgesGraph, Tag("by-edges")]], _str_or("by-edges")]
 OffsetsSpec = Annotated[Union[Annotated[Literal["even"], Tag("by-name")],
+                              Annotated[SpacingOffsets, Tag("by-spacing")],
                               Annotated[Annotated[list[Finite], Field(max_length=L.MAX_VEHICLES)], Tag("by-list")]],
-                        _str_or("by-list")]
+                        Discriminator(lambda v: "by-name" if isinstance(v, str) else
+                                      "by-spacing" if isinstance(v, dict) else "by-list")]
 
 
 class CoordinationSettings(Strict):
+    # ring | line | complete | none (independent vehicles: no consensus, empty Laplacian) | {edges: [[sysid, sysid]]}
     graph: GraphSpec = "ring"
-    offsets: OffsetsSpec = "even"   # w*_i in vehicle order (w units); even: w*_i = i·period/N
+    # w*_i in vehicle order (w units); even: w*_i = i·period/N (closed paths); {spacing_m: s}: s metres of arc
+    # length between consecutive vehicles (open or closed paths)
+    offsets: OffsetsSpec = "even"
 
 
 class Start(Strict):
@@ -339,6 +350,7 @@ def all_field_names() -> set[str]:
     """Every key the schema knows (for 'did you mean' hints on typos)."""
     names: set[str] = set()
     for model in (Origin, CirclePath, EllipsePath, LissajousPath, LinePath, SplinePath, FieldSettings, EdgesGraph,
-                  CoordinationSettings, Start, Vehicle, ControlSettings, WindSettings, Obstacle, Mission):
+                  SpacingOffsets, CoordinationSettings, Start, Vehicle, ControlSettings, WindSettings, Obstacle,
+                  Mission):
         names.update(model.model_fields)
     return names

@@ -1,0 +1,110 @@
+"""Validate and fly a folder of campaign missions: one task per mission, on a local process pool or as Ray tasks.
+
+A task never raises: a refusal records the first error line, a flight that raises records its error, both in the
+mission's row. Rows come back as they finish and are ordered by mission index.
+"""
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path as FsPath
+
+RAY_RETRIES = 2     # Ray re-runs a task only when its worker died (infrastructure), never on the task's own error
+RAY_HINT = "the ray engine needs Ray. Fix: pip install -e '.[ray]'"
+
+
+def mission_task(index: int, file: str, seed: int, duration_s: float) -> dict:
+    """The row of one mission: its description, then either `refused` or the flight's figures (or `error`)."""
+    from dscvf_gcs.mission import load_plan
+    from dscvf_gcs.mission.errors import MissionError
+    from dscvf_gcs.mission.load import load_mission
+    from sim.campaign.flight import fly
+
+    row = {"index": index, "file": FsPath(file).name, "seed": seed}
+    try:
+        row.update(describe(load_mission(file)))
+        plan = load_plan(file)
+    except MissionError as exc:
+        row["refused"] = first_error_line(exc)
+        return row
+    except Exception as exc:                       # a refusal the loader did not word: still a row, not a crash
+        row["refused"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        return row
+    row["refused"] = None
+    t0 = time.perf_counter()
+    try:
+        row["flight"] = fly(plan, duration_s, seed)
+    except Exception as exc:
+        row["flight"] = None
+        row["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        row["traceback"] = traceback.format_exc().splitlines()[-3:]
+    row["task_wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def first_error_line(exc) -> str:
+    errors = getattr(exc, "errors", None) or []
+    if errors:
+        return f"{errors[0].where}: {errors[0].message}"
+    return str(exc).splitlines()[0]
+
+
+def describe(mission) -> dict:
+    """What the row says about a mission before it flies: path type and size, fleet, wind, graph, offsets."""
+    from dscvf_gcs.field.paths import make_path
+    from dscvf_gcs.mission.schema import EdgesGraph, SpacingOffsets
+    path = mission.path
+    try:
+        size_m = float(make_path(path.model_dump()).extent_m())
+    except ValueError:
+        size_m = None
+    graph = mission.coordination.graph
+    offsets = mission.coordination.offsets
+    types = sorted({v.type or "robot" for v in mission.vehicles})
+    return {"path_type": path.type, "size_m": size_m, "n": len(mission.vehicles), "airframes": types,
+            "wind_mps": float(mission.wind.speed_mps), "graph": "edges" if isinstance(graph, EdgesGraph) else graph,
+            "offsets": "spacing" if isinstance(offsets, SpacingOffsets) else ("even" if offsets == "even" else "list"),
+            "towers": len(mission.obstacles), "field_gains": sorted(mission.field.model_dump(exclude_none=True,
+                                                                                            exclude={"length_scale_m"}))}
+
+
+def run_local(jobs: list[tuple], workers: int):
+    """Yield rows as they finish; `jobs` are mission_task argument tuples. workers=1 runs in this process."""
+    if workers <= 1:
+        for job in jobs:
+            yield mission_task(*job)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(mission_task, *job): job for job in jobs}
+        for future in as_completed(futures):
+            try:
+                yield future.result()
+            except BrokenProcessPool as exc:      # a worker died: the mission's row says so (infrastructure)
+                index, file = futures[future][:2]
+                yield {"index": index, "file": FsPath(file).name, "refused": None, "flight": None,
+                       "error": f"worker died: {exc}"}
+
+
+def run_ray(jobs: list[tuple], workers: int | None):
+    """Yield rows as they finish, one Ray task per flight (retried only when its worker dies)."""
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit(f"error: {RAY_HINT}") from None
+    if not ray.is_initialized():
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", ""), "MPLBACKEND": "Agg"}})
+    task = ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False)(mission_task)
+    pending = {task.remote(*job): job for job in jobs}
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        for ref in done:
+            job = pending.pop(ref)
+            try:
+                yield ray.get(ref)
+            except Exception as exc:               # the worker died RAY_RETRIES + 1 times
+                yield {"index": job[0], "file": FsPath(job[1]).name, "refused": None, "flight": None,
+                       "error": f"ray task failed: {type(exc).__name__}: {str(exc).splitlines()[0]}"}

@@ -28,7 +28,8 @@ FIX_HINTS = {
     "graph": "use ring, complete, line, none (independent vehicles) or {edges: [[sysid, sysid], ...]}",
     "offsets": "use even, {spacing_m: metres along the path} or a list with one w* per vehicle, in vehicle order",
     "spacing_m": "give the arc length between consecutive vehicles in metres > 0",
-    "edges": "list pairs of vehicle sysids, e.g. [[1, 2], [2, 3]]",
+    "edges": "list pairs of vehicle sysids, e.g. [[1, 2], [2, 3]], or use graph: none for vehicles that fly "
+             "without coordination",
     "type": "for path: circle, ellipse, lissajous, line or spline; for a vehicle: an aircraft profile name",
     "from_deg": "give the compass direction the wind comes from, 0..360",
     "rate_hz": "give the control rate in Hz > 0, e.g. 10",

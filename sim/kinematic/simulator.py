@@ -296,7 +296,7 @@ def summarize(result: RunResult) -> dict:
             "max_turn_rate_cmd_dps": float(np.degrees(c["max_abs_u"][i])),
             "path_error_m": perr,
             "true_path_error_m": terr,
-            "coordination_error": _coord_stats(ce, ce_m),
+            "coordination_error": _coord_stats(ce, ce_m) if incident.any() else dict(NO_EDGES),
             "min_separation_m": _finite(min_sep[i]),
             "min_obstacle_clearance_m": _finite(mon.min_obstacle_clearance_m[i]),
             "min_repulsive_margin_m": _finite(mon.min_repulsive_margin_m[i]),
@@ -325,7 +325,8 @@ def summarize(result: RunResult) -> dict:
         else None,
         "path_error_m": metrics.stats_rms_p95_max(result.path_error_m[after]),
         "true_path_error_m": metrics.stats_rms_p95_max(true_err[after]),
-        "coordination_error_edges": _coord_stats(e_edges[after], e_edges_m[after]),
+        "coordination_error_edges": _coord_stats(e_edges[after], e_edges_m[after]) if edges_i.size
+        else dict(NO_EDGES),
         "coordination_error_all_pairs": _coord_stats(e_all[after], e_all_m[after]),
         "coordination_error_quiet_all_pairs": _coord_stats(e_all[quiet], e_all_m[quiet]),
         "coordination_error_final_all_pairs_max": float(np.max(np.abs(e_all[-1]))) if e_all.size else None,
@@ -347,6 +348,9 @@ def summarize(result: RunResult) -> dict:
 def _finite(x):
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+NO_EDGES = {"rms": None, "max": None, "rms_m": None, "max_m": None}   # no edge (graph: none, a lone vehicle)
 
 
 def _coord_stats(err_w, err_m) -> dict:

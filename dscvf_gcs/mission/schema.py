@@ -16,7 +16,7 @@ Example (see missions/*.yaml):
     origin: {lat_deg: -35.3632621, lon_deg: 149.1652374, alt_amsl_m: 584}
     path: {type: circle, radius_m: 250, center_m: [0, 0], clockwise: true}
     field: {length_scale_m: auto, k_c: 10}
-    coordination: {graph: ring, offsets: even}
+    coordination: {graph: ring, offsets: even}    # graph: none flies each alone; offsets: {spacing_m: 150} on a line
     obstacles: [{center_m: [250, 0], radius_m: 40, name: tower}]
     vehicles:
       - {sysid: 1, type: aerosonde, start: {pos_m: [0, 250], course_deg: 0}}

@@ -134,3 +134,16 @@ def test_the_ray_engine_without_ray_names_the_extra(monkeypatch):
     with pytest.raises(SystemExit) as info:
         next(runner.run_ray([], 1))
     assert "pip install -e '.[ray]'" in str(info.value)
+
+
+@pytest.mark.sitl
+def test_a_campaign_mission_flies_on_the_rig(tmp_path):
+    """The rig leg (--sitl): the first small accepted mission of a seed, flown by the real station with its embedded
+    JSBSim SITL; its row holds summary.json's fleet figures."""
+    from sim.campaign import sitl
+    files = write_missions(4, 40, tmp_path / "missions")
+    small = next(f for f in files if _accepted(f) and load_plan(f).n <= 3)
+    figures = sitl.fly_sitl(small, tmp_path / "rig", 90.0)     # past the missions' 60 s settle time
+    assert "error" not in figures and figures["exit"] == 0 and figures["model"] == "jsbsim-sitl"
+    assert figures["min_separation_m"] is not None and figures["path_error_p95_m"] is not None
+    assert (tmp_path / "rig" / "summary.json").exists()

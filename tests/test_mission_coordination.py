@@ -79,7 +79,7 @@ def test_validate_prints_the_independent_fleet(tmp_path, profile_dir, capsys):
     file.write_text(yaml.safe_dump(circle_mission({"graph": "none"})))
     assert validate_main(str(file)) == 0
     out = capsys.readouterr().out
-    assert "none graph" in out and "OK" in out
+    assert "coordination: none (independent vehicles" in out and "OK" in out
 
 
 def test_the_speed_law_has_no_spacing_term_at_degree_zero():

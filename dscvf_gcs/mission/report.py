@@ -50,10 +50,14 @@ def plan_text(plan) -> str:
             f"{np.degrees(plan.start_course_rad[i]):.4g} deg)")
     sysid = plan.sysids
     graph = m.coordination.graph if isinstance(m.coordination.graph, str) else "edges"
-    lines.append(f"coordination: {graph} graph, edges (sysid pairs) "
-                 + (", ".join(f"{sysid[a]}-{sysid[b]}" for a, b in plan.edges) or "none"))
-    deltas = [f"{sysid[a]}-{sysid[b]}: {plan.w_star[a] - plan.w_star[b]:.4g}" for a, b in plan.edges]
-    lines.append("  offsets Δ_ij = w*_i − w*_j: " + (", ".join(deltas) or "none"))
+    if graph == "none":
+        lines.append("coordination: none (independent vehicles: each flies its own path field, no consensus; "
+                     "w* only picks the lap of w0)")
+    else:
+        lines.append(f"coordination: {graph} graph, edges (sysid pairs) "
+                     + (", ".join(f"{sysid[a]}-{sysid[b]}" for a, b in plan.edges) or "none"))
+        deltas = [f"{sysid[a]}-{sysid[b]}: {plan.w_star[a] - plan.w_star[b]:.4g}" for a, b in plan.edges]
+        lines.append("  offsets Δ_ij = w*_i − w*_j: " + (", ".join(deltas) or "none"))
     if len(plan.obstacle_radius_m):
         blocks = path_blocks(plan.paths, plan.path_index, plan.speed_mps, plan.turn_limit_rps, plan.safety_radius_m,
                              plan.obstacle_center_m, plan.obstacle_radius_m, o.k_s)

@@ -15,7 +15,7 @@ VIOLATIONS = ("separation_violations", "obstacle_violations", "curvature_violati
 def mission_row(r: dict) -> dict:
     """One mission's figures: what it is, then its refusal, its flight's error or its flight's figures."""
     keys = ("index", "file", "seed", "path_type", "size_m", "n", "airframes", "wind_mps", "graph", "offsets",
-            "towers", "field_gains", "refused", "error")
+            "towers", "starts", "field_gains", "refused", "error")
     row = {k: r.get(k) for k in keys}
     f = r.get("flight")
     if f:
@@ -128,12 +128,12 @@ def write_report(out: FsPath, campaign: dict, rows: list[dict]) -> None:
             lines.append(_pct_row(f"{t} {_size_name(lo, hi)}", _values(sel, "coordination_error_max_m")))
     lines += ["", "### Missions with violations, by kind of mission", "",
               "| kind | flown | with violations |", "|---|---|---|"]
-    for label, key in (("path type", "path_type"), ("graph", "graph"), ("offsets", "offsets")):
-        for value in sorted({str(r.get(key)) for r in flown}):
+    for label, key in (("path type", "path_type"), ("graph", "graph"), ("offsets", "offsets"), ("starts", "starts")):
+        for value in sorted({str(r.get(key)) for r in flown if key in r}):
             sel = [r for r in flown if str(r.get(key)) == value]
             lines.append(f"| {label} {value} | {len(sel)} | {sum(_violations(r) > 0 for r in sel)} |")
-    for value, pick in (("default", lambda r: not r.get("field_gains")), ("loiter", lambda r: bool(r.get("field_gains")))):
-        sel = [r for r in flown if pick(r)]
+    for value, gains in (("default", False), ("loiter", True)):
+        sel = [r for r in flown if bool(r.get("field_gains")) == gains]
         lines.append(f"| gains {value} | {len(sel)} | {sum(_violations(r) > 0 for r in sel)} |")
     for lo, hi in ((0, 1), (1, 2), (2, 4)):
         sel = [r for r in flown if lo <= r["towers"] < hi]

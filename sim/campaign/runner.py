@@ -58,17 +58,36 @@ def describe(mission) -> dict:
     from dscvf_gcs.mission.schema import EdgesGraph, SpacingOffsets
     path = mission.path
     try:
-        size_m = float(make_path(path.model_dump()).extent_m())
+        geometry = make_path(path.model_dump())
     except ValueError:
-        size_m = None
+        geometry = None
+    size_m = None if geometry is None else float(geometry.extent_m())
+    starts = None if geometry is None else ("on-path" if _starts_on_path(geometry, mission) else "off-path")
     graph = mission.coordination.graph
     offsets = mission.coordination.offsets
     types = sorted({v.type or "robot" for v in mission.vehicles})
     return {"path_type": path.type, "size_m": size_m, "n": len(mission.vehicles), "airframes": types,
             "wind_mps": float(mission.wind.speed_mps), "graph": "edges" if isinstance(graph, EdgesGraph) else graph,
             "offsets": "spacing" if isinstance(offsets, SpacingOffsets) else ("even" if offsets == "even" else "list"),
-            "towers": len(mission.obstacles), "field_gains": sorted(mission.field.model_dump(exclude_none=True,
-                                                                                            exclude={"length_scale_m"}))}
+            "towers": len(mission.obstacles), "starts": starts,
+            "field_gains": sorted(mission.field.model_dump(exclude_none=True, exclude={"length_scale_m"}))}
+
+
+ON_PATH_M = 1.0      # a start this close to the mission's path counts as on it
+
+
+def _starts_on_path(geometry, mission) -> bool:
+    import numpy as np
+    if geometry.period_w is None:
+        lo, hi = geometry.sample_w(2)
+        span = hi - lo
+        w = np.linspace(lo - span, hi + 2.0 * span, 16384)
+    else:
+        w = geometry.sample_w(16384)
+    pts = geometry.f(w)
+    starts = np.array([v.start.pos_m for v in mission.vehicles], dtype=float)
+    gaps = np.min(np.hypot(pts[None, :, 0] - starts[:, None, 0], pts[None, :, 1] - starts[:, None, 1]), axis=1)
+    return bool(np.all(gaps < ON_PATH_M + float(np.max(np.hypot(*np.diff(pts, axis=0).T)))))
 
 
 def run_local(jobs: list[tuple], workers: int):

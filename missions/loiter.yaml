@@ -20,9 +20,10 @@ field:
   gamma: reachable
   # w_episode: paper | abreast. abreast: w follows the aircraft's progress while it avoids (w-episode-abreast.md)
   w_episode: abreast
-  # guard: off | towers. towers: no turn gives up the last full turn clear of the towers in reach, and the towers are
-  # judged at the true r_c, without the station's lag margin (tower-guard.md, lag-margin.md)
-  guard: towers
+  # guard: off | towers | aircraft | towers+aircraft. towers: no turn gives up the last full turn clear of the towers
+  # in reach, and the towers are judged at the true r_c (tower-guard.md, lag-margin.md); aircraft: each pair of
+  # commanded aircraft keeps a limit-circle certificate on the outside of the circle (separation-guard.md)
+  guard: towers+aircraft
 coordination: {graph: ring, offsets: even}
 obstacles:
   # On the circle at 45 deg (between the first two starts): f(pi/4) = (176.78, 176.78).

@@ -90,7 +90,7 @@ def test_a_loiterer_before_the_tower_no_longer_turns_the_aircraft_into_it():
     on) it keeps out of the tower and outside 2 r_c of the loiterer."""
     from sim.bench.loiterers import encounter, loiter_track, path_point_before
     plan = load_plan(ROOT / "missions" / "loiter.yaml")
-    assert plan.options.guard == "towers"
+    assert plan.options.guard in ("towers", "towers+aircraft")
     centre = path_point_before(plan, plan.obstacles().center_m[0], 190.0)
     track = loiter_track(centre, 80.0, float(plan.speed_mps[0]), np.radians(300.0), clockwise=True)
     off = dataclasses.replace(plan.options, guard="off")

@@ -349,7 +349,7 @@ def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(st
 
     from dscvf_gcs.station.laws import TRACKING_LAG_S, static_safety_radius_m
     st, _, _ = station
-    assert st.setup.options.guard == "towers"
+    assert st.setup.options.guard == "towers+aircraft"
     np.testing.assert_array_equal(st.static_radius_m, st.safety_radius_m)
     lag = np.array([a.safety_radius_m + (a.airspeed_mps + st.setup.wind_speed_mps) * TRACKING_LAG_S
                     for a in st.setup.aircraft])

@@ -271,7 +271,7 @@ def test_a_tower_over_a_start_is_refused():
 def test_overlapping_towers_need_the_tower_guard():
     data = loiter()
     data["obstacles"].append({"name": "twin", "center_m": [196.78, 176.78], "radius_m": 40})
-    assert accepted(data).options.guard == "towers"          # the shipped loiter flies them with the guard
+    assert accepted(data).options.guard == "towers+aircraft"     # the shipped loiter flies them with the guard
     data["field"]["guard"] = "off"
     (line,) = refusals(data)
     assert ": obstacles[1]: obstacles tower and twin overlap" in line

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 from collections import Counter
 from pathlib import Path as FsPath
 
@@ -132,9 +133,12 @@ def write_report(out: FsPath, campaign: dict, rows: list[dict]) -> None:
         for value in sorted({str(r.get(key)) for r in flown if key in r}):
             sel = [r for r in flown if str(r.get(key)) == value]
             lines.append(f"| {label} {value} | {len(sel)} | {sum(_violations(r) > 0 for r in sel)} |")
-    for value, gains in (("default", False), ("loiter", True)):
-        sel = [r for r in flown if bool(r.get("field_gains")) == gains]
-        lines.append(f"| gains {value} | {len(sel)} | {sum(_violations(r) > 0 for r in sel)} |")
+    for label, pick in (("gains default", lambda r: not r.get("field_gains")),
+                        ("gains loiter", lambda r: bool(r.get("field_gains"))),
+                        ("one airframe", lambda r: len(r.get("airframes", [])) == 1),
+                        ("mixed airframes", lambda r: len(r.get("airframes", [])) > 1)):
+        sel = [r for r in flown if pick(r)]
+        lines.append(f"| {label} | {len(sel)} | {sum(_violations(r) > 0 for r in sel)} |")
     for lo, hi in ((0, 1), (1, 2), (2, 4)):
         sel = [r for r in flown if lo <= r["towers"] < hi]
         lines.append(f"| towers {lo if hi - lo == 1 else f'{lo}-{hi - 1}'} | {len(sel)} | "
@@ -144,7 +148,7 @@ def write_report(out: FsPath, campaign: dict, rows: list[dict]) -> None:
     for w in campaign.get("worst", []):
         lines.append(f"- `missions/{w['file']}`: {w['what']}")
         lines += [f"  ![{w['file']}](plots/{p})" for p in w.get("plots", [])]
-    refused = Counter(r["refused"].split(":")[0] for r in rows if r.get("refused"))
+    refused = Counter(re.sub(r"\[\d+\]", "[i]", r["refused"].split(":")[0]) for r in rows if r.get("refused"))
     lines += ["", "## Refusals by field", "", "| field | missions |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in refused.most_common()]
     errors = [r for r in rows if r.get("error")]

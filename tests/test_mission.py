@@ -168,13 +168,16 @@ def test_paper_robot_radius_is_speed_over_turn_limit(profile_dir):
 
 # ---------------------------------------------------------------- defaults and derived values
 def test_field_defaults_are_the_field_librarys(profile_dir):
-    """Except the gains of an aircraft mission, which are derived from its physics (test_mission_gains.py)."""
+    """Except an aircraft mission's gains, derived from its physics (test_mission_gains.py), and its options beyond
+    the paper, the loiter mission's (resolve.AIRCRAFT_OPTION_DEFAULTS)."""
+    from dscvf_gcs.mission.resolve import AIRCRAFT_OPTION_DEFAULTS
     plan = resolve(base_mission(), profile_dir)
     defaults = FieldOptions()
-    for name in ("k_r", "k_s", "gamma", "reactive", "bump", "avoidance",
-                 "wdot_max", "exit_margin", "sensing_range_m", "trigger", "trigger_horizon_turns", "gamma_margin_m",
-                 "w_episode", "guard"):
+    for name in ("k_r", "k_s", "reactive", "bump", "avoidance",
+                 "wdot_max", "exit_margin", "sensing_range_m", "trigger_horizon_turns", "gamma_margin_m"):
         assert getattr(plan.options, name) == getattr(defaults, name), name
+    for name, value in AIRCRAFT_OPTION_DEFAULTS.items():
+        assert getattr(plan.options, name) == value, name
     d = plan.derivation
     assert (plan.options.law, plan.options.k_theta, plan.options.k1, plan.options.k2, plan.options.k_c) == (
         d.law, d.k_theta, d.k_path, d.k_path, d.k_c)
@@ -390,11 +393,13 @@ def test_assumption_2_close_obstacles_warn(profile_dir):
     data["obstacles"][1]["center_m"] = [705, 0]   # gap 25 m > 20 m: fine
     assert resolve(data, profile_dir).warnings == []
     data["obstacles"][1]["center_m"] = [650, 0]   # overlapping discs: refused unless the tower guard flies them
+    data["field"] = {"guard": "off"}
     (msg,) = errors_of(data, profile_dir)
     assert msg.startswith("missions/x.yaml: obstacles[1]: ") and "overlap" in msg and "field.guard: towers" in msg
-    data["field"] = {"guard": "towers"}
-    (w,) = resolve(data, profile_dir).warnings
-    assert "overlap" in w.message and "a and b" in w.message
+    for guard in ({"guard": "towers"}, {}):       # an aircraft mission flies the tower guard by default
+        data["field"] = guard
+        (w,) = resolve(data, profile_dir).warnings
+        assert "overlap" in w.message and "a and b" in w.message
 
 
 def test_starts_inside_each_others_safety_discs_are_an_error(profile_dir):

@@ -324,6 +324,10 @@ def _aircraft_problems(i, type_name, profile, airspeed, roll, wind_mps, label, f
 
 
 DERIVED_KEYS = ("law", "k_theta", "k1", "k2", "k_c")
+# An aircraft mission's options beyond the paper left out: the ones the loiter mission flies (decisions/README.md),
+# since the paper's defaults enter towers and other aircraft under an autopilot's lag (decisions/derived-gains.md)
+AIRCRAFT_OPTION_DEFAULTS = {"trigger": "relative", "gamma": "reachable", "w_episode": "abreast",
+                            "guard": "towers+aircraft"}
 
 
 def _options(mission: Mission, paths: list[Path], limits: "_Limits", edges, problems: list[Problem]):
@@ -350,6 +354,10 @@ def _options(mission: Mission, paths: list[Path], limits: "_Limits", edges, prob
                     "k2": derivation.k_path, "k_c": derivation.k_c}
         for key in DERIVED_KEYS:
             settings.setdefault(key, defaults[key])
+        for key, value in AIRCRAFT_OPTION_DEFAULTS.items():
+            if key == "gamma" and "gamma_margin_m" in given:
+                continue
+            settings.setdefault(key, value)
         if scale == "auto" and not given & {"k1", "k2", "k_c"}:
             length_scale_m = derivation.length_scale_m
         elif scale == "auto":   # gains given: the floor of ℓ for those gains

@@ -253,7 +253,7 @@ OffsetsSpec = Annotated[Union[Annotated[Literal["even"], Tag("by-name")],
                               Annotated[SpacingOffsets, Tag("by-spacing")],
                               Annotated[Annotated[list[Finite], Field(max_length=L.MAX_VEHICLES)], Tag("by-list")]],
                         Discriminator(lambda v: "by-name" if isinstance(v, str) else
-                                      "by-spacing" if isinstance(v, dict) else "by-list")]
+                                      "by-spacing" if isinstance(v, (dict, SpacingOffsets)) else "by-list")]
 
 
 class CoordinationSettings(Strict):

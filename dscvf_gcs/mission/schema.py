@@ -202,7 +202,9 @@ PATH_TAGS = ("circle", "ellipse", "lissajous", "line", "spline")
 
 
 class FieldSettings(Strict):
-    """DSCVF gains and options; a key left out takes dscvf_gcs.field.FieldOptions' default (the paper's Fig. 4).
+    """DSCVF gains and options; a key left out takes dscvf_gcs.field.FieldOptions' default (the paper's Fig. 4), except
+    in an aircraft mission: its gains are derived (mission/gains.py) and its options beyond the paper are the loiter
+    mission's (resolve.AIRCRAFT_OPTION_DEFAULTS).
     Gains and γ are in normalised units (positions divided by ℓ, R2)."""
     length_scale_m: Annotated[Any, BeforeValidator(_auto_or_positive)] = "auto"   # auto: path.extent_m() / 5
     k1: NonNegative | None = None

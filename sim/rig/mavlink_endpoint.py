@@ -15,6 +15,9 @@ What a client sees (source system = MAV_SYSID, component 1):
   `_command`. GUIDED_CHANGE_* as COMMAND_LONG are UNSUPPORTED unless `slew_commands_long=True` (firmware >= 4.5).
 - SET_ATTITUDE_TARGET (roll from the quaternion when the mask asks for roll, e.g. 0xC6) in GUIDED only, never ACKed.
 - The parameter protocol over `Autopilot.params`; STATUSTEXT (WARNING) on refusals and failsafes.
+- The mission protocol for the MISSION, FENCE and RALLY lists, stored per aircraft (sim/rig/mission_protocol.py).
+- No MAVFTP: AUTOPILOT_VERSION does not advertise it and every FILE_TRANSFER_PROTOCOL request is answered with a
+  NAK (UnknownCommand), so a GCS (MAVProxy, QGC) falls back to the parameter protocol at once.
 - Packets whose target_system is another sysid (or target_component another component) are ignored; HEARTBEATs
   from MAV_GCS_SYSID (default 255) feed `Autopilot.gcs_heartbeat` (GCS failsafe).
 
@@ -28,6 +31,7 @@ import os
 from typing import Callable
 
 os.environ.setdefault("MAVLINK20", "1")
+from sim.rig.mission_protocol import MissionProtocol  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 COMPONENT_ID = 1                     # MAV_COMP_ID_AUTOPILOT1
@@ -92,7 +96,9 @@ PARAM_TYPES = {"MAV_SYSID": PARAM_TYPE_INT16, "MAV_GCS_SYSID": PARAM_TYPE_INT16,
                "FS_SHORT_ACTN": PARAM_TYPE_INT8, "WP_LOITER_RAD": PARAM_TYPE_INT16}
 
 FIRMWARE_VERSION = (4, 4, 0)         # what AUTOPILOT_VERSION reports (before 4.5: slew commands COMMAND_INT only)
-CAPABILITIES = 0x0000FBEF            # MISSION_FLOAT|PARAM_FLOAT|MISSION_INT|COMMAND_INT|SET_ATT|SET_POS_GLOBAL|...
+CAPABILITIES = 0x0000FBCF            # MISSION_FLOAT|PARAM_FLOAT|MISSION_INT|COMMAND_INT|SET_ATT|SET_POS_GLOBAL|
+                                     # MISSION_FENCE|MISSION_RALLY|MAVLINK2|...; not FTP (0x20)
+FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 7
 
 
 def _nav_value(nav, key: str, default: float = 0.0) -> float:
@@ -152,6 +158,7 @@ class MavlinkEndpoint:
         self._after_ack: list[int] = []
         self._earliest_due_ms = 0.0
         self._param_stream: list[str] = []    # names still to send for the last PARAM_REQUEST_LIST
+        self.missions = MissionProtocol(self.mav, lambda: tuple(self.vehicle.home))
         self.packets_sent = 0
         self.commands_handled = 0
 
@@ -368,11 +375,14 @@ class MavlinkEndpoint:
             return
         if kind == "BAD_DATA" or not self.accepts(msg):
             return
+        if self.missions.handle(msg):
+            return
         handler = {"COMMAND_LONG": self._command_long, "COMMAND_INT": self._command_int,
                    "SET_MODE": self._set_mode_message, "SET_ATTITUDE_TARGET": self._set_attitude_target,
                    "PARAM_REQUEST_LIST": self._param_request_list, "PARAM_REQUEST_READ": self._param_request_read,
                    "PARAM_SET": self._param_set, "REQUEST_DATA_STREAM": self._request_data_stream,
-                   "SET_POSITION_TARGET_GLOBAL_INT": self._set_position_target_global_int}.get(kind)
+                   "SET_POSITION_TARGET_GLOBAL_INT": self._set_position_target_global_int,
+                   "FILE_TRANSFER_PROTOCOL": self._file_transfer_protocol}.get(kind)
         if handler is not None:
             handler(msg)
 
@@ -567,6 +577,16 @@ class MavlinkEndpoint:
             self.statustext("Invalid coord frame in SET_POSTION_TARGET_GLOBAL_INT")
             return
         self.autopilot.guided_altitude(alt_rel_m)
+
+    def _file_transfer_protocol(self, msg) -> None:
+        """MAVFTP is not simulated: NAK UnknownCommand for the request's opcode (payload header: seq u16, session,
+        opcode, size, req_opcode, burst_complete, padding, offset u32; then data)."""
+        request = bytes(msg.payload)
+        seq = (request[0] | request[1] << 8) + 1 & 0xFFFF
+        header = bytes([seq & 0xFF, seq >> 8, request[2], FTP_OP_NAK, 1, request[3], 0, 0, 0, 0, 0, 0])
+        payload = header + bytes([FTP_ERR_UNKNOWN_COMMAND])
+        self.mav.file_transfer_protocol_send(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                             list(payload.ljust(251, b"\0")))
 
     # ---------------------------------------------------------------- parameters
     def _param_names(self) -> list[str]:

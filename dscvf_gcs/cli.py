@@ -137,7 +137,7 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
     from dscvf_gcs.mission import MissionError, load_plan
     from dscvf_gcs.recorder import RunFolderError, RunRecorder, check_new_run_dir, default_run_dir
     from dscvf_gcs.station.flight import FlightOptions, run_mission
-    from dscvf_gcs.station.setup import setup_from_plan
+    from dscvf_gcs.station.setup import rig_refusal, setup_from_plan
 
     try:
         plan = load_plan(args.mission)
@@ -147,6 +147,10 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
         return 2
     except ValueError as exc:
         print(f"{args.mission}: {exc}", file=sys.stderr)
+        return 2
+    refusal = None if args.connect else rig_refusal(plan, args.firmware)
+    if refusal:
+        print(f"{args.mission}: {refusal}", file=sys.stderr)
         return 2
     duration_s = args.duration if args.duration is not None else setup.duration_s
     if stop_event.is_set():

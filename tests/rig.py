@@ -36,10 +36,12 @@ def _rig(args: list[str], ready_timeout_s: float):
 
 
 @contextlib.contextmanager
-def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout_s: float = 90.0):
-    """The mission's fleet behind one UDP port on loopback (`--single-port udp_port`); yields the process."""
+def single_port_rig(mission, udp_port: int, speedup: float = 10.0, ready_timeout_s: float = 90.0,
+                    extra: tuple[str, ...] = ()):
+    """The mission's fleet behind one UDP port on loopback (`--single-port udp_port`, plus `extra` dscvf-sitl
+    arguments); yields the process."""
     with _rig(["--mission", str(mission), "--speedup", str(speedup), "--single-port", str(udp_port), "--gcs-host",
-               "127.0.0.1", "--base-port", "0"], ready_timeout_s) as (rig, _):
+               "127.0.0.1", "--base-port", "0", *extra], ready_timeout_s) as (rig, _):
         yield rig
 
 

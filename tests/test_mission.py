@@ -270,7 +270,7 @@ def test_roll_limit_out_of_range_message_format(profile_dir):
     (lambda d: d["vehicles"][0].update(roll_limit_deg=60), "vehicles[0].roll_limit_deg"),
     (lambda d: d["vehicles"][0].update(speed_mps=3), "vehicles[0]"),
     (lambda d: d["vehicles"][1]["start"].update(pos_m=[1, 2, 3]), "vehicles[1].start.pos_m"),
-    (lambda d: d["vehicles"][1].pop("start"), "vehicles[1].start"),
+    (lambda d: d["vehicles"][1]["start"].pop("course_deg"), "vehicles[1].start.course_deg"),
     (lambda d: d.update(obstacles=[{"center_m": [0, 0], "radius_m": 0}]), "obstacles[0].radius_m"),
     (lambda d: d.update(vehicles=[]), "vehicles"),
     (lambda d: d.update(control={"command": "roll"}), "control.command"),

@@ -39,12 +39,12 @@ FIX_HINTS = {
 
 @dataclass(frozen=True)
 class Problem:
-    level: str      # "error" | "warning"
+    level: str      # "error" | "warning" | "note" (what validate did not check, or where a value comes from)
     where: str      # field path, e.g. "vehicles[2].roll_limit_deg"
     message: str    # what is wrong and the fix
 
     def text(self, source: str) -> str:
-        tag = "" if self.level == "error" else "warning: "
+        tag = {"error": "", "note": "note: "}.get(self.level, "warning: ")
         return f"{source}: {tag}{self.where}: {self.message}"
 
 

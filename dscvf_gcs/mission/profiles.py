@@ -19,7 +19,10 @@ PROJECT_AIRCRAFT_DIR = Path(__file__).resolve().parents[2] / "aircraft"
 
 
 class AircraftProfile(BaseModel):
-    """One aircraft type. `sitl` is free-form settings for the JSBSim rig (the GCS does not read it)."""
+    """One aircraft type. `sitl` is free-form settings for the JSBSim rig (the GCS does not read it); `jsbsim_model`
+    only the rig reads (a real aircraft's profile has none). With `limits_from_autopilot` the profile's limits are
+    conservative defaults for validate and the connected autopilot's ROLL_LIMIT_DEG, AIRSPEED_MIN / AIRSPEED_CRUISE /
+    AIRSPEED_MAX replace them when flown (station/engage.py `autopilot_limits`)."""
     model_config = ConfigDict(extra="forbid")
     name: str
     description: str | None = None
@@ -28,7 +31,8 @@ class AircraftProfile(BaseModel):
     max_airspeed_mps: Positive
     roll_limit_deg: Positive
     safety_radius_m: Positive
-    jsbsim_model: str
+    jsbsim_model: str | None = None
+    limits_from_autopilot: bool = False
     loiter_radius_m: Positive | None = None     # the autopilot's own loiter radius (release, WP_LOITER_RAD)
     sitl: dict | None = None
 

@@ -125,9 +125,8 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
     problems += checks.check_connected(n, edges, limits.labels)
     w_star = _offsets(mission, paths[0], problems)
 
-    start_pos = np.array([v.start.pos_m for v in vehicles], dtype=float)
-    start_course = np.radians([v.start.course_deg for v in vehicles])
-    start_alt = np.array([limits.altitude_m[i] if v.start.alt_m is None else v.start.alt_m
+    start_pos, start_course = _starts(mission, paths, path_index, w_star, problems)
+    start_alt = np.array([limits.altitude_m[i] if v.start is None or v.start.alt_m is None else v.start.alt_m
                           for i, v in enumerate(vehicles)], dtype=float)
     w0 = np.array([v.w0 if v.w0 is not None else
                    start_w(paths[path_index[i]], start_pos[i], w_star[i], start_course[i])
@@ -147,9 +146,10 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
                                                 float(np.max(rc)), options.guard)
         problems += checks.check_towers_cover_paths(paths, path_index, rc, obstacle_center, obstacle_radius,
                                                     obstacle_names, options.k_s, path_where)
-        problems += checks.check_starts_vs_obstacles(start_pos, start_course, rho, rc, labels, obstacle_center,
-                                                     obstacle_radius, obstacle_names, options.k_s)
-        problems += checks.check_start_separation(start_pos, rc, labels)
+        if all(v.start is not None for v in vehicles):     # else noted in _starts
+            problems += checks.check_starts_vs_obstacles(start_pos, start_course, rho, rc, labels, obstacle_center,
+                                                         obstacle_radius, obstacle_names, options.k_s)
+            problems += checks.check_start_separation(start_pos, rc, labels)
         problems += checks.check_planned_conflicts(paths, path_index, w_star, rc, options.k_s, labels)
 
     if any(p.level == "error" for p in problems):
@@ -165,6 +165,30 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
                 start_alt_m=start_alt, obstacle_center_m=obstacle_center, obstacle_radius_m=obstacle_radius,
                 obstacle_names=obstacle_names, edges=edges, laplacian=edges_graph(n, edges), w_star=w_star, w0=w0,
                 frame=frame, profiles=limits.profiles, warnings=problems)
+
+
+def _starts(mission: Mission, paths, path_index, w_star, problems: list[Problem]):
+    """(start_pos_m (N, 2), start_course_rad (N,)). A vehicle without `start` (flown with --connect: it starts where
+    it is when engaged) is placed on its path at its offset w*_i, along the path, and noted: the start checks are
+    skipped for the fleet."""
+    pos, course = np.zeros((len(mission.vehicles), 2)), np.zeros(len(mission.vehicles))
+    missing = []
+    for i, v in enumerate(mission.vehicles):
+        if v.start is not None:
+            pos[i], course[i] = v.start.pos_m, math.radians(v.start.course_deg)
+            continue
+        path, w = paths[path_index[i]], np.array([w_star[i]])
+        pos[i] = path.f(w)[0]
+        tangent = path.df(w)[0]
+        course[i] = math.atan2(tangent[1], tangent[0])
+        missing.append(i)
+    if missing:
+        where = ", ".join(f"vehicles[{i}]" for i in missing)
+        problems.append(Problem("note", f"{where}.start",
+                                "none given: the aircraft starts where it is when engaged (dscvf-gcs --connect); "
+                                "the start checks (start clear of towers, starts apart) are skipped and w0 is its "
+                                "offset on the path. A rig (dscvf-sitl, dscvf-gcs without --connect) needs a start"))
+    return pos, course
 
 
 def _paths(mission: Mission, problems: list[Problem]):
@@ -251,6 +275,12 @@ def _limits(mission: Mission, dirs: list[FsPath], problems: list[Problem]) -> _L
         if profile is None:
             continue
         out.profiles[v.type] = profile
+        if profile.limits_from_autopilot and not any("limits_from_autopilot" in p.message for p in problems):
+            problems.append(Problem("note", f"vehicles[{i}].type", f"{v.type}: limits_from_autopilot; validate checks "
+                                    f"the profile's conservative defaults (bank {profile.roll_limit_deg:g} deg, "
+                                    f"airspeed {profile.min_airspeed_mps:g}..{profile.max_airspeed_mps:g} m/s, cruise "
+                                    f"{profile.cruise_airspeed_mps:g} m/s); flown with --connect the autopilot's "
+                                    "ROLL_LIMIT_DEG, AIRSPEED_MIN/CRUISE/MAX replace them"))
         airspeed = profile.cruise_airspeed_mps if v.airspeed_mps is None else v.airspeed_mps
         roll = profile.roll_limit_deg if v.roll_limit_deg is None else v.roll_limit_deg
         problems += _aircraft_problems(i, v.type, profile, airspeed, roll, wind_mps, out.labels[i], problems)
@@ -280,7 +310,8 @@ def _envelope_problems(mission: Mission) -> list[Problem]:
     if any(v.altitude_m is None for _, v in aircraft):
         checked.append(("control.altitude_m", mission.control.altitude_m))
     checked += [(f"vehicles[{i}].altitude_m", v.altitude_m) for i, v in aircraft if v.altitude_m is not None]
-    checked += [(f"vehicles[{i}].start.alt_m", v.start.alt_m) for i, v in aircraft if v.start.alt_m is not None]
+    checked += [(f"vehicles[{i}].start.alt_m", v.start.alt_m) for i, v in aircraft
+                if v.start is not None and v.start.alt_m is not None]
     for where, alt_m in checked:
         if alt_m < L.ALTITUDE_FLOOR_M:
             out.append(Problem("error", where,

@@ -271,7 +271,7 @@ class Vehicle(Strict):
     safety_radius_m: Length | None = None             # r_c (required for a paper robot)
     altitude_m: Finite | None = None                  # default control.altitude_m
     path: PathSpec | None = None                      # own path; default the mission's path
-    start: Start
+    start: Start | None = None                        # required on a rig; with --connect: where it is when engaged
     w0: Finite | None = None                          # default: nearest point of the path, on the lap of w*_i
 
     @model_validator(mode="after")

@@ -23,6 +23,7 @@ from dscvf_gcs.station.laws import (
     turn_limit_rps,
     wrap_pi,
 )
+from dscvf_gcs.station.setup import recover_time_s
 from dscvf_gcs.supervisor import GUIDED, State
 
 log = logging.getLogger("dscvf_gcs.station")
@@ -31,6 +32,26 @@ FAILSAFE_PARAMS = ["FS_GCS_ENABL", "FS_LONG_TIMEOUT", "FS_LONG_ACTN", "RTL_RADIU
 RELEASE_WAIT_WALL_S = 20.0       # the hand-back waits at most this long (2 LOITER attempts + a DO_REPOSITION)
 PARAM_READ_WALL_S = 5.0          # parameters not read within this are missing: the aircraft is unaudited
 PX4_PARAM_TYPE_INT32 = 6         # MAV_PARAM_TYPE_INT32 (PX4's failsafe parameters)
+
+
+AUTOPILOT_LIMIT_PARAMS = {"ardupilot": ("ROLL_LIMIT_DEG", "AIRSPEED_MIN", "AIRSPEED_CRUISE", "AIRSPEED_MAX"),
+                          "px4": ("FW_R_LIM", "FW_AIRSPD_MIN", "FW_AIRSPD_TRIM", "FW_AIRSPD_MAX")}
+
+
+def autopilot_limits(a, params: dict, dialect: str) -> str:
+    """A profile with limits_from_autopilot (aircraft/plane.yaml): the autopilot's bank limit and airspeeds replace
+    the profile's defaults in `a` (AircraftSetup) when all four were read and are ordered; returns the source,
+    "autopilot" or "profile defaults (...)". The audit, the turning radius (R1) and the speed law then use them;
+    WP_LOITER_RAD is read and recorded with them (the "limits" event)."""
+    names = AUTOPILOT_LIMIT_PARAMS.get(dialect, AUTOPILOT_LIMIT_PARAMS["ardupilot"])
+    values = [params.get(n) for n in names]
+    if any(v is None or not math.isfinite(float(v)) for v in values):
+        return f"profile defaults ({', '.join(n for n, v in zip(names, values) if v is None)} not read)"
+    roll, lo, cruise, hi = (float(v) for v in values)
+    if not (0 < roll < 90 and 0 < lo <= cruise <= hi):
+        return f"profile defaults ({'/'.join(names)} = {roll:g}/{lo:g}/{cruise:g}/{hi:g} are not ordered)"
+    a.roll_limit_deg, a.min_airspeed_mps, a.airspeed_mps, a.max_airspeed_mps = roll, lo, cruise, hi
+    return "autopilot"
 
 
 class EngagementMixin:
@@ -74,33 +95,39 @@ class EngagementMixin:
         return set(seen)
 
     def _read_limits(self, i: int, sysid: int) -> None:
-        names = ["ROLL_LIMIT_DEG", "AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX"]
+        names = ["ROLL_LIMIT_DEG", "AIRSPEED_CRUISE", "AIRSPEED_MIN", "AIRSPEED_MAX", "WP_LOITER_RAD"]
         cmd = self.link.commander(sysid)
         dialect = getattr(cmd, "dialect", "")
         if dialect == "ardupilot":
             names += FAILSAFE_PARAMS          # what it does on its own if it stops hearing us (silent.py)
+        names += [n for n in AUTOPILOT_LIMIT_PARAMS.get(dialect, ()) if n not in names]
         names += [n for n in audit.params_to_read(dialect) if n not in names]    # one read: one timeout at most
         try:
             params = cmd.read_params(names, timeout_s=PARAM_READ_WALL_S)
         except Exception as exc:  # a vehicle that does not answer keeps the profile's limits (and is unaudited)
             params = {}
             log.warning("sysid %s: parameter read failed: %s", sysid, exc)
+        a = self.setup.aircraft[i]
+        source = autopilot_limits(a, params, dialect) if a.limits_from_autopilot else "profile"
         self._audit_one(i, sysid, cmd, dialect, params)
         params = {**params, **self.audits[sysid].params}     # decoded, and what --set-failsafe read back
         self.live[i].failsafe_params = {k: float(params[k]) for k in FAILSAFE_PARAMS if k in params}
-        profile_deg = self.setup.aircraft[i].roll_limit_deg
+        profile_deg = a.roll_limit_deg
         ap_deg = params.get("FW_R_LIM" if dialect == "px4" else "ROLL_LIMIT_DEG")
         roll_deg = min(profile_deg, float(ap_deg)) if ap_deg and ap_deg > 0 else profile_deg
         self.live[i].roll_limit_deg = roll_deg
         self.live[i].lateral_accel_mps2 = G_MPS2 * math.tan(math.radians(roll_deg))
-        a = self.setup.aircraft[i]       # the speed law stays inside the autopilot's airspeed range too: a setpoint
+        # the speed law stays inside the autopilot's airspeed range too: a setpoint outside it FAILS
         lo_name, hi_name = ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX") if dialect == "px4" else ("AIRSPEED_MIN", "AIRSPEED_MAX")
-        ap_lo, ap_hi = params.get(lo_name), params.get(hi_name)          # outside it FAILS
+        ap_lo, ap_hi = params.get(lo_name), params.get(hi_name)
         lo = max(a.min_airspeed_mps, float(ap_lo)) if ap_lo and 0 < ap_lo < a.max_airspeed_mps else a.min_airspeed_mps
         hi = min(a.max_airspeed_mps, float(ap_hi)) if ap_hi and ap_hi > lo else a.max_airspeed_mps
         self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps = lo, hi
+        if source == "autopilot":           # T_recover is one full turn at the autopilot's limits (setup.py)
+            self.metrics.recover_time_s[i] = recover_time_s(self.setup)[i]
         self.event("limits", sysid=sysid, roll_limit_deg=roll_deg, profile_roll_limit_deg=profile_deg,
                    airspeed_range_mps=[self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps],
+                   airspeed_mps=a.airspeed_mps, limits_source=source,
                    autopilot_params={k: float(v) for k, v in params.items()})
 
     # -- the preflight audit (station/audit.py; AUTOPILOT_MAVLINK.md "The preflight audit") --------------------

@@ -22,6 +22,7 @@ class AircraftSetup:
     max_airspeed_mps: float
     altitude_m: float                # above the origin
     w_star: float
+    limits_from_autopilot: bool = False   # the profile's limits are defaults: the autopilot's replace them (engage.py)
 
 
 @dataclass
@@ -66,7 +67,7 @@ def setup_from_plan(plan) -> ControlSetup:
             safety_radius_m=float(plan.safety_radius_m[i]), roll_limit_deg=float(plan.roll_limit_deg[i]),
             airspeed_mps=float(plan.speed_mps[i]), min_airspeed_mps=float(prof.min_airspeed_mps),
             max_airspeed_mps=float(prof.max_airspeed_mps), altitude_m=float(plan.altitude_m[i]),
-            w_star=float(plan.w_star[i])))
+            w_star=float(plan.w_star[i]), limits_from_autopilot=bool(prof.limits_from_autopilot)))
     frame = plan.frame
     control = mission.control
     resolved = {
@@ -94,6 +95,22 @@ def setup_from_plan(plan) -> ControlSetup:
         laplacian=plan.laplacian, options=plan.options, rate_hz=float(control.rate_hz), command=control.command,
         settle_time_s=float(control.settle_time_s), duration_s=float(control.duration_s),
         wind_speed_mps=float(mission.wind.speed_mps), wind_from_deg=float(mission.wind.from_deg), resolved=resolved)
+
+
+def rig_refusal(plan, firmware: str | None = None) -> str | None:
+    """Why the mission cannot fly on a rig (no --connect), or None: every aircraft needs a start (it is spawned
+    there), and the JSBSim rig a profile with a jsbsim_model (--firmware arduplane flies any fixed-wing profile)."""
+    for i, v in enumerate(plan.mission.vehicles):
+        if v.start is None:
+            return (f"vehicles[{i}].start: missing; a rig spawns each aircraft at its start. Fix: add start: "
+                    "{pos_m: [x, y], course_deg: ...}, or fly real aircraft with --connect URL")
+    if firmware != "arduplane":
+        for name, profile in plan.profiles.items():
+            if not profile.jsbsim_model:
+                return (f"type {name}: aircraft/{name}.yaml has no jsbsim_model, so the JSBSim rig cannot fly it. "
+                        "Fix: fly the real aircraft with --connect URL, ArduPlane SITL with --firmware arduplane "
+                        "--binary PATH, or use a profile with a model (aerosonde)")
+    return None
 
 
 def recover_time_s(setup) -> np.ndarray:

@@ -144,9 +144,12 @@ def fleet_from_mission(path: str) -> FleetSpec:
     if mission.origin is None:
         raise SitlError(f"{path}: origin: missing; fix: add origin: {{lat_deg: ..., lon_deg: ..., alt_amsl_m: ...}}")
     aircraft = []
-    for v in mission.vehicles:
+    for i, v in enumerate(mission.vehicles):
         if not v.is_aircraft:
             continue
+        if v.start is None:
+            raise SitlError(f"{path}: vehicles[{i}].start: missing; a rig spawns each aircraft at its start; fix: "
+                            "add start: {pos_m: [x, y], course_deg: ...}, or fly real aircraft with dscvf-gcs --connect")
         alt_m = next(a for a in (v.start.alt_m, v.altitude_m, mission.control.altitude_m) if a is not None)
         heading_deg = (90.0 - v.start.course_deg) % 360.0     # mission course is CCW from east
         aircraft.append(AircraftSpec(v.sysid, v.type, float(v.start.pos_m[0]), float(v.start.pos_m[1]),
@@ -909,6 +912,11 @@ def main(argv: list[str] | None = None) -> int:
                 fleet.profiles[spec.type] = load_profile(spec.type)
         if args.firmware == "arduplane":
             return _run_arduplane(fleet, args)
+        for type_name, profile in fleet.profiles.items():
+            if not profile.get("jsbsim_model"):
+                raise SitlError(f"aircraft/{type_name}.yaml: jsbsim_model: none, so the JSBSim rig cannot fly a "
+                                f"{type_name}; fix: use a profile with a model (aerosonde, aerosonde_xl), add "
+                                "--firmware arduplane --binary PATH, or fly the real aircraft with dscvf-gcs --connect")
         if args.binary or args.defaults or args.workdir:
             raise SitlError("--binary, --defaults and --workdir go with --firmware arduplane; fix: add it, or drop "
                             "them for the JSBSim rig")

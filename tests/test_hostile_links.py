@@ -233,17 +233,17 @@ def test_an_ack_to_another_ground_station_reports_a_second_commander(link, plane
 
 
 def test_nobody_heard_names_what_was_heard_and_the_fix(tmp_path):
-    from dscvf_gcs.station.flight import _nobody_heard
+    from dscvf_gcs.station.unheard import nobody_heard
 
     gcs = FleetLink(["udpin:127.0.0.1:0"], None, allowed_sysids={1, 2})
     gcs.start()
     try:
         urls = [f"udpin:127.0.0.1:{gcs.local_ports()[0]}"]
-        assert "nothing was received" in _nobody_heard(gcs, [1, 2], 2.0, urls)
+        assert "nothing was received" in nobody_heard(gcs, [1, 2], 2.0, urls)
         other = FakePlane(gcs.local_ports()[0], sysid=7).start()      # an aircraft whose sysid is not the mission's
         try:
             assert wait_for(lambda: 7 in gcs.registry.unknown_sysids)
-            text = _nobody_heard(gcs, [1, 2], 2.0, urls)
+            text = nobody_heard(gcs, [1, 2], 2.0, urls)
             assert "heard sysids [7]" in text and "MAV_SYSID" in text
         finally:
             other.stop()

@@ -122,6 +122,7 @@ class Connection:
         self._serial_fd: int | None = None
         self._serial_next_try_s = 0.0
         self.connects = 0        # successful (re)connections of a tcp client
+        self.connect_error = ""  # why the last tcp connect failed (e.g. "Connection refused"), "" once connected
         self.closed = False
         self.kernel_stamps = False   # UDP datagrams carry the kernel's receive time (module docstring)
 
@@ -229,9 +230,11 @@ class Connection:
         sock.settimeout(1.0)
         try:
             sock.connect((self.url.host, self.url.port))
-        except OSError:
+        except OSError as exc:
+            self.connect_error = exc.strerror or type(exc).__name__
             sock.close()
             return
+        self.connect_error = ""
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(None)
         _stamp_socket(sock)

@@ -194,6 +194,8 @@ class VehicleRegistry:
         self.bad_packets = 0
         self.allowed_sysids = None if allowed_sysids is None else frozenset(int(s) for s in allowed_sysids)
         self.unknown_sysids: dict[int, int] = {}     # sysid not in allowed_sysids -> vehicle heartbeats (<= 255 keys)
+        self.unknown_autopilots: dict[int, str] = {}  # its autopilot_flavour
+        self.unknown_versions: dict[int, tuple] = {}  # its AUTOPILOT_VERSION (major, minor, patch), when it sent one
         self.foreign_packets = 0
         self.own_gcs = tuple(own_gcs)                 # (sysid, compid, heartbeat token) of this GCS
         self.other_gcs: dict[tuple, dict] = {}        # (sysid, compid, token) -> what was heard of it
@@ -289,6 +291,9 @@ class VehicleRegistry:
         track = self._tracks.get(sysid)
         if track is None:
             self.unregistered_packets += 1
+            if mtype == "AUTOPILOT_VERSION" and sysid in self.unknown_sysids:   # names its sysid parameter
+                sw = int(msg.flight_sw_version)
+                self.unknown_versions[sysid] = (sw >> 24 & 0xFF, sw >> 16 & 0xFF, sw >> 8 & 0xFF)
             return
         checks = self._checks[sysid]
         if (connection, tuple(address), compid) != checks.bound:
@@ -344,6 +349,7 @@ class VehicleRegistry:
                                        address=list(address), hint="not in the mission: never registered nor "
                                                                   "commanded; add it to the mission to fly it"))
                 self.unknown_sysids[sysid] = self.unknown_sysids.get(sysid, 0) + 1
+                self.unknown_autopilots[sysid] = autopilot_flavour(msg.autopilot)
                 return
             track = self._tracks[sysid] = VehicleTrack(sysid=sysid, compid=compid, first_seen_wall_s=wall_s)
             self._checks[sysid] = _Consistency(bound=key, bound_rx_wall_s=wall_s)

@@ -13,6 +13,7 @@ from dscvf_gcs.station.loop import GroundStation
 from dscvf_gcs.station.report import build_summary
 from dscvf_gcs.station.setup import ControlSetup
 from dscvf_gcs.station.timing import heartbeat_period_s
+from dscvf_gcs.station.unheard import nobody_heard
 
 log = logging.getLogger("dscvf_gcs.station")
 
@@ -103,7 +104,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             raise KeyboardInterrupt
         seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
         if not seen:
-            raise SetupError(_nobody_heard(link, setup.sysids, opts.wait_vehicles_wall_s, urls))
+            raise SetupError(nobody_heard(link, setup.sysids, opts.wait_vehicles_wall_s, urls))
         station.set_failsafe, station.no_failsafe_ok = opts.set_failsafe, opts.no_failsafe_ok
         station.audit_sink = lambda st: _write_json(recorder.run_dir / "audit.json", st.audit_report())
         station.prepare(wait_wall_s=1.0)
@@ -205,23 +206,6 @@ def partial_summary(setup: ControlSetup, station, opts: FlightOptions, recorder,
     summary.update(recorder.recording_status())
     summary.update(complete=False, written_wall_s=round(wall_time_s, 3))
     return summary
-
-
-def _nobody_heard(link, sysids, waited_s: float, urls) -> str:
-    """Why no mission aircraft was heard, and the fix: nothing at all on the link, or only other sysids."""
-    stats = link.stats()
-    others = sorted(set(link.registry.sysids()) | set(stats.get("unknown_sysids", {})))
-    if stats["packets_rx"] == 0:
-        return (f"nothing was received on {', '.join(urls)} within {waited_s:.0f} s. Fix: start the autopilot or "
-                "SITL first, and check that it sends to this address and port (a tcp URL needs a server "
-                "listening there; udpin needs the vehicle to send to it)")
-    if others:
-        return (f"no vehicle of the mission (sysids {list(sysids)}) was heard within {waited_s:.0f} s on "
-                f"{', '.join(urls)}; heard sysids {others}. Fix: give the mission those sysids, or set each "
-                "autopilot's SYSID_THISMAV (MAV_SYSID on ArduPilot 4.7)")
-    return (f"no vehicle heartbeat was heard within {waited_s:.0f} s on {', '.join(urls)} "
-            f"({stats['packets_rx']} packets, none from a vehicle of the mission: sysids {list(sysids)}). Fix: "
-            "check that this is the autopilot's MAVLink port and that it sends HEARTBEAT")
 
 
 class SetupError(Exception):

@@ -62,6 +62,8 @@ class StepSample:
     bank_cmd_rad: np.ndarray         # (N,) bank the command corresponds to, atan(u·V_air/g)
     bank_limit_rad: np.ndarray       # (N,) φ_max
     metres_per_w: np.ndarray         # (N,) |f'(w)|: path metres per unit of w
+    roll_limit_rad: np.ndarray | None = None   # (N,) the autopilot's bank limit the flown roll is judged against
+                                               # (default bank_limit_rad)
 
 
 @dataclass
@@ -91,6 +93,8 @@ class FleetMetrics:
     _controlled_steps: np.ndarray = field(default=None)  # type: ignore[assignment]
     _avoiding_steps: np.ndarray = field(default=None)  # type: ignore[assignment]
     _max_roll_rad: np.ndarray = field(default=None)  # type: ignore[assignment]
+    _roll_over_steps: np.ndarray = field(default=None)  # type: ignore[assignment]
+    _roll_over_max_rad: np.ndarray = field(default=None)  # type: ignore[assignment]
     _max_u_rps: np.ndarray = field(default=None)  # type: ignore[assignment]
     _min_limit_rps: np.ndarray = field(default=None)  # type: ignore[assignment]
     separation_violations: int = 0
@@ -128,6 +132,8 @@ class FleetMetrics:
         self._controlled_steps = np.zeros(n, dtype=int)
         self._avoiding_steps = np.zeros(n, dtype=int)
         self._max_roll_rad = np.zeros(n)
+        self._roll_over_steps = np.zeros(n, dtype=int)
+        self._roll_over_max_rad = np.zeros(n)
         self._max_u_rps = np.zeros(n)
         self._min_limit_rps = np.full(n, np.inf)
 
@@ -154,6 +160,12 @@ class FleetMetrics:
         self._controlled_steps[c] += 1
         self._avoiding_steps[c & s.avoiding] += 1
         self._max_roll_rad[c] = np.maximum(self._max_roll_rad[c], np.abs(s.roll_rad[c]))
+        # the roll flown (ATTITUDE) beyond the autopilot's limit: the commands may be inside it and the aircraft not
+        limit = s.bank_limit_rad if s.roll_limit_rad is None else s.roll_limit_rad
+        excess = np.where(c, np.abs(s.roll_rad) - limit, 0.0)
+        over = c & (excess > 0)
+        self._roll_over_steps[over] += 1
+        self._roll_over_max_rad[over] = np.maximum(self._roll_over_max_rad[over], excess[over])
         self._max_u_rps[c] = np.maximum(self._max_u_rps[c], np.abs(s.turn_rate_cmd_rps[c]))
         self._min_limit_rps[c] = np.minimum(self._min_limit_rps[c], s.turn_limit_rps[c])
         # Curvature (DSCVF.md section 5): |u| <= ū and |φ_cmd| <= φ_max, with round-off slack only.
@@ -237,6 +249,9 @@ class FleetMetrics:
         limit = self._min_limit_rps[i]
         return {
             "max_roll_deg_observed": float(np.degrees(self._max_roll_rad[i])),
+            "roll_over_limit_steps": int(self._roll_over_steps[i]),
+            "roll_over_limit_frac": (int(self._roll_over_steps[i]) / steps) if steps else 0.0,
+            "roll_over_limit_max_deg": float(np.degrees(self._roll_over_max_rad[i])),
             "max_turn_rate_cmd_dps": float(np.degrees(self._max_u_rps[i])),
             "turn_rate_limit_dps": _min_or_none(np.degrees(limit)),
             "path_error_m": stats_rms_p95_max(self._path_err[i]),
@@ -269,6 +284,10 @@ class FleetMetrics:
             "separation_violations": int(self.separation_violations),
             "obstacle_violations": int(self.obstacle_violations),
             "curvature_violations": int(self.curvature_violations),
+            "roll_max_deg": float(np.degrees(np.max(self._max_roll_rad, initial=0.0))),
+            "roll_over_limit_steps": int(np.sum(self._roll_over_steps)),
+            "roll_over_limit_frac": float(np.sum(self._roll_over_steps)) / max(int(np.sum(self._controlled_steps)), 1),
+            "roll_over_limit_max_deg": float(np.degrees(np.max(self._roll_over_max_rad, initial=0.0))),
             "failsafe_events": int(self.failsafe_events),
         }
 

@@ -21,10 +21,10 @@ AIRCRAFT_KEYS = {"sysid", "type", "turn_radius_m", "roll_limit_deg", "max_roll_d
                  "max_turn_rate_cmd_dps", "turn_rate_limit_dps", "path_error_m", "coordination_error",
                  "min_separation_m", "min_obstacle_clearance_m", "avoidance_active_frac", "commands_sent",
                  "commands_rejected", "final_mode", "path_error_free_m", "coordination_error_free",
-                 "free_recover_time_s"}
+                 "free_recover_time_s", "roll_over_limit_steps", "roll_over_limit_max_deg"}
 FLEET_KEYS = {"min_separation_m", "min_obstacle_clearance_m", "separation_violations", "obstacle_violations",
               "curvature_violations", "failsafe_events", "path_error_p95_m", "path_error_free_p95_m",
-              "coordination_error_max", "coordination_error_free_max"}
+              "coordination_error_max", "coordination_error_free_max", "roll_max_deg", "roll_over_limit_steps"}
 TOP_KEYS = {"mission", "sim_time_s", "wall_time_s", "speedup", "control_rate_hz", "aircraft", "fleet"}
 
 

@@ -137,3 +137,24 @@ def test_recover_time_must_be_a_time():
         FleetMetrics(safety_radius_m=np.full(1, 10.0), obstacle_center_m=np.zeros((0, 2)),
                      obstacle_radius_m=np.zeros(0), edges=np.zeros((0, 2)), w_star=np.zeros(1), settle_time_s=0.0,
                      recover_time_s=-1.0)
+
+
+def test_roll_flown_past_the_limit_is_counted_though_no_command_was():
+    """ArduPlane rolls past ROLL_LIMIT_DEG with commands inside it: curvature_violations stays 0, the flown roll is
+    counted against the autopilot's limit (here 40 deg), per aircraft and for the fleet."""
+    m = metrics(n=2, edges=())
+    rolls_deg = [[10.0, -39.9], [41.0, -43.5], [40.0, 20.0], [-44.0, 0.0]]
+    for k, rolls in enumerate(rolls_deg):
+        s = sample(float(k), [[0.0, 0.0], [500.0, 0.0]], bank=np.radians([40.0, 40.0]))
+        s.roll_rad = np.radians(rolls)
+        m.record(s)
+    s = sample(4.0, [[0.0, 0.0], [500.0, 0.0]], controlled=False)
+    s.roll_rad = np.radians([60.0, 60.0])          # not commanded: not the GCS's to count
+    m.record(s)
+    fleet = m.fleet_summary()
+    assert fleet["curvature_violations"] == 0
+    assert fleet["roll_over_limit_steps"] == 3 and fleet["roll_over_limit_frac"] == pytest.approx(3 / 8)
+    assert fleet["roll_max_deg"] == pytest.approx(44.0) and fleet["roll_over_limit_max_deg"] == pytest.approx(4.0)
+    first, second = m.aircraft_summary(0), m.aircraft_summary(1)
+    assert first["roll_over_limit_steps"] == 2 and first["roll_over_limit_max_deg"] == pytest.approx(4.0)
+    assert second["roll_over_limit_steps"] == 1 and second["roll_over_limit_max_deg"] == pytest.approx(3.5)

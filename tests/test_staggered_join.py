@@ -1,0 +1,66 @@
+"""A staggered engagement on the JSBSim rig, as ArduPlane's take-up gives it: the aircraft loiter round their starts
+with courses turned away from their path, and the engage gate takes each over only as it turns within 60° of it,
+seconds apart. Each join hands its slot error to the consensus gradually (laws.join_bias_w,
+docs/design/decisions/join-bias.md): the aircraft already flying keep a monotone w and a steady bank."""
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from tests.gcs_process import MISSION, finish, load_summary, start_gcs
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(300)]
+
+SPEEDUP = 5
+# start courses turned from the path's tangent (deg, CCW): the rig's clockwise loiter (16 deg/s) brings each within
+# the gate's 60 deg after about 1, 6, 11 and 15 s
+COURSE_OFFSETS_DEG = {1: 70, 2: 150, 3: 230, 4: 290}
+FLIP_DEG = 20.0                 # a bank command changing sign by more than this in one step is a flip
+RADIUS_M, SAFETY_RADIUS_M = 250.0, 10.0
+W_BACK_TOLERANCE = SAFETY_RADIUS_M / RADIUS_M    # w never steps back more than r_c along the path (|f'| = R)
+
+
+def _staggered_mission(tmp_path):
+    """missions/loiter.yaml without its tower (no avoidance episode switches the bank), calm, courses turned."""
+    text = MISSION.read_text()
+    text = re.sub(r"obstacles:\n(  #.*\n)*  - \{name: tower[^\n]*\n", "obstacles: []\n", text)
+    text = text.replace("turbulence: light", "turbulence: none").replace("name: loiter", "name: staggered")
+
+    def turned(m):
+        sysid, course = int(m.group(1)), float(m.group(3))
+        new = (course + COURSE_OFFSETS_DEG[sysid] + 180.0) % 360.0 - 180.0
+        return f"sysid: {sysid}, type: aerosonde, start: {{pos_m: [{m.group(2)}], course_deg: {new:g}}}"
+    text = re.sub(r"sysid: (\d), type: aerosonde, start: \{pos_m: \[([^\]]*)\], course_deg: ([-\d.]+)\}", turned, text)
+    assert "tower" not in text.split("vehicles:")[1] and text.count("course_deg:") >= 4
+    path = tmp_path / "staggered.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_a_staggered_join_keeps_w_monotone_and_the_bank_steady(tmp_path):
+    out = tmp_path / "run"
+    proc = start_gcs(out, "--duration", "45", "--no-plots", mission=_staggered_mission(tmp_path), speedup=SPEEDUP)
+    rc, _, err = finish(proc, timeout_wall_s=240)
+    assert rc == 0, err[-3000:]
+    summary = load_summary(out)
+    h = np.load(out / "history.npz")
+    t, controlled, bank, w = h["t_s"], h["controlled"], h["bank_cmd_deg"], h["w"]
+    engaged_at = [float(t[np.flatnonzero(controlled[:, i])[0]]) for i in range(len(h["sysids"]))]
+    assert max(engaged_at) - min(engaged_at) >= 5.0, engaged_at        # the scenario: joins seconds apart
+    period_s = 1.0 / summary["control_rate_hz"]["target"]
+    for i, sysid in enumerate(h["sysids"]):
+        idx = np.flatnonzero(controlled[:, i])
+        dt = np.diff(t[idx])
+        regular = (dt > 0.5 * period_s) & (dt < 1.5 * period_s)     # a starved loop's catch-up steps excluded
+        b = bank[idx, i]
+        flips = regular & (np.sign(b[1:]) != np.sign(b[:-1])) & (np.abs(np.diff(b)) > FLIP_DEG)
+        assert not np.any(flips), (sysid, t[idx][1:][flips], b[1:][flips])
+        w_steps = np.diff(w[idx, i])
+        assert w_steps.min() >= -W_BACK_TOLERANCE, (sysid, w_steps.min(), t[idx][1:][np.argmin(w_steps)])
+    joins = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()
+             if '"w_initialised"' in line]
+    assert len(joins) == 4 and all("join_bias_w" in e and e["join_ramp_s"] >= 0 for e in joins)
+    assert summary["fleet"]["curvature_violations"] == 0 and summary["fleet"]["separation_violations"] == 0

@@ -1,7 +1,7 @@
 """A staggered engagement on the JSBSim rig, as ArduPlane's take-up gives it: the aircraft loiter round their starts
 with courses turned away from their path, and the engage gate takes each over only as it turns within 60° of it,
-seconds apart. Each join hands its slot error to the consensus gradually (laws.join_bias_w,
-docs/design/decisions/join-bias.md): the aircraft already flying keep a monotone w and a steady bank."""
+seconds apart, each far from its slot. The bounded consensus (laws.bounded_consensus,
+docs/design/decisions/consensus-bound.md) keeps the w of the aircraft already flying monotone and their bank steady."""
 from __future__ import annotations
 
 import json
@@ -62,5 +62,5 @@ def test_a_staggered_join_keeps_w_monotone_and_the_bank_steady(tmp_path):
         assert w_steps.min() >= -W_BACK_TOLERANCE, (sysid, w_steps.min(), t[idx][1:][np.argmin(w_steps)])
     joins = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()
              if '"w_initialised"' in line]
-    assert len(joins) == 4 and all("join_bias_w" in e and e["join_ramp_s"] >= 0 for e in joins)
+    assert len(joins) == 4
     assert summary["fleet"]["curvature_violations"] == 0 and summary["fleet"]["separation_violations"] == 0

@@ -26,8 +26,8 @@ GROUND_SPEED_FILTER_S = 1.0      # can only absorb with path errors
 GROUND_SPEED_INT_MAX_MPS = 4.0
 SPACING_TIME_S = 3.0             # the spacing term: Δs metres behind the neighbours flies Δs/SPACING_TIME_S faster,
 SPACING_SPEED_MAX_MPS = 5.0      # at most this much (docs/design/decisions/speed-law-spacing.md)
-JOIN_SLOT_RATE_MPS = SPACING_SPEED_MAX_MPS   # a newly engaged aircraft's slot error is handed to the consensus
-                                 # at this many path metres a second (docs/design/decisions/join-bias.md)
+CONSENSUS_SHARE_MAX = 0.5        # the consensus may change ẇ by at most this share of the path's own rate
+                                 # (docs/design/decisions/consensus-bound.md)
 PROGRESS_RATIO_MAX = 1.2         # progress feed-forward: at most this times the ground speed that moves f(w) at the
 PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # target speed (docs/design/decisions/speed-progress-feedforward.md)
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint take this long
@@ -134,11 +134,9 @@ def spacing_ground_speed_mps(planned_mps, consensus, degree, metres_per_w):
                                                           SPACING_SPEED_MAX_MPS)
 
 
-def join_bias_w(bias0_w: float, elapsed_s: float, ramp_s: float) -> float:
-    """The part of a newly engaged aircraft's slot error still kept out of the consensus, elapsed_s after its w was
-    initialised: bias0_w (w units, its offset from the slot the others' w give it) shrinking linearly to 0 over
-    ramp_s = |bias0_w|·|f′(w)| / JOIN_SLOT_RATE_MPS. The consensus sees w*_i + bias, so its term k_c·c_i (section 1)
-    grows no faster than the speed law can close the gap, instead of stepping by k_c·bias0 on the join."""
-    if not ramp_s > 0.0 or elapsed_s >= ramp_s:
-        return 0.0
-    return float(bias0_w) * (1.0 - max(float(elapsed_s), 0.0) / ramp_s)
+def bounded_consensus(c: np.ndarray, k_c: float) -> np.ndarray:
+    """c_i = −Σ_j (w_i − w_j − Δ_ij) (DSCVF.md section 1) clipped to ±CONSENSUS_SHARE_MAX / k_c: on the path
+    X_P3 = 1 + k_c·c_i then stays within 1 ± CONSENSUS_SHARE_MAX, so ẇ (R11) never reverses however far a newly
+    engaged aircraft is from its slot, and the field never turns the others round to wait for it."""
+    bound = CONSENSUS_SHARE_MAX / k_c if k_c > 0 else np.inf
+    return np.clip(np.asarray(c, dtype=float), -bound, bound)

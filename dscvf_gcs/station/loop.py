@@ -29,15 +29,14 @@ from dscvf_gcs.station.blind import BlindSteeringMixin
 from dscvf_gcs.station.engage import EngagementMixin
 from dscvf_gcs.station.laws import (
     G_MPS2,
-    JOIN_SLOT_RATE_MPS,
     SPEED_LEAD_S,
     TRACKING_LAG_S,
     bank_for_turn_rate_rad,
+    bounded_consensus,
     compass_course_deg,
     course_to_heading_rate_rps,
     dead_reckon,
     heading_setpoint_rad,
-    join_bias_w,
     static_safety_radius_m,
     turn_limit_rps,
     turn_rate_from_roll_rps,
@@ -72,9 +71,6 @@ class AircraftLive:
     airspeed_max_mps: float = math.inf     # AIRSPEED_MIN/MAX when read (engage.py _read_limits)
     t_now_s: float | None = None           # vehicle time of the last step
     w_ready: bool = False
-    join_bias_w: float = 0.0               # slot error kept out of the consensus at the join (laws.join_bias_w)
-    join_t_s: float = 0.0                  # vehicle time under control of the join
-    join_ramp_s: float = 0.0
     joined: bool = False                   # has been within r_c of f(w): the progress feed-forward's gate
     last_bank_t_s: float = -math.inf
     last_speed_mps: float | None = None
@@ -428,7 +424,10 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
             safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
             priority=np.arange(n), path_index=self.path_index)
-        coordination = self.fld.Coordination(laplacian=self._laplacian_for(pic.controlled), w_star=self._w_star_now())
+        laplacian = self._laplacian_for(pic.controlled)
+        consensus = -(laplacian @ np.where(pic.controlled, w_field - self.w_star, 0.0))     # c, section 1
+        coordination = self.fld.Coordination(laplacian=laplacian, w_star=self.w_star,
+                                             consensus=bounded_consensus(consensus, self.field_options.k_c))
         w_before = np.array(self.memory.w, dtype=float)
         self.memory.w = w_field
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
@@ -445,13 +444,14 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         heading_rate = course_to_heading_rate_rps(commands.turn_rate_cmd_rps, pic.speed, pic.airspeed, u_bar)
         bank_cmd = np.clip(bank_for_turn_rate_rad(heading_rate, pic.airspeed), -np.radians(roll_limit),
                            np.radians(roll_limit))
-        metres_per_w, speed_target = self._speed_targets(pic, commands, w_after)
+        metres_per_w, speed_target = self._speed_targets(pic, commands, w_after, consensus)
         return Decision(commands=commands, w=w_after, blind=blind, robot_course=robot_course, u_bar=u_bar,
                         roll_limit=roll_limit, heading_rate=heading_rate, bank_cmd=bank_cmd,
                         metres_per_w=metres_per_w, speed_target=speed_target)
 
-    def _speed_targets(self, pic: Picture, commands, w) -> tuple[np.ndarray, np.ndarray]:
-        """|f′(w)| (one call per path) and the speed law's ground-speed targets (speed.py)."""
+    def _speed_targets(self, pic: Picture, commands, w, consensus) -> tuple[np.ndarray, np.ndarray]:
+        """|f′(w)| (one call per path) and the speed law's ground-speed targets (speed.py), from the unbounded
+        consensus c: the spacing term closes the whole slot error at its own rate."""
         metres_per_w = np.empty(self.n)
         for k, path in enumerate(self.setup.paths):
             rows = self.path_index == k
@@ -463,7 +463,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         joined = np.array([lv.joined for lv in self.live])
         progress = self._ground_per_progress(w, pic.pos_dr, pic.course_dr,
                                              pic.controlled & joined & ~np.asarray(commands.avoiding, dtype=bool))
-        return metres_per_w, self._ground_speed_targets(commands.coordination_error, metres_per_w) * progress
+        return metres_per_w, self._ground_speed_targets(consensus, metres_per_w) * progress
 
     def _command(self, pic: Picture, dec: Decision) -> None:
         """Setpoints to the commanded aircraft (one aircraft's failure never stops the others'), then the blind."""
@@ -543,27 +543,15 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             a = self.setup.aircraft[i]
             path = self.setup.paths[a.path_index]
             w_near = nearest_w(path, pos_m[i])
-            w_star_now = self._w_star_now()
             if ready:
-                target = float(np.mean([w[j] - w_star_now[j] for j in ready])) + self.w_star[i]
+                target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
             else:
                 target = self.w_star[i]
             w[i] = lap_aligned(w_near, target, path.period_w)
-            lv = self.live[i]
-            lv.w_ready = True
-            # the slot error enters the consensus gradually: a join must not pull the others' w back at once
-            lv.join_bias_w, lv.join_t_s = float(w[i] - target), self.t_ctrl_s
-            metres_per_w = float(np.hypot(*path.df(np.array([w[i]]))[0]))
-            lv.join_ramp_s = abs(lv.join_bias_w) * metres_per_w / JOIN_SLOT_RATE_MPS
+            self.live[i].w_ready = True
             ready.append(i)
-            self.event("w_initialised", sysid=a.sysid, w=float(w[i]), w_star=float(self.w_star[i]),
-                       join_bias_w=lv.join_bias_w, join_ramp_s=round(lv.join_ramp_s, 2))
+            self.event("w_initialised", sysid=a.sysid, w=float(w[i]), w_star=float(self.w_star[i]))
         self.memory.w = w
-
-    def _w_star_now(self) -> np.ndarray:
-        """w*_i + the join bias still kept out of the consensus (laws.join_bias_w)."""
-        bias = [join_bias_w(lv.join_bias_w, self.t_ctrl_s - lv.join_t_s, lv.join_ramp_s) for lv in self.live]
-        return self.w_star + np.array(bias)
 
     def _laplacian_for(self, controlled: np.ndarray):
         if self._lap_keep is None or not np.array_equal(self._lap_keep, controlled):

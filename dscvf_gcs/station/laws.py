@@ -26,8 +26,8 @@ GROUND_SPEED_FILTER_S = 1.0      # can only absorb with path errors
 GROUND_SPEED_INT_MAX_MPS = 4.0
 SPACING_TIME_S = 3.0             # the spacing term: Δs metres behind the neighbours flies Δs/SPACING_TIME_S faster,
 SPACING_SPEED_MAX_MPS = 5.0      # at most this much (docs/design/decisions/speed-law-spacing.md)
-CONSENSUS_SHARE_MAX = 0.5        # the consensus may change ẇ by at most this share of the path's own rate
-                                 # (docs/design/decisions/consensus-bound.md)
+WDOT_GROUND_SPEED_FACTOR = 1.0   # f(w) moves along the path no faster than this times the fastest aircraft's ground
+                                 # speed (docs/design/decisions/wdot-bound.md)
 PROGRESS_RATIO_MAX = 1.2         # progress feed-forward: at most this times the ground speed that moves f(w) at the
 PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # target speed (docs/design/decisions/speed-progress-feedforward.md)
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint take this long
@@ -134,9 +134,11 @@ def spacing_ground_speed_mps(planned_mps, consensus, degree, metres_per_w):
                                                           SPACING_SPEED_MAX_MPS)
 
 
-def bounded_consensus(c: np.ndarray, k_c: float) -> np.ndarray:
-    """c_i = −Σ_j (w_i − w_j − Δ_ij) (DSCVF.md section 1) clipped to ±CONSENSUS_SHARE_MAX / k_c: on the path
-    X_P3 = 1 + k_c·c_i then stays within 1 ± CONSENSUS_SHARE_MAX, so ẇ (R11) never reverses however far a newly
-    engaged aircraft is from its slot, and the field never turns the others round to wait for it."""
-    bound = CONSENSUS_SHARE_MAX / k_c if k_c > 0 else np.inf
-    return np.clip(np.asarray(c, dtype=float), -bound, bound)
+def wdot_bound(paths, ground_speed_max_mps: float, samples: int = 2000) -> float:
+    """The |ẇ| clamp of R11 (FieldOptions.wdot_max, w units per second) from the geometry: f(w) moves at most
+    WDOT_GROUND_SPEED_FACTOR·V_ground,max metres a second where the paths are slowest in w (min |f′|). Near the
+    field's reversal ‖X_P12‖ → 0 and R11's ẇ = (v/ℓ)·X_P3/‖X_P12‖ grows without bound: a join whose consensus
+    term k_c·c_i ≪ −1 sent the others' w back 0.3-0.4 rad in a step and their bank command through ±φ_max every
+    step (ArduPlane SITL, docs/design/ARDUPILOT_SITL.md)."""
+    slowest_m = min(float(np.min(np.hypot(*path.df(path.sample_w(samples)).T))) for path in paths)
+    return WDOT_GROUND_SPEED_FACTOR * float(ground_speed_max_mps) / max(slowest_m, 1e-9)

@@ -32,7 +32,6 @@ from dscvf_gcs.station.laws import (
     SPEED_LEAD_S,
     TRACKING_LAG_S,
     bank_for_turn_rate_rad,
-    bounded_consensus,
     compass_course_deg,
     course_to_heading_rate_rps,
     dead_reckon,
@@ -40,6 +39,7 @@ from dscvf_gcs.station.laws import (
     static_safety_radius_m,
     turn_limit_rps,
     turn_rate_from_roll_rps,
+    wdot_bound,
     wrap_pi,
 )
 from dscvf_gcs.station.report import nearest_labels
@@ -185,8 +185,11 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.static_radius_m = static_safety_radius_m(self.safety_radius_m, self.field_radius_m, setup.options)
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
         # a step longer than W_SUBSTEP_PERIODS integrates w in sub-steps of that (dscvf.py step 10)
+        # and |ẇ| within what the fastest aircraft can follow along the path (laws.wdot_bound)
+        v_ground_max = max(a.max_airspeed_mps for a in setup.aircraft) + setup.wind_speed_mps
         self.field_options = replace(setup.options, w_substep_s=min(setup.options.w_substep_s,
-                                                                    W_SUBSTEP_PERIODS / setup.rate_hz))
+                                                                    W_SUBSTEP_PERIODS / setup.rate_hz),
+                                     wdot_max=min(setup.options.wdot_max, wdot_bound(setup.paths, v_ground_max)))
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -424,10 +427,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             pos_m=robot_pos, course_rad=robot_course, speed_mps=robot_speed, turn_limit_rps=u_bar,
             safety_radius_m=self.field_radius_m, static_safety_radius_m=static_radius,
             priority=np.arange(n), path_index=self.path_index)
-        laplacian = self._laplacian_for(pic.controlled)
-        consensus = -(laplacian @ np.where(pic.controlled, w_field - self.w_star, 0.0))     # c, section 1
-        coordination = self.fld.Coordination(laplacian=laplacian, w_star=self.w_star,
-                                             consensus=bounded_consensus(consensus, self.field_options.k_c))
+        coordination = self.fld.Coordination(laplacian=self._laplacian_for(pic.controlled), w_star=self.w_star)
         w_before = np.array(self.memory.w, dtype=float)
         self.memory.w = w_field
         commands, memory = self.fld.dscvf_step(setup.paths, robots, self.memory, self.obstacles, sensed,
@@ -444,14 +444,13 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         heading_rate = course_to_heading_rate_rps(commands.turn_rate_cmd_rps, pic.speed, pic.airspeed, u_bar)
         bank_cmd = np.clip(bank_for_turn_rate_rad(heading_rate, pic.airspeed), -np.radians(roll_limit),
                            np.radians(roll_limit))
-        metres_per_w, speed_target = self._speed_targets(pic, commands, w_after, consensus)
+        metres_per_w, speed_target = self._speed_targets(pic, commands, w_after)
         return Decision(commands=commands, w=w_after, blind=blind, robot_course=robot_course, u_bar=u_bar,
                         roll_limit=roll_limit, heading_rate=heading_rate, bank_cmd=bank_cmd,
                         metres_per_w=metres_per_w, speed_target=speed_target)
 
-    def _speed_targets(self, pic: Picture, commands, w, consensus) -> tuple[np.ndarray, np.ndarray]:
-        """|f′(w)| (one call per path) and the speed law's ground-speed targets (speed.py), from the unbounded
-        consensus c: the spacing term closes the whole slot error at its own rate."""
+    def _speed_targets(self, pic: Picture, commands, w) -> tuple[np.ndarray, np.ndarray]:
+        """|f′(w)| (one call per path) and the speed law's ground-speed targets (speed.py)."""
         metres_per_w = np.empty(self.n)
         for k, path in enumerate(self.setup.paths):
             rows = self.path_index == k
@@ -463,7 +462,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         joined = np.array([lv.joined for lv in self.live])
         progress = self._ground_per_progress(w, pic.pos_dr, pic.course_dr,
                                              pic.controlled & joined & ~np.asarray(commands.avoiding, dtype=bool))
-        return metres_per_w, self._ground_speed_targets(consensus, metres_per_w) * progress
+        return metres_per_w, self._ground_speed_targets(commands.coordination_error, metres_per_w) * progress
 
     def _command(self, pic: Picture, dec: Decision) -> None:
         """Setpoints to the commanded aircraft (one aircraft's failure never stops the others'), then the blind."""

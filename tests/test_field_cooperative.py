@@ -112,7 +112,14 @@ def test_on_the_path_with_consensus_the_field_is_tangent(path, scale_m):
     assert np.allclose(cmd.course_cmd_rad, course, atol=1e-12)
     assert np.allclose(cmd.wdot, 2.0 / np.hypot(d1[:, 0], d1[:, 1]), rtol=1e-12)
     assert np.allclose(cmd.turn_rate_cmd_rps, 0.0, atol=1e-9)
-    assert np.allclose(mem.w, w + 0.1 * cmd.wdot)
+    # explicit Euler where it is stable, dt·(v/ℓ)·k·‖f̃′‖ < 1 (dscvf.py _integrate_w); where one step would overshoot
+    # the virtual point's equilibrium (ℓ = 1 m on the 250 m circle: ẇ at the step's end is strongly negative) it
+    # stops there: forward, never past the Euler step
+    euler = w + 0.1 * cmd.wdot
+    assert np.all((mem.w > w) & (mem.w <= euler + 1e-12))
+    stable = 0.1 * (2.0 / scale_m) * options.k1 * np.hypot(d1[:, 0], d1[:, 1]) / scale_m < 1.0
+    if isinstance(path, Circle):        # the criterion is a circle's (no curvature term in ∂ẇ/∂w)
+        assert np.allclose(mem.w[stable], euler[stable])
     assert np.allclose(cmd.path_error_m, 0.0) and np.allclose(cmd.coordination_error, 0.0)
 
 
@@ -233,12 +240,13 @@ def _w_after_one_step(dt_s, w_substep_s, lag_w=0.08):
 
 def test_a_long_step_integrates_w_in_sub_steps_without_overshooting():
     # With the robot held, w settles where X_P's w-rate balances (f(w) a little ahead of the robot); it converges
-    # there at (v/ℓ)·k·‖f̃′‖ ≈ 0.44·2·5 = 4.4 /s, so one explicit 0.5 s step throws it past that point by more than
-    # it started away (the single-step coordination spikes the SITL showed after 0.25-0.36 s steps).
+    # there at (v/ℓ)·k·‖f̃′‖ ≈ 0.44·2·5 = 4.4 /s, so one explicit 0.5 s step would throw it past that point by more
+    # than it started away (the single-step coordination spikes the SITL showed after 0.25-0.36 s steps); the step
+    # stops where ẇ changed sign instead (the linear zero between its ends), within a third of the start's distance
     settled = _w_after_one_step(5.0, 0.001)
     start = abs(1.0 - 0.08 - settled)
     once = _w_after_one_step(0.5, float("inf"))
-    assert once > settled and once - settled > start
+    assert abs(once - settled) < start / 3
     sub = _w_after_one_step(0.5, 0.1)
     assert settled - 0.5 * start < sub < settled          # five 0.1 s sub-steps: from below, more than halfway
     assert _w_after_one_step(0.1, 0.1) == _w_after_one_step(0.1, float("inf"))   # one step: as before

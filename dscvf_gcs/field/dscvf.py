@@ -380,11 +380,15 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     course_cmd = np.where(degenerate, robots.course_rad, np.arctan2(x[:, 1], x[:, 0]))
     avoiding = np.bincount(r[act], minlength=n) > 0
     wdot = _wdot(x, err, df_n, c, heading, v_n, avoiding, options)
-    # 9. heading law (section 5)
+    w_next = _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading, v_n,
+                          avoiding, options, phi, grad)
+    # 9. heading law (section 5); θ̇_d along the w-rate the step integrated: where the step stopped at ẇ's zero
+    # (step 10) the ẇ at its start is no rate w flies, and ∂θ_d/∂w grows without bound as ‖X_P12‖ → 0
+    wdot_flown = (w_next - w) / dt_s if dt_s > 0 else wdot
     if options.law == "paper":
         u, saturated = paper_law(course_cmd, robots.course_rad, options.k_theta, robots.turn_limit_rps)
     else:
-        rate = _course_rate(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, heading, v_n, wdot,
+        rate = _course_rate(paths, robots, pos_n, w, c, pairs, act, gamma, side, options, heading, v_n, wdot_flown,
                             course_cmd, degenerate)
         switched = np.bincount(r, weights=(started | ended).astype(float), minlength=n) > 0
         rate = np.where(switched, 0.0, rate)    # a constant-bump switch is a jump: no feed-forward
@@ -415,8 +419,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         gamma=np.where(np.isfinite(gamma_max), gamma_max, np.nan),
         path_error_m=np.hypot(err[:, 0], err[:, 1]) * scale, coordination_error=np.asarray(c, dtype=float),
         degenerate=degenerate, episodes_started=int(np.count_nonzero(started)))
-    return commands, FieldMemory(_integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma,
-                                              side, heading, v_n, avoiding, options, phi, grad), table)
+    return commands, FieldMemory(w_next, table)
 
 
 def _wdot(x, err, df_n, c, heading, v_n, avoiding, options):
@@ -434,19 +437,30 @@ def _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, 
     """10. w + ẇ·dt, in sub-steps of at most `w_substep_s` with ẇ re-evaluated at the step's state (the robots where
     they were measured, which ends the interval dt, so the pairs' φ_j and ∇φ_j are the step's; the step's
     episodes): only X_P is evaluated again, at each sub-step's w. Explicit Euler on w is stable only while
-    dt·(v/ℓ)·k·‖f̃′‖ < 2 (the virtual point's own convergence onto the robot's projection, eqs. 4-8): at the UAV
-    gains (k = 2, ℓ = 50 m, 22 m/s on a 250 m circle) 0.45 s, and the GCS integrates gaps of up to 0.5 s."""
-    steps = int(np.ceil(dt_s / options.w_substep_s)) if np.isfinite(options.w_substep_s) else 1
-    if steps <= 1:
-        return w + wdot * dt_s
+    dt·|∂ẇ/∂w| < 2, |∂ẇ/∂w| = (v/ℓ)·k·‖f̃′‖²/‖X_P12‖ (the virtual point's own convergence onto the robot's
+    projection, eqs. 4-8): near the path (‖X_P12‖ ≈ ‖f̃′‖) at the UAV gains (k = 2, ℓ = 50 m, 22 m/s on a 250 m
+    circle) dt < 0.45 s, but far off it with a consensus term k_c·c ≪ −1 the equilibrium X_P3 = 0 has ‖X_P12‖ ~ 1
+    and dt < 0.1 s: Euler then overshoots it every step and w flips back and forth. So every (sub-)step is checked
+    with ẇ at its end: where ẇ changed sign the continuous ẇ crossed zero within it and the step stops at the
+    (linearly interpolated) zero, as the solution of R11 does (DSCVF.md section 8.6)."""
+    steps = max(int(np.ceil(dt_s / options.w_substep_s)) if np.isfinite(options.w_substep_s) else 1, 1)
     h_s = dt_s / steps
-    w_next = w + wdot * h_s
-    for _ in range(steps - 1):
-        c = consensus_term(w_next, coordination)
-        f_n, df_n = path_points(paths, robots.path_index, w_next, options.length_scale_m)
+
+    def rate(w_at):
+        c = consensus_term(w_at, coordination)
+        f_n, df_n = path_points(paths, robots.path_index, w_at, options.length_scale_m)
         xp, err = cooperative_field(pos_n, f_n, df_n, c, options)
-        x, _, _ = _field(paths, robots, pos_n, w_next, c, pairs, act, gamma, side, options, (xp, err, phi, grad, df_n))
-        w_next = w_next + _wdot(x, err, df_n, c, heading, v_n, avoiding, options) * h_s
+        x, _, _ = _field(paths, robots, pos_n, w_at, c, pairs, act, gamma, side, options, (xp, err, phi, grad, df_n))
+        return _wdot(x, err, df_n, c, heading, v_n, avoiding, options)
+
+    w_next, wdot_now = w, wdot
+    for _ in range(steps):
+        w_try = w_next + wdot_now * h_s
+        wdot_try = rate(w_try)
+        crossed = wdot_now * wdot_try < 0.0
+        share = np.where(crossed, wdot_now / np.where(crossed, wdot_now - wdot_try, 1.0), 1.0)
+        w_next = w_next + wdot_now * h_s * share
+        wdot_now = np.where(crossed, 0.0, wdot_try)
     return w_next
 
 

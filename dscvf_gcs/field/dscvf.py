@@ -380,8 +380,8 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     course_cmd = np.where(degenerate, robots.course_rad, np.arctan2(x[:, 1], x[:, 0]))
     avoiding = np.bincount(r[act], minlength=n) > 0
     wdot = _wdot(x, err, df_n, c, heading, v_n, avoiding, options)
-    w_next = _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading, v_n,
-                          avoiding, options, phi, grad)
+    w_next = _integrate_w(w, wdot, c, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading,
+                          v_n, avoiding, options, phi, grad)
     # 9. heading law (section 5); θ̇_d along the w-rate the step integrated: where the step stopped at ẇ's zero
     # (step 10) the ẇ at its start is no rate w flies, and ∂θ_d/∂w grows without bound as ‖X_P12‖ → 0
     wdot_flown = (w_next - w) / dt_s if dt_s > 0 else wdot
@@ -432,8 +432,8 @@ def _wdot(x, err, df_n, c, heading, v_n, avoiding, options):
     return np.clip(wdot, -options.wdot_max, options.wdot_max)
 
 
-def _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading, v_n, avoiding,
-                 options, phi, grad):
+def _integrate_w(w, wdot, c, dt_s, paths, robots, pos_n, coordination, pairs, act, gamma, side, heading, v_n,
+                 avoiding, options, phi, grad):
     """10. w + ẇ·dt, in sub-steps of at most `w_substep_s` with ẇ re-evaluated at the step's state (the robots where
     they were measured, which ends the interval dt, so the pairs' φ_j and ∇φ_j are the step's; the step's
     episodes): only X_P is evaluated again, at each sub-step's w. Explicit Euler on w is stable only while
@@ -446,21 +446,23 @@ def _integrate_w(w, wdot, dt_s, paths, robots, pos_n, coordination, pairs, act, 
     steps = max(int(np.ceil(dt_s / options.w_substep_s)) if np.isfinite(options.w_substep_s) else 1, 1)
     h_s = dt_s / steps
 
-    def rate(w_at):
-        c = consensus_term(w_at, coordination)
+    def rate(w_at, c_at):
         f_n, df_n = path_points(paths, robots.path_index, w_at, options.length_scale_m)
-        xp, err = cooperative_field(pos_n, f_n, df_n, c, options)
-        x, _, _ = _field(paths, robots, pos_n, w_at, c, pairs, act, gamma, side, options, (xp, err, phi, grad, df_n))
-        return _wdot(x, err, df_n, c, heading, v_n, avoiding, options)
+        xp, err = cooperative_field(pos_n, f_n, df_n, c_at, options)
+        x, _, _ = _field(paths, robots, pos_n, w_at, c_at, pairs, act, gamma, side, options,
+                         (xp, err, phi, grad, df_n))
+        return _wdot(x, err, df_n, c_at, heading, v_n, avoiding, options)
 
-    w_next, wdot_now = w, wdot
-    for _ in range(steps):
-        w_try = w_next + wdot_now * h_s
-        wdot_try = rate(w_try)
-        crossed = wdot_now * wdot_try < 0.0
-        share = np.where(crossed, wdot_now / np.where(crossed, wdot_now - wdot_try, 1.0), 1.0)
-        w_next = w_next + wdot_now * h_s * share
-        wdot_now = np.where(crossed, 0.0, wdot_try)
+    w_next = w
+    for k in range(steps):
+        # a sub-step's ẇ with the consensus of its start (k = 0: the step's own, ẇ as given); its end is checked
+        # with the same c, so the check depends on each robot's own w only (separable, as the step)
+        c_k = c if k == 0 else consensus_term(w_next, coordination)
+        wdot_k = wdot if k == 0 else rate(w_next, c_k)
+        wdot_end = rate(w_next + wdot_k * h_s, c_k)
+        crossed = wdot_k * wdot_end < 0.0
+        share = np.where(crossed, wdot_k / np.where(crossed, wdot_k - wdot_end, 1.0), 1.0)
+        w_next = w_next + wdot_k * h_s * share
     return w_next
 
 

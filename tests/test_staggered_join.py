@@ -1,8 +1,8 @@
 """A staggered engagement on the JSBSim rig, as ArduPlane's take-up gives it: the aircraft loiter round their starts
 with courses turned away from their path, and the engage gate takes each over only as it turns within 60° of it,
-seconds apart, each far from its slot. With |ẇ| bounded by what the fastest aircraft can follow (laws.wdot_bound,
-docs/design/decisions/wdot-bound.md), the w of the aircraft already flying never jumps back and their bank command
-does not swing from side to side."""
+seconds apart, each far from its slot. The w step stops at ẇ's zero and |ẇ| is bounded by what the fastest aircraft
+can follow (docs/design/decisions/w-zero-stop.md): the w of the aircraft already flying never jumps back and their
+bank command does not swing from side to side."""
 from __future__ import annotations
 
 import json

@@ -27,7 +27,7 @@ GROUND_SPEED_INT_MAX_MPS = 4.0
 SPACING_TIME_S = 3.0             # the spacing term: Δs metres behind the neighbours flies Δs/SPACING_TIME_S faster,
 SPACING_SPEED_MAX_MPS = 5.0      # at most this much (docs/design/decisions/speed-law-spacing.md)
 WDOT_GROUND_SPEED_FACTOR = 1.0   # f(w) moves along the path no faster than this times the fastest aircraft's ground
-                                 # speed (docs/design/decisions/wdot-bound.md)
+                                 # speed (docs/design/decisions/w-zero-stop.md)
 PROGRESS_RATIO_MAX = 1.2         # progress feed-forward: at most this times the ground speed that moves f(w) at the
 PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # target speed (docs/design/decisions/speed-progress-feedforward.md)
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint take this long

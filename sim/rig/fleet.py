@@ -148,8 +148,9 @@ def fleet_from_mission(path: str) -> FleetSpec:
         if not v.is_aircraft:
             continue
         if v.start is None:
-            raise SitlError(f"{path}: vehicles[{i}].start: missing; a rig spawns each aircraft at its start; fix: "
-                            "add start: {pos_m: [x, y], course_deg: ...}, or fly real aircraft with dscvf-gcs --connect")
+            raise SitlError(f"{path}: vehicles[{i}].start: missing; a rig spawns each aircraft at its start; "
+                            "fix: add start: {pos_m: [x, y], course_deg: ...}, or fly real aircraft with "
+                            "dscvf-gcs --connect")
         alt_m = next(a for a in (v.start.alt_m, v.altitude_m, mission.control.altitude_m) if a is not None)
         heading_deg = (90.0 - v.start.course_deg) % 360.0     # mission course is CCW from east
         aircraft.append(AircraftSpec(v.sysid, v.type, float(v.start.pos_m[0]), float(v.start.pos_m[1]),

@@ -41,6 +41,7 @@ from dscvf_gcs.station.laws import (
     spacing_ground_speed_mps,
     static_safety_radius_m,
     turn_limit_rps,
+    wdot_bound,
 )
 from dscvf_gcs.station.phase import PhaseMap
 from dscvf_gcs.station.timing import W_SUBSTEP_PERIODS
@@ -145,8 +146,13 @@ class Decider:
             mission_wind_enu_mps=wind_velocity_mps(float(setup.wind_speed_mps), float(setup.wind_from_deg)),
             obstacles=fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
                                     radius_m=np.asarray(setup.obstacle_radius_m, dtype=float)),
+            # w in sub-steps of at most W_SUBSTEP_PERIODS (dscvf.py step 10), |ẇ| within what the fastest aircraft
+            # can follow along the path (laws.wdot_bound)
             options=replace(separation_options(setup.options),
-                            w_substep_s=min(setup.options.w_substep_s, W_SUBSTEP_PERIODS / setup.rate_hz)))
+                            w_substep_s=min(setup.options.w_substep_s, W_SUBSTEP_PERIODS / setup.rate_hz),
+                            wdot_max=min(setup.options.wdot_max, wdot_bound(
+                                setup.paths, max(a.max_airspeed_mps for a in setup.aircraft)
+                                + setup.wind_speed_mps))))
 
     @property
     def n(self) -> int:

@@ -26,6 +26,8 @@ GROUND_SPEED_FILTER_S = 1.0      # can only absorb with path errors
 GROUND_SPEED_INT_MAX_MPS = 4.0
 SPACING_TIME_S = 3.0             # the spacing term: Δs metres behind the neighbours flies Δs/SPACING_TIME_S faster,
 SPACING_SPEED_MAX_MPS = 5.0      # at most this much (docs/design/decisions/speed-law-spacing.md)
+WDOT_GROUND_SPEED_FACTOR = 1.0   # f(w) moves along the path no faster than this times the fastest aircraft's ground
+                                 # speed (docs/design/decisions/w-zero-stop.md)
 PROGRESS_RATIO_MAX = 1.2         # progress feed-forward: at most this times the ground speed that moves f(w) at the
 PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # target speed (docs/design/decisions/speed-progress-feedforward.md)
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint take this long
@@ -46,9 +48,10 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
 
 def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     """r_c against the towers (RobotStates.static_safety_radius_m): with the tower guard (`guard: towers` or
-    `towers+aircraft`) the true r_c, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's barrier closes on a tower's Q no faster than
-    e^(−ū·t), so the roll-in lag costs a share of the clearance left, not a fixed V·lag (DSCVF's trigger alone fires
-    with a full turn grazing Q: it needs the margin; docs/design/decisions/lag-margin.md). The discs of other
+    `towers+aircraft`) the true r_c, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's
+    barrier closes on a tower's Q no faster than e^(−ū·t), so the roll-in lag costs a share of the clearance left, not
+    a fixed V·lag (DSCVF's trigger alone fires with a full turn grazing Q: it needs the margin;
+    docs/design/decisions/lag-margin.md). The discs of other
     aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
     (step()). The separation guard takes this radius too: its pair margin carries the lag (separation_options)."""
     guarded = options.guard in ("towers", "towers+aircraft")
@@ -163,3 +166,13 @@ def spacing_ground_speed_mps(planned_mps, consensus, degree, metres_per_w):
     lag_m = np.asarray(consensus, dtype=float) / np.maximum(degree, 1.0) * metres_per_w
     return np.asarray(planned_mps, dtype=float) + np.clip(lag_m / SPACING_TIME_S, -SPACING_SPEED_MAX_MPS,
                                                           SPACING_SPEED_MAX_MPS)
+
+
+def wdot_bound(paths, ground_speed_max_mps: float, samples: int = 2000) -> float:
+    """The |ẇ| clamp of R11 (FieldOptions.wdot_max, w units per second) from the geometry: f(w) moves at most
+    WDOT_GROUND_SPEED_FACTOR·V_ground,max metres a second where the paths are slowest in w (min |f′|). Near the
+    field's reversal ‖X_P12‖ → 0 and R11's ẇ = (v/ℓ)·X_P3/‖X_P12‖ grows without bound: a join whose consensus
+    term k_c·c_i ≪ −1 sent the others' w back 0.3-0.4 rad in a step and their bank command through ±φ_max every
+    step (ArduPlane SITL, docs/design/ARDUPILOT_SITL.md)."""
+    slowest_m = min(float(np.min(np.hypot(*path.df(path.sample_w(samples)).T))) for path in paths)
+    return WDOT_GROUND_SPEED_FACTOR * float(ground_speed_max_mps) / max(slowest_m, 1e-9)

@@ -101,7 +101,7 @@ def _accepted(file) -> bool:
 
 
 def test_two_workers_give_the_same_rows_as_one(tmp_path):
-    files = write_missions(5, 4, tmp_path / "missions")
+    files = write_missions(8, 4, tmp_path / "missions")     # three of the four are accepted and flown
     jobs = [(k, str(f), 5, 20.0) for k, f in enumerate(files)]
     one = sorted(runner.run_local(jobs, 1), key=lambda r: r["index"])
     two = sorted(runner.run_local(jobs, 2), key=lambda r: r["index"])

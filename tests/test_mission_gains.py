@@ -6,6 +6,7 @@ import copy
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -196,3 +197,30 @@ def test_the_mission_gains_do_not_leak_between_copies():
     before = copy.deepcopy(m)
     resolve(m)
     assert m == before
+
+
+def test_starts_from_which_no_pair_of_full_turns_keeps_two_aircraft_apart_are_refused():
+    """Abreast on one course, each turning away from the other: the circles' centres are d + ρ_i + ρ_j apart, so the
+    pair is certifiable from d ≥ r_ci + r_cj + (v_i + v_j)·(dt + lag) = 20 + 50·(0.1 + 0.8) = 65 m."""
+    from dscvf_gcs.mission import checks
+    rho, v, rc = np.full(2, 76.0), np.full(2, 25.0), np.full(2, 10.0)
+    labels = ["vehicles[0] (sysid 1, aerosonde)", "vehicles[1] (sysid 2, aerosonde)"]
+    course = np.zeros(2)
+    for d_m, refused in ((60.0, True), (70.0, False)):
+        pos = np.array([[0.0, 0.0], [0.0, -d_m]])
+        found = checks.check_start_turns(pos, course, rho, v, rc, labels, 0.1)
+        assert bool(found) == refused, (d_m, found)
+    (p,) = checks.check_start_turns(np.array([[0.0, 0.0], [0.0, -60.0]]), course, rho, v, rc, labels, 0.1)
+    assert p.where == "vehicles[1].start" and "Fix:" in p.message
+    assert "abreast on one course: at least 65 m" in p.message
+    # head-on, 300 m apart: each turning right clears the other (the rules of the air)
+    pos = np.array([[0.0, 0.0], [300.0, 0.0]])
+    assert checks.check_start_turns(pos, np.array([0.0, np.pi]), rho, v, rc, labels, 0.1) == []
+
+
+def test_a_mission_with_starts_in_a_row_is_refused_naming_the_vehicle():
+    m = circle_mission(1200.0, n=3)
+    for k, v in enumerate(m["vehicles"]):
+        v["start"] = {"pos_m": [1500.0, 50.0 * k], "course_deg": 90.0}      # in a row 50 m apart, off the path
+    lines = errors_of(m)
+    assert any("vehicles[1].start" in line and "no pair of full turns" in line for line in lines), lines

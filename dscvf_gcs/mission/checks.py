@@ -107,6 +107,44 @@ def check_start_separation(pos_m: np.ndarray, safety_radius_m: np.ndarray, label
     return out
 
 
+START_LAG_S = 0.8   # an autopilot's turn-command lag (gains.HEADING_LAG_S): a full turn starts this late
+
+
+def check_start_turns(pos_m, course_rad, turn_radius_m, ground_speed_m_s, safety_radius_m, labels, period_s,
+                      lag_s: float = START_LAG_S) -> list[Problem]:
+    """Aircraft that start so close that no pair of full turns keeps them apart: for every side of each (left or
+    right) the two limit circles come within r_ci + r_cj once the lag is allowed (field/separation.py's certificate,
+    h = ‖c_i − c_j‖ − ρ_i − ρ_j − r_ci − r_cj − (v_i + v_j)·(dt + lag) < 0 for all four). From such a start the
+    separation guard has nothing to hold and two aircraft engaged together turn onto their paths through each
+    other (decisions/separation-guard.md)."""
+    from dscvf_gcs.field.separation import side_centres
+    out = []
+    n = len(pos_m)
+    if n < 2:
+        return out
+    i_all, j_all = np.triu_indices(n, 1)
+    margin = (ground_speed_m_s[i_all] + ground_speed_m_s[j_all]) * (period_s + lag_s)
+    best = np.full(len(i_all), -np.inf)
+    for si in (-1.0, 1.0):
+        ci = side_centres(pos_m, course_rad, turn_radius_m, si)
+        for sj in (-1.0, 1.0):
+            cj = side_centres(pos_m, course_rad, turn_radius_m, sj)
+            h = (np.hypot(*(ci[i_all] - cj[j_all]).T) - turn_radius_m[i_all] - turn_radius_m[j_all]
+                 - safety_radius_m[i_all] - safety_radius_m[j_all] - margin)
+            best = np.maximum(best, h)
+    for p in np.flatnonzero(best < 0):
+        i, j = int(i_all[p]), int(j_all[p])
+        d = float(np.hypot(*(pos_m[i] - pos_m[j])))
+        abreast = safety_radius_m[i] + safety_radius_m[j] + margin[p]     # each turning away from the other
+        out.append(Problem("error", f"vehicles[{j}].start",
+                           f"{labels[j]} starts {d:.4g} m from {labels[i]}: no pair of full turns keeps them "
+                           f"{safety_radius_m[i] + safety_radius_m[j]:.3g} m apart once the autopilot's {lag_s:g} s "
+                           f"lag is allowed (turn radii {turn_radius_m[i]:.3g} and {turn_radius_m[j]:.3g} m; "
+                           f"{-best[p]:.3g} m short). Fix: start them further apart (abreast on one course: at least "
+                           f"{abreast:.3g} m) or on diverging courses"))
+    return out
+
+
 def check_sysids(sysids: list[int]) -> list[Problem]:
     out = []
     for sysid, count in Counter(sysids).items():

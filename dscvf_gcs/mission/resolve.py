@@ -155,6 +155,13 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
             problems += checks.check_starts_vs_obstacles(start_pos, start_course, rho, rc, labels, obstacle_center,
                                                          obstacle_radius, obstacle_names, options.k_s)
             problems += checks.check_start_separation(start_pos, rc, labels)
+            air = np.array([v.is_aircraft for v in vehicles])
+            if air.sum() > 1 and not any(p.level == "error" and p.where.endswith("start.pos_m") for p in problems):
+                idx = np.flatnonzero(air)
+                found = checks.check_start_turns(start_pos[idx], start_course[idx], rho[idx],
+                                                 limits.ground_speed_max_mps[idx], rc[idx],
+                                                 [labels[k] for k in idx], 1.0 / mission.control.rate_hz)
+                problems += [_renumber(p, idx) for p in found]
         if not independent:     # without consensus the offsets are not held: no planned meeting to warn of
             problems += checks.check_planned_conflicts(paths, path_index, w_star, rc, options.k_s, labels)
 
@@ -195,6 +202,13 @@ def _starts(mission: Mission, paths, path_index, w_star, problems: list[Problem]
                                 "the start checks (start clear of towers, starts apart) are skipped and w0 is its "
                                 "offset on the path. A rig (dscvf-sitl, dscvf-gcs without --connect) needs a start"))
     return pos, course
+
+
+def _renumber(problem: Problem, idx) -> Problem:
+    """A problem found on a subset of the vehicles, with its `vehicles[k]` renamed to the mission's index."""
+    import re
+    where = re.sub(r"vehicles\[(\d+)\]", lambda m: f"vehicles[{int(idx[int(m.group(1))])}]", problem.where)
+    return Problem(problem.level, where, problem.message)
 
 
 def _paths(mission: Mission, problems: list[Problem]):

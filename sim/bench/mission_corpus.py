@@ -273,7 +273,9 @@ def _overlapping_towers(rng, data):
     o["center_m"] = [o["center_m"][0] + 0.5 * o["radius_m"], o["center_m"][1]]
     o["name"] = "overlapping"
     data["obstacles"] = obstacles + [o]
-    return _dump(data), guard != "towers"
+    # refused unless the tower guard flies them: set, or an aircraft mission's default (resolve.py)
+    guarded = guard in ("towers", "towers+aircraft") or (guard is None and _is_aircraft_mission(data))
+    return _dump(data), not guarded
 
 
 def _unsafe_rates(rng, data):

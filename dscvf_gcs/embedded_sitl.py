@@ -75,7 +75,7 @@ class EmbeddedSitl:
             # the whole fleet on one UDP socket towards the GCS; TCP endpoints on free ports for other clients
             cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}",
                                     "--single-port", str(port), "--gcs-host", "127.0.0.1", "--tcp",
-                                    "--base-port", "0"] + self.extra_args
+                                    "--base-port", "0", "--exit-with-parent"] + self.extra_args
         env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONUNBUFFERED="1")
         if self.log_path:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@ every aircraft and its marker moves, /api/fleet has the documented fields, a pym
 hears the whole fleet, its command reaches an aircraft and is reported, its mode change is a take-over."""
 import json
 import math
+import os
 import signal
 import socket
 import time
@@ -108,7 +109,7 @@ def test_live_map_and_forward_during_a_sitl_flight(tmp_path):
         code, _, err = finish(proc, 240.0)
     finally:
         if proc.poll() is None:
-            proc.kill()
+            os.killpg(proc.pid, signal.SIGKILL)
         qgc.close()
     assert code == 0, err[-3000:]
     summary = load_summary(out)

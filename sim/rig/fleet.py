@@ -634,6 +634,7 @@ class Launcher:
         self.clocks = None
         self.udp_sock = None
         self.stopping = False
+        self.parent_pid: int | None = None    # --exit-with-parent: stop once this is no longer the parent
 
     def start(self) -> dict[int, int]:
         if self.opts.gcs_addr is not None:
@@ -690,6 +691,10 @@ class Launcher:
             selector.register(proc.sentinel, selectors.EVENT_READ, index)
         status, alive = 0, set(range(len(self.procs)))
         while not self.stopping:
+            if self.parent_pid is not None and os.getppid() != self.parent_pid:
+                print(f"{PROG}: the process that started the rig exited; shutting down", file=sys.stderr, flush=True)
+                self.stopping, status = True, 0
+                break
             for key, _ in selector.select(0.5):
                 if key.data == "udp":
                     self._relay_datagrams()
@@ -808,6 +813,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--defaults", metavar="FILE",
                         help="--firmware arduplane: parameter defaults (default: plane.parm of the binary's tree)")
     parser.add_argument("--workdir", metavar="DIR", help="--firmware arduplane: instances' working directories")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="stop when the process that started the rig exits (the GCS's embedded rig: a GCS killed "
+                             "with SIGKILL does not leave its simulated fleet flying)")
     parser.add_argument("--slew-commands-long", action="store_true",
                         help="accept GUIDED_CHANGE_* and DO_REPOSITION as COMMAND_LONG (firmware >= 4.5); "
                              "default: COMMAND_INT only, COMMAND_LONG -> UNSUPPORTED")
@@ -936,6 +944,8 @@ def main(argv: list[str] | None = None) -> int:
                          gcs_addr=(args.gcs_host, args.single_port) if args.single_port else None,
                          slew_commands_long=args.slew_commands_long, parent_pid=os.getpid(), signing_key=key)
     launcher = Launcher(fleet, opts, args.workers or default_workers(len(fleet.aircraft)))
+    if args.exit_with_parent:
+        launcher.parent_pid = os.getppid()
 
     def on_signal(signum, frame):
         launcher.stopping = True

@@ -30,17 +30,21 @@ def random_pairs(rng, count):
         yield pos, course
 
 
-def test_a_certified_pair_turning_right_at_full_rate_never_comes_within_both_radii():
-    rng = np.random.default_rng(3)
+@pytest.mark.parametrize("side", [-1.0, 1.0])
+def test_a_certified_pair_turning_to_its_side_at_full_rate_never_comes_within_both_radii(side):
+    """Right (−1, the rules of the air) or left (+1, the outside of a clockwise loop): u = σ·ū holds the centres."""
+    from dscvf_gcs.field.separation import side_centres
+    rng = np.random.default_rng(3 if side < 0 else 5)
     checked = 0
     for pos, course in random_pairs(rng, 400):
-        if certificate_m(pos, course) < 0.0:
+        c = side_centres(pos, course, np.full(2, RHO_M), side)
+        if np.hypot(*(c[0] - c[1])) - 2 * RHO_M - 2 * RC_M < 0.0:
             continue
         checked += 1
         p, th = pos.copy(), course.copy()
         closest = np.inf
         for _ in range(int(2 * np.pi / U_BAR / DT_S) + 2):            # one full turn: the circles repeat
-            p, th = arc_step(p, th, np.full(2, V_MPS), np.full(2, -U_BAR), DT_S)
+            p, th = arc_step(p, th, np.full(2, V_MPS), np.full(2, side * U_BAR), DT_S)
             closest = min(closest, float(np.hypot(*(p[0] - p[1]))))
         assert closest >= 2 * RC_M - 1e-6
     assert checked > 100
@@ -93,25 +97,6 @@ def test_shallow_crossings_keep_separation_with_the_guard_and_the_certificate_ho
         c = right_centres(pos, course, rho)
         h = np.hypot(*(c[0] - c[1])) - rho.sum() - rb.safety_radius_m.sum() - margin
         assert h >= -2 * rb.speed_mps[0] * sc.dt_s        # sampled: within one step's motion of the centres
-
-
-def test_a_certified_pair_backing_up_to_the_left_never_comes_within_both_radii():
-    """The same certificate on the left circles (the outside of a clockwise loop): u = +ū holds the centres."""
-    from dscvf_gcs.field.separation import side_centres
-    rng = np.random.default_rng(5)
-    checked = 0
-    for pos, course in random_pairs(rng, 400):
-        c = side_centres(pos, course, np.full(2, RHO_M), 1.0)
-        if np.hypot(*(c[0] - c[1])) - 2 * RHO_M - 2 * RC_M < 0.0:
-            continue
-        checked += 1
-        p, th = pos.copy(), course.copy()
-        closest = np.inf
-        for _ in range(int(2 * np.pi / U_BAR / DT_S) + 2):
-            p, th = arc_step(p, th, np.full(2, V_MPS), np.full(2, U_BAR), DT_S)
-            closest = min(closest, float(np.hypot(*(p[0] - p[1]))))
-        assert closest >= 2 * RC_M - 1e-6
-    assert checked > 100
 
 
 def test_a_left_backup_floor_always_allows_the_full_left_turn():

@@ -133,21 +133,23 @@ class MissionProtocol:
         self._upload = None
         self._ack(msg, kind, ACCEPTED)
 
-    def _request_list(self, msg) -> None:
+    def _readable(self, msg):
+        """The list a download asks for, or None (unknown type, or DENIED while an upload is under way)."""
         kind = self._type(msg)
-        if kind is None:
-            return
-        if self._upload is not None:
+        if kind is not None and self._upload is not None:
             self._ack(msg, kind, DENIED)
+            return None
+        return kind
+
+    def _request_list(self, msg) -> None:
+        kind = self._readable(msg)
+        if kind is None:
             return
         self.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), len(self.items(kind)), kind)
 
     def _request(self, msg) -> None:
-        kind = self._type(msg)
+        kind = self._readable(msg)
         if kind is None:
-            return
-        if self._upload is not None:
-            self._ack(msg, kind, DENIED)
             return
         items = self.items(kind)
         if not 0 <= msg.seq < len(items):

@@ -4,7 +4,7 @@ import pytest
 from dscvf_gcs.mission import load_plan
 from dscvf_gcs.station.loop import GroundStation
 from dscvf_gcs.station.setup import setup_from_plan
-from fakes import LOITER_MISSION, FakeLink
+from fakes import LOITER_MISSION, TEST_PLANE_PROFILE, FakeLink
 
 
 @pytest.fixture()
@@ -20,3 +20,13 @@ def station():
     yield st, link, events
     st.watchdog.stop()
     st._workers.shutdown(wait=True)
+
+
+@pytest.fixture
+def profile_dir(tmp_path):
+    """A folder holding testplane.yaml (fakes.TEST_PLANE_PROFILE), for missions of `type: testplane`."""
+    import yaml
+    d = tmp_path / "aircraft"
+    d.mkdir()
+    (d / "testplane.yaml").write_text(yaml.safe_dump(TEST_PLANE_PROFILE))
+    return d

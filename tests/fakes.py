@@ -291,3 +291,9 @@ def wait_for(predicate, timeout_s: float = 5.0, poll_s: float = 0.02) -> bool:
             return True
         time.sleep(poll_s)
     return predicate()
+
+
+# A generic fixed-wing profile for mission tests (tests/conftest.py profile_dir): ρ = 20² / (g tan 45°) = 40.8 m.
+TEST_PLANE_PROFILE = {"name": "testplane", "jsbsim_model": "none", "cruise_airspeed_mps": 20.0,
+                      "min_airspeed_mps": 14.0, "max_airspeed_mps": 28.0, "roll_limit_deg": 45.0,
+                      "safety_radius_m": 10.0}

@@ -24,22 +24,14 @@ from dscvf_gcs.mission import (
 )
 from dscvf_gcs.mission.checks import path_blocks
 from dscvf_gcs.mission.profiles import PROJECT_AIRCRAFT_DIR, load_profile_file
+from fakes import TEST_PLANE_PROFILE
 
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "missions"
 MISSION_FILES = sorted(MISSIONS_DIR.glob("*.yaml"))
 
-PROFILE = {"name": "testplane", "jsbsim_model": "none", "cruise_airspeed_mps": 20.0, "min_airspeed_mps": 14.0,
-           "max_airspeed_mps": 28.0, "roll_limit_deg": 45.0, "safety_radius_m": 10.0}
+PROFILE = TEST_PLANE_PROFILE          # profile_dir (conftest.py) holds it as testplane.yaml
 # ρ of the test plane in calm air: 20² / (g tan 45°) = 40.79 m.
 RHO_TEST_M = 20.0 ** 2 / G_MPS2
-
-
-@pytest.fixture
-def profile_dir(tmp_path):
-    d = tmp_path / "aircraft"
-    d.mkdir()
-    (d / "testplane.yaml").write_text(yaml.safe_dump(PROFILE))
-    return d
 
 
 def base_mission() -> dict:

@@ -11,17 +11,7 @@ import yaml
 from dscvf_gcs.mission import MissionError, mission_from_dict, resolve_mission, validate_main
 from dscvf_gcs.station.laws import spacing_ground_speed_mps
 
-PROFILE = {"name": "testplane", "jsbsim_model": "none", "cruise_airspeed_mps": 20.0, "min_airspeed_mps": 14.0,
-           "max_airspeed_mps": 28.0, "roll_limit_deg": 45.0, "safety_radius_m": 10.0}
 RADIUS_M = 250.0
-
-
-@pytest.fixture
-def profile_dir(tmp_path):
-    d = tmp_path / "aircraft"
-    d.mkdir()
-    (d / "testplane.yaml").write_text(yaml.safe_dump(PROFILE))
-    return d
 
 
 def circle_mission(coordination: dict) -> dict:

@@ -3,6 +3,8 @@
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
               [--set-failsafe] [--no-failsafe-ok] [--no-plots] [--web [HOST:]PORT] [--web-tiles URL]
               [--forward URL ...] [-v|-q]
+    dscvf-gcs --mission FILE --shard K/N --connect URL ... [--zenoh ENDPOINT ...] [--zenoh-listen ENDPOINT ...]
+    dscvf-gcs --mission FILE --shards N [--duration S] [--speedup X] [--out DIR]
     dscvf-gcs validate FILE [--simulate [--duration S]]
     dscvf-gcs replay RUN_FOLDER [--web [HOST:]PORT] [--web-tiles URL]
 
@@ -68,6 +70,18 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="relay every aircraft's MAVLink to another ground station (repeatable, pymavlink URL, e.g. "
                         "udpout:127.0.0.1:14550), as MAVProxy's --out; what it sends goes to the aircraft it "
                         "addresses and its commands are reported (forward_command events)")
+    p.add_argument("--shard", default=None, metavar="K/N",
+                   help="fly shard K of N: the K-th of N contiguous blocks of the mission's aircraft (mission order) "
+                        "over this process's --connect links; the others' state comes over the Zenoh state bus "
+                        "(needs pip install 'dscvf-gcs[zenoh]')")
+    p.add_argument("--shards", type=int, default=None, metavar="N",
+                   help="start the embedded SITL rig in N worker processes and N local shard processes for the "
+                        "mission; one run folder: shard-K/ each, summary.json merged")
+    p.add_argument("--zenoh", action="append", default=[], metavar="ENDPOINT",
+                   help="a state-bus peer to connect to (repeatable, Zenoh locator, e.g. tcp/192.168.1.10:7447); "
+                        "peer mode, no multicast scouting")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="where this shard's state bus listens (repeatable, e.g. tcp/0.0.0.0:7447)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     g.add_argument("-q", "--quiet", action="store_true", help="no live status; only errors and the final line")
@@ -117,9 +131,42 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
             args.web = parse_address(args.web)
         except WebAddressError as exc:
             p.error(str(exc))
+    _check_shard_args(p, args)
     if args.web_tiles is not None and not all(k in args.web_tiles for k in ("{z}", "{x}", "{y}")):
         p.error(f"--web-tiles {args.web_tiles!r}: a tile URL template needs {{z}}, {{x}} and {{y}}. Fix: e.g. "
                 "--web-tiles 'https://tiles.example/{z}/{x}/{y}.png'")
+
+
+def _check_shard_args(p: argparse.ArgumentParser, args) -> None:
+    from dscvf_gcs.station.shard import ShardError, parse_shard
+
+    if args.shard is not None and args.shards is not None:
+        p.error("--shard K/N runs one shard, --shards N starts N of them: give one. Fix: drop --shard or --shards")
+    if args.shard is not None:
+        try:
+            args.shard = parse_shard(args.shard)
+        except ShardError as exc:
+            p.error(str(exc))
+        if not args.connect:
+            p.error("--shard flies its share of the aircraft over its own links: it needs --connect URL. Fix: "
+                    "add --connect for its aircraft, or use --shards N for a local SITL fleet")
+    if args.shards is not None:
+        if args.shards < 1:
+            p.error(f"--shards {args.shards}: at least 1. Fix: e.g. --shards 2")
+        if args.connect or args.firmware != "jsbsim" or args.web is not None or args.forward:
+            p.error("--shards N starts its own JSBSim rig and shards: it takes no --connect, --firmware, --web or "
+                    "--forward. Fix: run --shard K/N --connect URL per shard for those")
+    if (args.zenoh or args.zenoh_listen) and args.shard is None:
+        p.error("--zenoh/--zenoh-listen go with --shard K/N (--shards N chooses loopback endpoints itself). Fix: add "
+                "--shard K/N")
+    from dscvf_gcs.link.bus import check_endpoint
+    try:
+        for e in args.zenoh:
+            check_endpoint(e, "--zenoh")
+        for e in args.zenoh_listen:
+            check_endpoint(e, "--zenoh-listen")
+    except ValueError as exc:
+        p.error(str(exc))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -134,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.DEBUG if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     _check_args(p, args)
+    if args.shards is not None:
+        from dscvf_gcs.shards import shards_main
+        return shards_main(args, argv)
 
     stop_event = threading.Event()
     teardown_event = threading.Event()      # set by run_mission once aircraft may be engaged
@@ -219,7 +269,8 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
                                 status=not args.quiet and sys.stderr.isatty(), set_failsafe=args.set_failsafe,
                                 no_failsafe_ok=args.no_failsafe_ok,
                                 progress=not args.quiet and not sys.stderr.isatty(), web=args.web,
-                                web_tiles=args.web_tiles, forward=args.forward,
+                                web_tiles=args.web_tiles, forward=args.forward, shard=args.shard,
+                                zenoh_connect=args.zenoh, zenoh_listen=args.zenoh_listen,
                                 audit_print="none" if args.quiet else ("table" if args.connect else "brief"))
     try:
         code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)

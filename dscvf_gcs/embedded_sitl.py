@@ -45,7 +45,7 @@ class EmbeddedSitl:
 
     def __init__(self, mission_path: str | os.PathLike, speedup: float = 1.0, gcs_port: int | None = None,
                  extra_args: list[str] | None = None, ready_timeout_s: float = 90.0,
-                 log_path: str | os.PathLike | None = None):
+                 log_path: str | os.PathLike | None = None, tcp_only: bool = False):
         if not speedup > 0:
             raise ValueError(f"--speedup must be > 0, got {speedup}. Fix: pass e.g. --speedup 10")
         self.mission_path = str(mission_path)
@@ -54,6 +54,7 @@ class EmbeddedSitl:
         self.extra_args = list(extra_args or [])
         self.ready_timeout_s = float(ready_timeout_s)
         self.log_path = Path(log_path) if log_path else None
+        self.tcp_only = bool(tcp_only)       # one TCP endpoint per aircraft (free ports), no shared UDP port
         self.proc: subprocess.Popen | None = None
         self.urls: list[str] = []
         self.ready_line: str | None = None
@@ -68,7 +69,10 @@ class EmbeddedSitl:
     # -- lifecycle -----------------------------------------------------------------------------------------------
     def start(self) -> list[str]:
         port = self.gcs_port or free_udp_port()
-        if "arduplane" in self.extra_args:      # real firmware: its own TCP ports (5760+10*i), a long take-up
+        if self.tcp_only:                       # per-aircraft links (dscvf-gcs --shards: each shard its own)
+            cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}",
+                                    "--base-port", "0", "--exit-with-parent"] + self.extra_args
+        elif "arduplane" in self.extra_args:      # real firmware: its own TCP ports (5760+10*i), a long take-up
             cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}"] + self.extra_args
             self.ready_timeout_s = max(self.ready_timeout_s, ARDUPLANE_READY_WALL_S)
         else:

@@ -224,6 +224,7 @@ class Received:
     received_wall_s: float        # time.time() at arrival
     received_mono_s: float        # time.monotonic() at arrival
     count: int = 1
+    previous: AircraftState | None = None   # the one before (rates: the w-rate between the two)
 
 
 @dataclass
@@ -345,7 +346,8 @@ class StateBus:
                 if old is not None and old.state.shard == state.shard and 0 < old.state.seq - state.seq < 2 ** 31:
                     self.counters.out_of_order += 1            # an older message after a newer one: kept out
                     return
-                self._latest[sysid] = Received(state, now_wall, now_mono, (old.count + 1) if old else 1)
+                self._latest[sysid] = Received(state, now_wall, now_mono, (old.count + 1) if old else 1,
+                                               old.state if old is not None else None)
                 self.counters.received += 1
         except Exception as exc:        # nothing raises into Zenoh's thread
             log.error("bus sample of sysid %s not handled: %s: %s", sysid, type(exc).__name__, exc)

@@ -71,8 +71,9 @@ class EngagementMixin:
     # -- vehicle preparation -------------------------------------------------------------------------------------
     def prepare(self, wait_wall_s: float = 60.0) -> set[int]:
         """Wait for the mission's vehicles, request streams, read the turning-radius parameters."""
-        seen = self.link.wait_for_vehicles(set(self.sysids), wait_wall_s)
-        missing = sorted(set(self.sysids) - set(seen))
+        own = set(self.own_sysids)            # a shard's own aircraft (the others are on other links)
+        seen = self.link.wait_for_vehicles(own, wait_wall_s)
+        missing = sorted(own - set(seen))
         if missing:
             self.event("vehicles_missing", sysids=missing, waited_wall_s=wait_wall_s)
         rate = float(self.setup.rate_hz)

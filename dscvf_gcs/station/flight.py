@@ -44,6 +44,9 @@ class FlightOptions:
     web: tuple | None = None              # (host, port) of the web map (web/server.py), None: none
     web_tiles: str | None = None          # the map's tile URL template
     forward: list[str] = field(default_factory=list)   # --forward URLs (link/forward.py)
+    shard: object | None = None           # --shard K/N: a ShardSpec (station/shard.py); None: the whole fleet
+    zenoh_connect: list[str] = field(default_factory=list)   # --zenoh: the state bus's peers (link/bus.py)
+    zenoh_listen: list[str] = field(default_factory=list)    # --zenoh-listen
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
@@ -60,7 +63,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
 
     wall0 = time.monotonic()
     teardown = teardown_event if teardown_event is not None else threading.Event()
-    sitl = link = station = checkpoint = web = None
+    sitl = link = station = checkpoint = web = bus = None
     exit_code = 0
     fatal = None
 
@@ -81,6 +84,11 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                 key = load_key(opts.signing_key_path)
             except SigningKeyError as exc:
                 raise SetupError(f"--signing-key: {exc}") from None
+        own = list(setup.sysids)
+        if opts.shard is not None:            # one shard: its own aircraft on its links, the rest over the bus
+            from dscvf_gcs.station.shard import owners
+            own = [s for s, k in zip(setup.sysids, owners(len(setup.sysids), opts.shard.count))
+                   if k == opts.shard.index]
         urls = list(opts.connect)
         if not urls:
             sitl_args = list(opts.sitl_args) + (["--signing-key", str(opts.signing_key_path)] if key else [])
@@ -89,7 +97,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             urls = sitl.start()
             recorder.event("sitl_started", urls=urls, ready_line=sitl.ready_line, pid=sitl.proc.pid)
         try:
-            link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(setup.sysids), on_event=link_event,
+            link = FleetLink(urls, str(recorder.tlog_path), allowed_sysids=set(own), on_event=link_event,
                              # --speedup is the first guess of the clock rate with --connect too: at 1 s wall
                              # before the rate is measured, a sped-up SITL's GCS failsafe (5 vehicle s) would fire
                              # during the parameter reads and send the fleet to RTL
@@ -109,6 +117,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                                 clock_rate_hint=opts.speedup,
                                 watchdog_wall_s=opts.watchdog_wall_s,
                                 engage_timeout_wall_s=opts.engage_timeout_wall_s, history=History(setup.sysids))
+        if opts.shard is not None:
+            bus = _start_bus(setup, station, opts, recorder)
         checkpoint = Checkpoint(setup, station, opts, recorder, wall0)
         if opts.web is not None:
             web = _start_web(setup, station, opts, recorder)
@@ -116,15 +126,15 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             link.forwarder.commanded = station.supervisor.commanded
         if stop_event.is_set():
             raise KeyboardInterrupt
-        seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
+        seen = _wait_vehicles(link, own, opts.wait_vehicles_wall_s, stop_event)
         if not seen:
-            raise SetupError(nobody_heard(link, setup.sysids, opts.wait_vehicles_wall_s, urls))
+            raise SetupError(nobody_heard(link, own, opts.wait_vehicles_wall_s, urls))
         station.set_failsafe, station.no_failsafe_ok = opts.set_failsafe, opts.no_failsafe_ok
         station.audit_sink = lambda st: _write_json(recorder.run_dir / "audit.json", st.audit_report())
         station.prepare(wait_wall_s=1.0)
         _print_audit(station, opts)
         if station.audits and not any(not a.blocking(opts.no_failsafe_ok) for a in station.audits.values()) \
-                and len(station.audits) == len(setup.sysids):
+                and len(station.audits) == len(own):
             raise SetupError("no aircraft passed the preflight audit (audit.json): "
                              + "; ".join(f"sysid {a.sysid}: {a.blocking(opts.no_failsafe_ok)[0].message}"
                                          for a in station.audits.values()))
@@ -155,6 +165,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             if station is not None:
                 station.release_all("fatal" if fatal else "exit")   # once: a no-op after the loop's own release
                 station.wait_released()
+                if station.remote is not None:      # the others: these aircraft are no longer commanded
+                    station.remote.publish_released(station)
             if checkpoint is not None:
                 checkpoint.stop()
             if web is not None:
@@ -164,6 +176,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             _write_run_folder(setup, station, opts, recorder, time.monotonic() - wall0, fatal)
         finally:
             try:
+                if bus is not None:
+                    bus.close()
                 if link is not None:
                     link.close()
             finally:
@@ -171,6 +185,29 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                     code = sitl.stop()
                     recorder.event("sitl_stopped", exit_code=code)
     return exit_code
+
+
+def _start_bus(setup: ControlSetup, station, opts: FlightOptions, recorder):
+    """The state bus (link/bus.py) and the station's remote rows (station/shard.py); a bad endpoint or a port that
+    cannot be listened on is a SetupError, before any engagement."""
+    try:
+        from dscvf_gcs.link.bus import StateBus
+        from dscvf_gcs.station.shard import RemoteFleet
+    except ImportError as exc:
+        raise SetupError(f"--shard needs eclipse-zenoh ({exc}). Fix: pip install 'dscvf-gcs[zenoh]'") from None
+    try:
+        bus = StateBus(setup.name, opts.shard.index, listen=opts.zenoh_listen, connect=opts.zenoh_connect,
+                       on_event=recorder.event).open()
+    except ValueError as exc:
+        raise SetupError(str(exc)) from None
+    except Exception as exc:              # zenoh's own error (an endpoint in use, an unreachable interface)
+        raise SetupError(f"--zenoh/--zenoh-listen: the state bus did not open: {exc}. Fix: give a free port "
+                         "(--zenoh-listen tcp/127.0.0.1:PORT) and peers that exist") from None
+    station.remote = RemoteFleet(setup, opts.shard, bus, on_event=recorder.event)
+    recorder.event("bus_started", shard=opts.shard.label, own_sysids=station.remote.own_sysids,
+                   listen=opts.zenoh_listen, connect=opts.zenoh_connect,
+                   interest_range_m=round(station.remote.range_m, 1))
+    return bus
 
 
 def _start_web(setup: ControlSetup, station, opts: FlightOptions, recorder):
@@ -247,9 +284,21 @@ class Checkpoint:
 def partial_summary(setup: ControlSetup, station, opts: FlightOptions, recorder, wall_time_s: float) -> dict:
     """summary.json during the flight: the full keys so far, `"complete": false`."""
     summary = build_summary(setup, station, opts, wall_time_s)
+    _add_shard(summary, station)
     summary.update(recorder.recording_status())
     summary.update(complete=False, written_wall_s=round(wall_time_s, 3))
     return summary
+
+
+def _add_shard(summary: dict, station) -> None:
+    """summary.json's `shard` and each remote aircraft's `owner_shard` (its figures are its owner's to report)."""
+    remote = getattr(station, "remote", None)
+    if remote is None:
+        return
+    summary["shard"] = remote.summary()
+    owner = dict(zip(remote.setup.sysids, (int(k) for k in remote.owner)))
+    for entry in summary.get("aircraft", []):
+        entry["owner_shard"] = owner.get(entry.get("sysid"))
 
 
 class SetupError(Exception):
@@ -266,6 +315,7 @@ def _write_run_folder(setup: ControlSetup, station, opts: FlightOptions, recorde
     if station is not None:
         try:
             summary = build_summary(setup, station, opts, wall_time_s)
+            _add_shard(summary, station)
             if fatal and not summary.get("fatal"):
                 summary["fatal"], summary["stop_reason"] = fatal, summary.get("stop_reason") or "fatal"
             summary["stop_reason"] = summary.get("stop_reason") or "interrupted"   # stopped before it flew

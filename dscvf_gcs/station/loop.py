@@ -151,12 +151,18 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.wall_first_engage_s: float | None = None
         self.rows: list[dict] = []              # live status rows (read by the status display)
         self.snapshot_sink = None               # callable(station, pic, dec) after each step (web/live.py)
+        self.remote = None                      # a RemoteFleet (station/shard.py) when this station is one shard
         self.last_commands = None
         self.field_radius_m = self.decider.field_radius_m          # r_c + V_ground,max·TRACKING_LAG_S
         self.safety_radius_m = self.decider.safety_radius_m        # r_c
         self.path_index = self.decider.path_index
         self.static_radius_m = self.decider.static_radius_m
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
+
+    @property
+    def own_sysids(self) -> list[int]:
+        """The sysids this station commands: the mission's, or a shard's share (station/shard.py)."""
+        return list(self.sysids) if self.remote is None else list(self.remote.own_sysids)
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -298,12 +304,19 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
     def step(self, wall_now: float) -> None:
         """One control iteration (public for tests): sense → decide → command → record."""
         pic = self._sense()
-        if not np.any(pic.controlled):
+        remote = self.remote
+        if remote is not None:          # one shard of the fleet: the other shards' aircraft from the state bus
+            remote.merge(self, pic)
+        if not np.any(pic.controlled if remote is None else pic.controlled & remote.own):
             self._update_rows(pic, None)
             self._hand_snapshot(pic, None)
+            if remote is not None:
+                remote.publish(self, pic, None)
             return
         dec = self._decide(pic)
         self._command(pic, dec)
+        if remote is not None:
+            remote.publish(self, pic, dec)
         self._record(pic, dec)
         self._hand_snapshot(pic, dec)
 
@@ -395,6 +408,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         fp.silent_extra_m = self._silent_discs(pic.tracks, pic.states, pic.known & ~pic.old_data, pic.pos,
                                                pic.course, pic.speed, u_bar, fp.wind_speed_mps, pic.age_s,
                                                pic.pos_dr)
+        if self.remote is not None:     # remote aircraft whose shard vanished (station/shard.py)
+            self.remote.silent_discs(fp.silent_extra_m, pic.pos_dr, pic.age_s)
         # blind steering (blind.py): a silent aircraft is steered on its hypothesis, on a w of its own (its w stays
         # frozen, R11), with its own r_c: the hypothesis' uncertainty is in the others' disc only
         fp.blind, fp.robot_pos_m, fp.robot_course_rad, fp.robot_speed_mps, fp.w_field = self._blind_rows(

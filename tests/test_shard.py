@@ -1,0 +1,169 @@
+"""A ground-station shard's pieces (station/shard.py): the split, the subscriptions, and the remote rows merged into
+the station's picture from real Zenoh sessions on loopback (two StateBus peers in this process; the station around
+the rows is a stand-in: the flights are tests/test_shards_sitl.py)."""
+import math
+import socket
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dscvf_gcs.mission import load_plan
+from dscvf_gcs.station.setup import setup_from_plan
+from dscvf_gcs.station.shard import ShardError, ShardSpec, interest_range_m, neighbours, owners, parse_shard
+from dscvf_gcs.supervisor import SupervisionLimits
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("text, spec", [("1/2", ShardSpec(1, 2)), (" 3 / 3 ", ShardSpec(3, 3)),
+                                        ("1/1", ShardSpec(1, 1))])
+def test_parse_shard(text, spec):
+    assert parse_shard(text) == spec
+
+
+@pytest.mark.parametrize("text, message", [("2", "is not K/N. Fix: e.g. --shard 1/2"), ("0/2", "K must be 1..2"),
+                                           ("3/2", "K must be 1..2"), ("a/b", "is not K/N")])
+def test_parse_shard_refuses_with_the_fix(text, message):
+    with pytest.raises(ShardError, match=message):
+        parse_shard(text)
+
+
+@pytest.mark.parametrize("n, count", [(4, 2), (4, 3), (5, 2), (64, 2), (256, 7), (3, 3), (1, 1)])
+def test_owners_are_contiguous_blocks_covering_everyone(n, count):
+    own = owners(n, count)
+    assert len(own) == n and set(own) == set(range(1, count + 1))      # every shard owns at least one
+    assert np.all(np.diff(own) >= 0)                                   # contiguous in mission order
+    sizes = np.bincount(own)[1:]
+    assert sizes.max() - sizes.min() <= 1                              # balanced
+    assert np.array_equal(own, owners(n, count))                       # deterministic
+
+
+def test_more_shards_than_aircraft_is_refused():
+    with pytest.raises(ShardError, match="a shard needs at least one. Fix: at most --shards 4"):
+        owners(4, 5)
+
+
+def _setup(name="loiter.yaml"):
+    return setup_from_plan(load_plan(ROOT / "missions" / name))
+
+
+def test_a_ring_crosses_the_block_boundary_at_two_edges():
+    setup = _setup()
+    own = owners(4, 2) == 1                    # sysids 1, 2 on shard 1; the ring 1-2-3-4-1
+    nb = neighbours(setup.laplacian, own)
+    assert nb.tolist() == [False, False, True, True]      # 2-3 and 4-1 cross; own aircraft are not neighbours
+
+
+def test_interest_range_is_a_turn_of_closing_flight():
+    setup = _setup()
+    rng = interest_range_m(setup)
+    v_max = max(a.max_airspeed_mps for a in setup.aircraft) + setup.wind_speed_mps
+    assert rng > 2 * v_max * 10.0              # at least ten seconds of head-on closing (a turn takes longer)
+    assert math.isfinite(rng)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Station:
+    """The parts of GroundStation the remote rows read and write."""
+
+    def __init__(self, setup):
+        n = len(setup.aircraft)
+        self.memory = SimpleNamespace(w=np.zeros(n))
+        self.live = [SimpleNamespace(w_ready=False, roll_limit_deg=a.roll_limit_deg) for a in setup.aircraft]
+        self.supervisor = SimpleNamespace(limits=SupervisionLimits())
+        self.t_ctrl_s = 0.0
+
+    @staticmethod
+    def _fleet_clock_rate():
+        return 1.0
+
+
+def _picture(n):
+    from dscvf_gcs.station.loop import Picture
+    z = np.zeros(n)
+    return Picture(tracks=[None] * n, states=[None] * n, known=np.zeros(n, bool), stale=np.zeros(n, bool),
+                   old_data=np.zeros(n, bool), controlled=np.zeros(n, bool), pos=np.full((n, 2), np.nan),
+                   course=z.copy(), speed=z.copy(), airspeed=z.copy(), roll=z.copy(), age_s=z.copy(),
+                   turn_rate=z.copy(), pos_dr=np.full((n, 2), np.nan), course_dr=z.copy(), dt_s=0.1)
+
+
+def _wait(predicate, timeout_wall_s):
+    deadline = time.monotonic() + timeout_wall_s
+    while time.monotonic() < deadline and not predicate():
+        time.sleep(0.02)
+    return predicate()
+
+
+@pytest.mark.slow
+def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
+    """Shard 2 (a second StateBus) publishes sysids 3 and 4 engaged; shard 1's RemoteFleet makes them cooperative
+    rows with the published w advanced by its rate over the latency and positions dead-reckoned; when shard 2's
+    session ends its token goes and the rows become silent discs (held course, then the published RTL failsafe)."""
+    pytest.importorskip("zenoh")
+    from dscvf_gcs.link.bus import AircraftState, StateBus
+    from dscvf_gcs.station.shard import RemoteFleet
+
+    setup = _setup()
+    port = _free_port()
+    events = []
+    b = StateBus(setup.name, 2, listen=[f"tcp/127.0.0.1:{port}"]).open()
+    a = StateBus(setup.name, 1, connect=[f"tcp/127.0.0.1:{port}"]).open()
+    try:
+        remote = RemoteFleet(setup, ShardSpec(1, 2), a, on_event=lambda k, **f: events.append((k, f)))
+        assert a.subscribed == {3, 4}
+        station, pic = _Station(setup), _picture(4)
+        t0 = time.time()
+
+        def put(k):
+            for sysid, east in ((3, 0.0), (4, -250.0)):
+                b.publish(AircraftState(
+                    sysid=sysid, shard=2, seq=0, vehicle_time_s=100.0 + 0.1 * k, stale_age_s=0.05, east_m=east,
+                    north_m=-250.0 + 2.0 * k, course_rad=math.pi / 2, ground_speed_mps=20.0, airspeed_mps=20.0,
+                    turn_rate_rps=0.0, engaged=True, w=1.0 + 0.02 * k, roll_limit_deg=30.0, course_setpoint_rad=1.5,
+                    airspeed_setpoint_mps=20.0, failsafe_after_s=5.0, failsafe_rtl=True, home_east_m=0.0,
+                    home_north_m=0.0, loiter_radius_m=80.0, mode="GUIDED"))
+
+        assert _wait(lambda: (put(0), a.latest(4) is not None and 2 in a.alive_shards)[1], 20.0)
+        for k in range(1, 6):
+            put(k)
+            time.sleep(0.1)
+        assert _wait(lambda: a.latest(4) is not None and a.latest(4).state.w == pytest.approx(1.1), 10.0)
+        remote.merge(station, pic)
+        assert pic.known.tolist() == [False, False, True, True] and pic.controlled.tolist() == [False] * 2 + [True] * 2
+        assert not pic.stale[2:].any()
+        latency = time.time() - a.latest(4).state.sent_wall_s
+        assert 0.0 < latency < time.time() - t0
+        # w: the published 1.1 plus 0.2 w/s (its rate between messages) over the latency; never stepped here
+        assert station.memory.w[3] == pytest.approx(1.1 + 0.2 * latency, abs=0.2 * 0.05)
+        assert station.live[3].w_ready and station.live[3].roll_limit_deg == 30.0
+        # dead-reckoned north along its course by 20 m/s × latency (+ the published sample's age in the age)
+        assert pic.pos_dr[3][1] - pic.pos[3][1] == pytest.approx(20.0 * latency, abs=20.0 * 0.05)
+        assert pic.age_s[3] == pytest.approx(0.05 + latency, abs=0.05)
+        b.close()
+        b = None
+        assert _wait(lambda: 2 not in a.alive_shards, 20.0)
+        time.sleep(0.5)
+        remote.merge(station, pic)
+        assert pic.stale[2:].all() and not pic.controlled[2:].any() and not pic.old_data[2:].any()
+        assert [k for k, _ in events].count("remote_silent") == 2
+        extra, pos_dr = np.full(4, np.nan), pic.pos_dr.copy()
+        remote.silent_discs(extra, pos_dr, pic.age_s)
+        assert np.isnan(extra[:2]).all() and np.all(np.isfinite(extra[2:]))
+        # held course (north, the setpoint 1.5 rad ≈ 86°) for the age: the centre moved north, the disc grows at the
+        # physical rate of silent.py, never more than the blind bound v_max·age
+        age = float(pic.age_s[3])
+        assert pos_dr[3][1] > pic.pos[3][1]
+        v_max = setup.aircraft[3].max_airspeed_mps
+        assert 0.0 < extra[3] <= v_max * age + 1e-6
+    finally:
+        for bus_ in (a, b):
+            if bus_ is not None:
+                bus_.close()

@@ -167,3 +167,48 @@ def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
         for bus_ in (a, b):
             if bus_ is not None:
                 bus_.close()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--shard", "1/2"], "--shard flies its share of the aircraft over its own links: it needs --connect URL"),
+    (["--shard", "3/2", "--connect", "tcp:127.0.0.1:5760"], "--shard 3/2: K must be 1..2"),
+    (["--shards", "2", "--connect", "tcp:127.0.0.1:5760"], "--shards N starts its own JSBSim rig"),
+    (["--shards", "0"], "--shards 0: at least 1"),
+    (["--shard", "1/2", "--shards", "2"], "give one"),
+    (["--zenoh", "tcp/127.0.0.1:7447"], "--zenoh/--zenoh-listen go with --shard K/N"),
+    (["--shard", "1/2", "--connect", "tcp:127.0.0.1:5760", "--zenoh", "localhost:7447"],
+     "--zenoh 'localhost:7447' is not a Zenoh endpoint. Fix:"),
+])
+def test_bad_shard_flags_are_one_line_with_the_fix(capsys, extra, message):
+    from dscvf_gcs.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--mission", str(ROOT / "missions" / "loiter.yaml"), *extra])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_merged_summary_takes_each_aircraft_from_its_owner():
+    from dscvf_gcs.shards import merge_summaries
+
+    def shard(k, own_errors, sep, violations, late):
+        return {"mission": "m", "sim_time_s": 100.0 - k, "complete": True, "shard": {"index": k},
+                "control_rate_hz": {"target": 10.0, "steps": 1000, "expected_steps": 1000, "missed_steps": 0,
+                                    "late_steps": late, "achieved": 10.0, "starved": False},
+                "fleet": {"separation_violations": violations, "obstacle_violations": 0, "failsafe_events": 0,
+                          "curvature_violations": 0},
+                "aircraft": [{"sysid": s, "owner_shard": o, "path_error_m": {"p95": e}, "path_error_free_m": {"p95": e},
+                              "coordination_error": {"max": e / 100}, "coordination_error_free": {"max": e / 100},
+                              "min_separation_m": sep, "min_obstacle_clearance_m": 50.0, "max_roll_deg_observed": 30.0}
+                             for s, o, e in own_errors]}
+
+    # shard 1 owns 1, 2; shard 2 owns 3, 4; each also reports the other's aircraft (its remote rows): not taken
+    s1 = shard(1, [(1, 1, 5.0), (2, 1, 6.0), (3, 2, 99.0), (4, 2, 99.0)], 30.0, 0, 1)
+    s2 = shard(2, [(1, 1, 99.0), (2, 1, 99.0), (3, 2, 7.0), (4, 2, 8.0)], 25.0, 1, 2)
+    merged = merge_summaries([s1, s2], 12.0, [0, 0])
+    assert [a["sysid"] for a in merged["aircraft"]] == [1, 2, 3, 4]
+    assert merged["fleet"]["path_error_p95_m"] == 8.0 and merged["fleet"]["coordination_error_max"] == 0.08
+    assert merged["fleet"]["min_separation_m"] == 25.0 and merged["fleet"]["separation_violations"] == 1
+    assert merged["control_rate_hz"]["late_steps"] == 3 and merged["sim_time_s"] == 98.0 and merged["complete"]
+    assert not merge_summaries([s1, None], 12.0, [0, -9])["complete"]

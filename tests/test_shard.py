@@ -127,7 +127,7 @@ def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
                 b.publish(AircraftState(
                     sysid=sysid, shard=2, seq=0, vehicle_time_s=100.0 + 0.1 * k, stale_age_s=0.05, east_m=east,
                     north_m=-250.0 + 2.0 * k, course_rad=math.pi / 2, ground_speed_mps=20.0, airspeed_mps=20.0,
-                    turn_rate_rps=0.0, engaged=True, w=1.0 + 0.02 * k, roll_limit_deg=30.0, course_setpoint_rad=1.5,
+                    turn_rate_rps=0.0, engaged=True, w=1.0 + 0.01 * k, roll_limit_deg=30.0, course_setpoint_rad=1.5,
                     airspeed_setpoint_mps=20.0, failsafe_after_s=5.0, failsafe_rtl=True, home_east_m=0.0,
                     home_north_m=0.0, loiter_radius_m=80.0, mode="GUIDED"))
 
@@ -135,14 +135,17 @@ def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
         for k in range(1, 6):
             put(k)
             time.sleep(0.1)
-        assert _wait(lambda: a.latest(4) is not None and a.latest(4).state.w == pytest.approx(1.1), 10.0)
+        assert _wait(lambda: a.latest(4) is not None and a.latest(4).state.w == pytest.approx(1.05), 10.0)
         remote.merge(station, pic)
         assert pic.known.tolist() == [False, False, True, True] and pic.controlled.tolist() == [False] * 2 + [True] * 2
         assert not pic.stale[2:].any()
         latency = time.time() - a.latest(4).state.sent_wall_s
         assert 0.0 < latency < time.time() - t0
-        # w: the published 1.1 plus 0.2 w/s (its rate between messages) over the latency; never stepped here
-        assert station.memory.w[3] == pytest.approx(1.1 + 0.2 * latency, abs=0.2 * 0.05)
+        # w: the published 1.05 plus 0.1 w/s (its rate between messages, within the mission's |ẇ| bound) over the
+        # latency; never stepped here
+        assert remote.wdot_max > 0.1
+        assert station.memory.w[3] == pytest.approx(1.05 + 0.1 * latency, abs=0.1 * 0.05)
+        assert station.memory.w[3] > 1.05
         assert station.live[3].w_ready and station.live[3].roll_limit_deg == 30.0
         # dead-reckoned north along its course by 20 m/s × latency (+ the published sample's age in the age)
         assert pic.pos_dr[3][1] - pic.pos[3][1] == pytest.approx(20.0 * latency, abs=20.0 * 0.05)
@@ -212,3 +215,26 @@ def test_merged_summary_takes_each_aircraft_from_its_owner():
     assert merged["fleet"]["min_separation_m"] == 25.0 and merged["fleet"]["separation_violations"] == 1
     assert merged["control_rate_hz"]["late_steps"] == 3 and merged["sim_time_s"] == 98.0 and merged["complete"]
     assert not merge_summaries([s1, None], 12.0, [0, -9])["complete"]
+
+
+def test_w_rate_needs_half_a_period_between_samples_and_stays_within_the_bound():
+    """The owner's w moves every step but its vehicle time only with fresh telemetry: two states 1 ms apart in
+    vehicle time would make a w-rate of tens of w/s and fling the extrapolated w across the circle."""
+    from dscvf_gcs.link.bus import AircraftState
+    from dscvf_gcs.station.shard import RemoteFleet, RemoteRow
+
+    setup = _setup()
+    remote = RemoteFleet(setup, ShardSpec(1, 2), SimpleNamespace(subscribe=lambda sysids: None))
+
+    def st(t, w):
+        return AircraftState(sysid=3, shard=2, seq=int(t * 1000), vehicle_time_s=t, stale_age_s=0.0, east_m=0.0,
+                             north_m=0.0, course_rad=0.0, ground_speed_mps=20.0, airspeed_mps=20.0,
+                             turn_rate_rps=0.0, engaged=True, w=w)
+
+    row = RemoteRow()
+    remote._new_state(row, st(10.1, 1.008), st(10.0, 1.0), 0.0)
+    assert row.wdot == pytest.approx(0.08)                        # 20 m/s on the 250 m circle
+    remote._new_state(row, st(10.101, 1.016), st(10.1, 1.008), 0.0)
+    assert row.wdot == pytest.approx(0.08)                        # 1 ms apart: the last good rate is kept
+    remote._new_state(row, st(10.2, 2.0), st(10.1, 1.0), 0.0)
+    assert row.wdot == pytest.approx(remote.wdot_max)             # a jump: no faster than any aircraft can follow

@@ -40,7 +40,8 @@ from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, dead_reckon, turn_limit_r
 
 REVIEW_S = 1.0                   # vehicle s between reviews of the subscriptions
 INTEREST_TURNS = 1.0             # interest range without a sensing range: this many full turns of closing flight
-WDOT_MAX_AGE_S = 2.0             # the w-rate is taken from two messages at most this far apart (vehicle s)
+WDOT_MAX_AGE_S = 2.0             # the w-rate is taken from two messages at most this far apart (vehicle s) ...
+WDOT_MIN_PERIODS = 0.5           # ... and at least this many control periods apart
 
 
 class ShardError(ValueError):
@@ -93,6 +94,14 @@ def interest_range_m(setup) -> float:
     return INTEREST_TURNS * 2.0 * math.pi / u_min * 2.0 * v_max + float(setup.options.k_s) * 2.0 * r_field
 
 
+def wdot_limit(setup) -> float:
+    """The largest |ẇ| an aircraft of the mission can follow (laws.wdot_bound, as the Decider's options)."""
+    from dscvf_gcs.station.laws import wdot_bound
+
+    return float(min(setup.options.wdot_max, wdot_bound(
+        setup.paths, max(a.max_airspeed_mps for a in setup.aircraft) + setup.wind_speed_mps)))
+
+
 def neighbours(laplacian, own: np.ndarray) -> np.ndarray:
     """(n,) bool: aircraft with a graph edge to an own aircraft."""
     lap = laplacian.tocsr() if hasattr(laplacian, "tocsr") else np.asarray(laplacian)
@@ -129,6 +138,8 @@ class RemoteFleet:
         self.neighbours = neighbours(setup.laplacian, self.own)
         self.range_m = interest_range_m(setup)
         self.v_max_mps = max(a.max_airspeed_mps for a in setup.aircraft) + float(setup.wind_speed_mps)
+        self.wdot_min_dt_s = WDOT_MIN_PERIODS / float(setup.rate_hz)
+        self.wdot_max = wdot_limit(setup)
         self.rows = [RemoteRow() for _ in range(n)]
         self._next_review_s = -math.inf       # vehicle time of the next subscription review
         self._recheck_s = np.full(n, -math.inf)   # vehicle time before which a dropped aircraft cannot be in range
@@ -202,9 +213,12 @@ class RemoteFleet:
     def _new_state(self, row: RemoteRow, s: AircraftState, old: AircraftState | None,
                    received_wall_s: float) -> None:
         first = row.state is None
+        dt = s.vehicle_time_s - old.vehicle_time_s if old is not None else 0.0
         if (old is not None and old.engaged and s.engaged and old.shard == s.shard
-                and 0.0 < s.vehicle_time_s - old.vehicle_time_s <= WDOT_MAX_AGE_S):
-            row.wdot = (s.w - old.w) / (s.vehicle_time_s - old.vehicle_time_s)
+                and self.wdot_min_dt_s <= dt <= WDOT_MAX_AGE_S):
+            # two samples of one clock at least half a period apart (the owner's w moves on every step, its vehicle
+            # time only with fresh telemetry), within the fleet's bound on |ẇ| (laws.wdot_bound)
+            row.wdot = float(np.clip((s.w - old.w) / dt, -self.wdot_max, self.wdot_max))
         elif not s.engaged:
             row.wdot = 0.0
         row.state, row.received_wall_s = s, received_wall_s

@@ -8,7 +8,8 @@ talking), and a ring or chain graph written in mission order crosses a block bou
 The field step is separable (the fleet step equals per-aircraft calls on local data: tests/test_field_separability.py),
 so a shard steps the whole fleet picture and commands only its own rows. A remote row is
 - cooperative and in the graph while its owner publishes it engaged and fresh: its w is the published one, advanced
-  by the w-rate of its last two messages over the exchange's latency, and never integrated here (R11: the owner's);
+  over the exchange's latency by the w-rate of its last two messages (half a period apart at least, within the
+  mission's |ẇ| bound), and never integrated here (R11: the owner's);
 - dead-reckoned over the latency on its published course, ground speed and turn rate; its age is the published
   sample age plus the latency in vehicle seconds (time since publication × the fleet's clock rate): the stale-age
   handling absorbs the exchange the same way it absorbs a radio's;

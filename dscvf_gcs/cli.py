@@ -26,6 +26,10 @@ import sys
 import threading
 from pathlib import Path
 
+FIRMWARES = ("jsbsim", "arduplane", "px4")
+FIRMWARE_EXAMPLES = {"arduplane": "ardupilot/build/sitl/bin/arduplane",
+                     "px4": "PX4-Autopilot/build/px4_sitl_default/bin/px4"}
+
 
 def _run_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dscvf-gcs", description="Fly a fixed-wing fleet with the DSCVF over MAVLink. "
@@ -53,10 +57,12 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="preflight audit: engage aircraft whose failsafe would let them fly on if this GCS died "
                         "(or whose parameters could not be read) anyway, with a warning in the log and "
                         "summary.json")
-    p.add_argument("--firmware", choices=("jsbsim", "arduplane"), default="jsbsim",
-                   help="the embedded SITL: jsbsim (the project's rig, default) or arduplane (real ArduPlane SITL "
-                        "instances from --binary, taken up to LOITER first; docs/design/ARDUPILOT_SITL.md)")
-    p.add_argument("--binary", metavar="PATH", help="--firmware arduplane: the arduplane SITL executable")
+    p.add_argument("--firmware", choices=FIRMWARES, default="jsbsim",
+                   help="the embedded SITL: jsbsim (the project's rig, default), arduplane or px4 (real ArduPlane / "
+                        "PX4 SIH SITL instances from --binary, taken up to LOITER first; "
+                        "docs/design/ARDUPILOT_SITL.md)")
+    p.add_argument("--binary", metavar="PATH",
+                   help="--firmware arduplane: the arduplane SITL executable; px4: the px4 of a SITL build tree")
     p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
     p.add_argument("--web", default=None, metavar="[HOST:]PORT",
                    help="serve the live web map there (default host 127.0.0.1; another host has no "
@@ -106,11 +112,13 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
         p.error(f"--duration must be > 0 vehicle seconds (got {args.duration}). Fix: e.g. --duration 300")
     if not args.speedup > 0:
         p.error(f"--speedup must be > 0 (got {args.speedup}). Fix: e.g. --speedup 10")
-    if args.firmware == "arduplane" and (args.binary is None or args.connect):
-        p.error("--firmware arduplane starts ArduPlane SITL instances itself: it needs --binary PATH and no "
-                "--connect. Fix: e.g. --firmware arduplane --binary ardupilot/build/sitl/bin/arduplane")
-    if args.binary is not None and args.firmware != "arduplane":
-        p.error("--binary goes with --firmware arduplane. Fix: add --firmware arduplane, or drop --binary")
+    if args.firmware != "jsbsim" and (args.binary is None or args.connect):
+        example = FIRMWARE_EXAMPLES[args.firmware]
+        p.error(f"--firmware {args.firmware} starts SITL instances of that firmware itself: it needs --binary PATH "
+                f"and no --connect. Fix: e.g. --firmware {args.firmware} --binary {example}")
+    if args.binary is not None and args.firmware == "jsbsim":
+        p.error("--binary goes with --firmware arduplane or px4. Fix: add --firmware arduplane (or px4), or drop "
+                "--binary")
     if args.web is not None:
         from dscvf_gcs.web.server import WebAddressError, parse_address
         try:
@@ -212,7 +220,7 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
     recorder.event("start", mission=setup.name, argv=argv, duration_s=duration_s, speedup=args.speedup,
                    connect=args.connect or "embedded")
     run["setup"] = setup
-    sitl_args = ["--firmware", "arduplane", "--binary", args.binary] if args.firmware == "arduplane" else []
+    sitl_args = ["--firmware", args.firmware, "--binary", args.binary] if args.firmware != "jsbsim" else []
     run["opts"] = FlightOptions(mission_path=args.mission, connect=args.connect, duration_s=duration_s,
                                 sitl_args=sitl_args,
                                 speedup=args.speedup, plots=not args.no_plots, signing_key_path=args.signing_key,

@@ -68,7 +68,7 @@ class EmbeddedSitl:
     # -- lifecycle -----------------------------------------------------------------------------------------------
     def start(self) -> list[str]:
         port = self.gcs_port or free_udp_port()
-        if "arduplane" in self.extra_args:      # real firmware: its own TCP ports (5760+10*i), a long take-up
+        if "arduplane" in self.extra_args or "px4" in self.extra_args:   # real firmware: its own ports, a long take-up
             cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}"] + self.extra_args
             self.ready_timeout_s = max(self.ready_timeout_s, ARDUPLANE_READY_WALL_S)
         else:

@@ -259,6 +259,12 @@ class FakePlane:
         self.conn.mav.command_ack_send(command, result, 0, 0, 255, 190)
         return result
 
+    def _requested_mode(self, msg) -> int:
+        """DO_SET_MODE's custom mode: param2 (ArduPilot); PX4's main << 16 | sub << 24 from param2 and param3."""
+        if self.autopilot == mav.MAV_AUTOPILOT_PX4:
+            return (int(msg.param2) << 16) | (int(msg.param3) << 24)
+        return int(msg.param2)
+
     def _answer(self, msg):
         mtype = msg.get_type()
         if mtype == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
@@ -267,14 +273,14 @@ class FakePlane:
             if name in table:
                 self.conn.mav.param_value_send(name.encode(), table[name], 9, len(table), 0)
         elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.target_system == self.sysid:
-            if msg.command == mav.MAV_CMD_DO_SET_MODE and int(msg.param2) in self.denied_modes:
+            if msg.command == mav.MAV_CMD_DO_SET_MODE and self._requested_mode(msg) in self.denied_modes:
                 self.conn.mav.command_ack_send(msg.command, mav.MAV_RESULT_DENIED, 0, 0, 255, 190)
                 return
             result = self._ack(msg.command)
             if result != 0 and result is not None:
                 return
             if msg.command == mav.MAV_CMD_DO_SET_MODE:
-                self.custom_mode = int(msg.param2)
+                self.custom_mode = self._requested_mode(msg)
             elif msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
                 self.intervals[int(msg.param1)] = msg.param2
             elif msg.command == mav.MAV_CMD_GUIDED_CHANGE_HEADING:

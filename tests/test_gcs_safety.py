@@ -399,23 +399,11 @@ def test_an_unsupported_autopilot_is_left_alone_and_the_rest_flies(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ PX4
-class PX4Plane(FakePlane):
-    """The scripted peer with PX4 mode numbers: DO_SET_MODE param2 main mode, param3 sub mode."""
-
-    def _answer(self, msg):
-        if (msg.get_type() == "COMMAND_LONG" and msg.target_system == self.sysid
-                and msg.command == mav.MAV_CMD_DO_SET_MODE):
-            if self._ack(msg.command) == 0:
-                self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
-            return
-        super()._answer(msg)
-
-
 @pytest.fixture()
 def px4_link(tmp_path):
     gcs = FleetLink(["udpin:127.0.0.1:0"], str(tmp_path / "fleet.tlog"), course_rate_clock="vehicle")
     gcs.start()
-    plane = PX4Plane(gcs.local_ports()[0], sysid=1, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=PX4_LOITER,
+    plane = FakePlane(gcs.local_ports()[0], sysid=1, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=PX4_LOITER,
                      **spawn(1)).start()
     assert gcs.wait_for_vehicles({1}, 5.0) == {1}
     assert wait_until(lambda: gcs.vehicle(1).has_position and gcs.vehicle(1).mode == "AUTO.LOITER")
@@ -426,8 +414,13 @@ def px4_link(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(60)
-def test_px4_aircraft_stays_engaged_in_offboard_and_is_handed_back(px4_link):
+@pytest.mark.parametrize("guided_course", [True, False], ids=["guided-course", "offboard"])
+def test_px4_aircraft_stays_engaged_and_is_handed_back(px4_link, guided_course):
+    """GUIDED is Guided Course (steered by GUIDED_CHANGE_HEADING) on a firmware that has it, else OFFBOARD (steered
+    by a streamed position target): either way the aircraft stays engaged and is handed back to AUTO.LOITER."""
     link, plane = px4_link
+    if not guided_course:
+        plane.denied_modes.add((4 << 16) | (19 << 24))
     setup = setup_from_plan(load_plan(MISSION))          # sysids 1..4; only 1 is flying (a PX4)
     events = []
     st = GroundStation(setup, link, lambda kind, **f: events.append((kind, f)), duration_s=None,
@@ -439,14 +432,18 @@ def test_px4_aircraft_stays_engaged_in_offboard_and_is_handed_back(px4_link):
             assert time.monotonic() < deadline, events
             st.step(time.monotonic())
             time.sleep(0.1)
-        assert link.vehicle(1).mode == "OFFBOARD"
+        assert link.vehicle(1).mode == ("AUTO.GUIDED_COURSE" if guided_course else "OFFBOARD")
         plane.received.clear()
-        for _ in range(20):                             # 2 s of control in OFFBOARD
+        for _ in range(20):                             # 2 s of control
             st.step(time.monotonic())
             time.sleep(0.1)
         assert st.supervisor.state(1) is State.ENGAGED, [e for e in events if e[0] == "takeover"]
         assert "takeover" not in kinds(events)
-        assert len(plane.of_type("SET_POSITION_TARGET_GLOBAL_INT")) >= 10   # streamed (PX4 wants >= 2 Hz)
+        if guided_course:
+            assert plane.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING)
+            assert not plane.of_type("SET_POSITION_TARGET_GLOBAL_INT")
+        else:
+            assert len(plane.of_type("SET_POSITION_TARGET_GLOBAL_INT")) >= 10   # streamed (PX4 wants >= 2 Hz)
         st.release_all("test")
         release = [f for k, f in events if k == "release"]
         assert [(f["sysid"], f["confirmed"], f["final_mode"]) for f in release] == [(1, True, "AUTO.LOITER")]

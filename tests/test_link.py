@@ -512,20 +512,55 @@ def test_px4_modes_and_course(link, planes):
     plane.results[mav.MAV_CMD_DO_SET_MODE] = 0
     assert wait_for(lambda: link.vehicle(32).has_position)
     plane.received.clear()
-    result = cmd.set_mode("OFFBOARD", 1.0)   # the peer stores param2 only: main mode 6 -> 6 != 6 << 16
+    result = cmd.set_mode("OFFBOARD", 3.0)
     kinds = [m.get_type() for m in plane.received if m.get_type() != "HEARTBEAT"]
     assert kinds[:4] == ["SET_POSITION_TARGET_GLOBAL_INT"] * 4       # setpoints stream before the request
     sent = plane.commands(mav.MAV_CMD_DO_SET_MODE)[-1]
     assert (sent.param1, sent.param2, sent.param3) == (1, 6, 0)
-    assert result.result == 0 and not result.ok and not result.confirmed   # ACK without HEARTBEAT proof
-    plane.custom_mode = 6 << 16
-    assert wait_for(lambda: link.vehicle(32).mode == "OFFBOARD")
+    assert result.ok and result.confirmed and link.vehicle(32).mode == "OFFBOARD"
     for _ in range(5):
         cmd.send_course(0.0, 5.0)
         time.sleep(0.12)
     targets = plane.of_type("SET_POSITION_TARGET_GLOBAL_INT")
     assert len(targets) >= 4 and targets[-1].target_system == 32 and targets[-1].type_mask == 0xFC0
     assert targets[-1].vx > 15.0 and abs(targets[-1].vy) < 0.5     # velocity along the course (north)
+
+
+GUIDED_COURSE_MODE = (4 << 16) | (19 << 24)     # PX4 AUTO sub mode 19
+
+
+@pytest.mark.slow
+def test_px4_guided_is_guided_course_where_the_firmware_has_it(link, planes):
+    plane = add_plane(planes, link, sysid=33, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=(4 << 16) | (3 << 24))
+    link.wait_for_vehicles({33}, 5.0)
+    assert wait_for(lambda: link.vehicle(33).has_position)
+    cmd = link.commander(33)
+    result = cmd.set_mode("GUIDED", 3.0)
+    assert result.ok and cmd.guided_mode == "AUTO.GUIDED_COURSE" == link.vehicle(33).mode
+    sent = plane.commands(mav.MAV_CMD_DO_SET_MODE)
+    assert [(c.param2, c.param3) for c in sent] == [(4, 19)]            # no OFFBOARD request, no setpoint stream
+    assert not plane.of_type("SET_POSITION_TARGET_GLOBAL_INT")
+    cmd.send_course(123.0, 5.0)
+    assert wait_for(lambda: plane.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING))
+    change = plane.commands(mav.MAV_CMD_GUIDED_CHANGE_HEADING)[0]
+    assert change.param1 == 0 and abs(change.param2 - 123.0) < 1e-3    # course over ground, degrees from north
+
+
+@pytest.mark.slow
+def test_px4_guided_falls_back_to_offboard_where_guided_course_is_refused(link, planes):
+    plane = add_plane(planes, link, sysid=34, autopilot=mav.MAV_AUTOPILOT_PX4, custom_mode=(4 << 16) | (3 << 24))
+    plane.denied_modes.add(GUIDED_COURSE_MODE)       # a firmware older than v1.18
+    link.wait_for_vehicles({34}, 5.0)
+    assert wait_for(lambda: link.vehicle(34).has_position)
+    cmd = link.commander(34)
+    result = cmd.set_mode("GUIDED", 3.0)
+    assert result.ok and cmd.guided_mode == "OFFBOARD" == link.vehicle(34).mode
+    assert [(c.param2, c.param3) for c in plane.commands(mav.MAV_CMD_DO_SET_MODE)] == [(4, 19), (6, 0)]
+    assert plane.of_type("SET_POSITION_TARGET_GLOBAL_INT")               # OFFBOARD primed with setpoints
+    assert cmd.release(3.0).ok and link.vehicle(34).mode == "AUTO.LOITER"
+    assert cmd.set_mode("GUIDED", 3.0).ok                                # refused once: OFFBOARD straight away
+    assert [(c.param2, c.param3) for c in plane.commands(mav.MAV_CMD_DO_SET_MODE)][-1] == (6, 0)
+    assert [(c.param2, c.param3) for c in plane.commands(mav.MAV_CMD_DO_SET_MODE)].count((4, 19)) == 1
 
 
 @pytest.mark.slow

@@ -1,7 +1,8 @@
 """PX4 fixed-wing dialect (AUTOPILOT_MAVLINK.md, PX4): custom_mode = main << 16 | sub << 24.
 
-Course: in OFFBOARD, SET_POSITION_TARGET_GLOBAL_INT streamed (a point ahead on the desired line plus the
-velocity along the course); otherwise GUIDED_CHANGE_HEADING with param1 = 0 (Guided Course, v1.18+).
+GUIDED is Guided Course (AUTO sub mode 19, v1.18+) where the firmware accepts it, else OFFBOARD. Course: in Guided
+Course GUIDED_CHANGE_HEADING with param1 = 0; in OFFBOARD SET_POSITION_TARGET_GLOBAL_INT streamed (a point ahead on
+the desired line plus the velocity along the course).
 """
 
 import math
@@ -16,9 +17,13 @@ mavlink = mav.mavlink
 
 MODES = {"MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "ACRO": (5, 0), "OFFBOARD": (6, 0),
          "STABILIZED": (7, 0), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3), "AUTO.MISSION": (4, 4),
-         "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6)}
+         "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "AUTO.GUIDED_COURSE": (4, 19)}
 ALIASES = {"LOITER": "AUTO.LOITER", "HOLD": "AUTO.LOITER", "RTL": "AUTO.RTL", "MISSION": "AUTO.MISSION",
-           "AUTO": "AUTO.MISSION", "TAKEOFF": "AUTO.TAKEOFF", "LAND": "AUTO.LAND", "GUIDED": "OFFBOARD"}
+           "AUTO": "AUTO.MISSION", "TAKEOFF": "AUTO.TAKEOFF", "LAND": "AUTO.LAND", "GUIDED": "OFFBOARD",
+           "GUIDED_COURSE": "AUTO.GUIDED_COURSE"}
+GUIDED_COURSE = "AUTO.GUIDED_COURSE"
+# answers that mean the firmware has no Guided Course (older than v1.18, or a build without it): OFFBOARD instead
+NO_GUIDED_COURSE = (mav.MAV_RESULT_DENIED, mav.MAV_RESULT_UNSUPPORTED, mav.MAV_RESULT_FAILED)
 OFFBOARD_MIN_PERIOD_S = 0.1       # stream at <= 10 Hz (PX4 wants >= 2 Hz, COM_OF_LOSS_T 1 s)
 OFFBOARD_PRIME_S = 1.0            # setpoints streamed before asking for OFFBOARD (PX4 refuses it otherwise)
 OFFBOARD_PRIME_HZ = 5.0
@@ -37,6 +42,8 @@ class PX4Commander(Commander):
     def __init__(self, link, sysid: int, rate_clock: str = "vehicle"):
         super().__init__(link, sysid, rate_clock)
         self._offboard_last_s = 0.0
+        self.guided_mode = "OFFBOARD"           # until Guided Course is confirmed (set_mode)
+        self._guided_course: bool | None = None  # None: not tried yet; False: refused, OFFBOARD from then on
 
     def mode_request(self, mode: str) -> tuple[list[float], int]:
         name = ALIASES.get(str(mode).upper(), str(mode).upper())
@@ -58,14 +65,27 @@ class PX4Commander(Commander):
         super().send_course(course_deg_cw_from_north, lateral_accel_mps2, vehicle_time_s)
 
     def set_mode(self, mode: str, timeout_s: float = 5.0) -> AckResult:
-        """As the base; OFFBOARD (alias GUIDED) is preceded by ~1 s of setpoints along the current course."""
+        """As the base. GUIDED: Guided Course first; where the firmware refuses it (NO_GUIDED_COURSE), OFFBOARD,
+        and OFFBOARD from then on. OFFBOARD is preceded by ~1 s of setpoints along the current course."""
+        if str(mode).upper() == "GUIDED" and self._guided_course is not False:
+            result = super().set_mode(GUIDED_COURSE, timeout_s)
+            if result.ok:
+                self._guided_course, self.guided_mode = True, GUIDED_COURSE
+                return result
+            if result.result not in NO_GUIDED_COURSE or result.detail.startswith("refused"):
+                return result
+            self._guided_course = False
+            self._emit("guided_course_refused", result=result.result, detail=result.detail)
         if ALIASES.get(str(mode).upper(), str(mode).upper()) == "OFFBOARD" and not self.refusal():
             track = self.track
             course = (90.0 - math.degrees(track.course_rad_enu)) % 360.0 if track.has_position else None
             for _ in range(int(OFFBOARD_PRIME_S * OFFBOARD_PRIME_HZ) if course is not None else 0):
                 self._offboard_setpoint(course, self.track)
                 time.sleep(1.0 / OFFBOARD_PRIME_HZ)
-        return super().set_mode(mode, timeout_s)
+        result = super().set_mode(mode, timeout_s)
+        if result.ok and ALIASES.get(str(mode).upper(), str(mode).upper()) == "OFFBOARD":
+            self.guided_mode = "OFFBOARD"
+        return result
 
     def _offboard_course(self, course_deg: float) -> None:
         course = _finite("course_deg_cw_from_north", course_deg, "pass degrees clockwise from north") % 360.0

@@ -61,7 +61,8 @@ ARDUPLANE_MODES = {0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
                   8: "RATTITUDE"}
 PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
-                      9: "PRECLAND", 10: "VTOL_TAKEOFF"}
+                      9: "PRECLAND", 10: "VTOL_TAKEOFF",
+                      19: "GUIDED_COURSE", 20: "DESCEND"}
 
 
 def autopilot_flavour(autopilot: int) -> str:

@@ -258,8 +258,8 @@ class EngagementMixin:
         guided_mode = heartbeat_wall_s = None
         try:
             cmd = self.link.commander(sysid)
-            guided_mode = getattr(cmd, "guided_mode", GUIDED)   # the dialect's name: OFFBOARD on PX4
             result = cmd.set_mode(GUIDED, timeout_s=5.0)
+            guided_mode = getattr(cmd, "guided_mode", GUIDED)   # the dialect's name for it (PX4: the one it took)
             ok, detail = bool(result), describe(result)
             if ok:                  # the heartbeat that confirmed it (or a later one): older snapshots are stale
                 heartbeat_wall_s = getattr(self._snapshot(sysid), "last_heartbeat_wall_s", None)

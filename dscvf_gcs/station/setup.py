@@ -99,12 +99,13 @@ def setup_from_plan(plan) -> ControlSetup:
 
 def rig_refusal(plan, firmware: str | None = None) -> str | None:
     """Why the mission cannot fly on a rig (no --connect), or None: every aircraft needs a start (it is spawned
-    there), and the JSBSim rig a profile with a jsbsim_model (--firmware arduplane flies any fixed-wing profile)."""
+    there), and the JSBSim rig a profile with a jsbsim_model (--firmware arduplane or px4 flies any fixed-wing
+    profile)."""
     for i, v in enumerate(plan.mission.vehicles):
         if v.start is None:
             return (f"vehicles[{i}].start: missing; a rig spawns each aircraft at its start. Fix: add start: "
                     "{pos_m: [x, y], course_deg: ...}, or fly real aircraft with --connect URL")
-    if firmware != "arduplane":
+    if firmware not in ("arduplane", "px4"):
         for name, profile in plan.profiles.items():
             if not profile.jsbsim_model:
                 return (f"type {name}: aircraft/{name}.yaml has no jsbsim_model, so the JSBSim rig cannot fly it. "

@@ -806,13 +806,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--param", action="append", default=[], metavar="[SYSID:]NAME=VALUE",
                         help="start with this autopilot parameter (repeatable), every aircraft or only SYSID's; "
                              "e.g. --param 2:FS_GCS_ENABL=0 (ArduPlane's default, for the preflight audit)")
-    parser.add_argument("--firmware", choices=("jsbsim", "arduplane"), default="jsbsim",
+    parser.add_argument("--firmware", choices=("jsbsim", "arduplane", "px4"), default="jsbsim",
                         help="jsbsim: this rig (default); arduplane: real ArduPlane SITL instances from --binary, "
-                             "SERIAL0 on tcp 5760+10*i (sim/rig/arduplane.py)")
-    parser.add_argument("--binary", metavar="PATH", help="--firmware arduplane: the arduplane SITL executable")
+                             "SERIAL0 on tcp 5760+10*i (sim/rig/arduplane.py); px4: real PX4 SITL instances with "
+                             "its SIH simulator, the fleet on udp 14550 (sim/rig/px4.py)")
+    parser.add_argument("--binary", metavar="PATH",
+                        help="--firmware arduplane: the arduplane SITL executable; px4: build/<target>/bin/px4")
     parser.add_argument("--defaults", metavar="FILE",
                         help="--firmware arduplane: parameter defaults (default: plane.parm of the binary's tree)")
-    parser.add_argument("--workdir", metavar="DIR", help="--firmware arduplane: instances' working directories")
+    parser.add_argument("--workdir", metavar="DIR",
+                        help="--firmware arduplane or px4: the instances' working directories")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the process that started the rig exits (the GCS's embedded rig: a GCS killed "
                              "with SIGKILL does not leave its simulated fleet flying)")
@@ -894,6 +897,35 @@ def _run_arduplane(fleet: FleetSpec, args) -> int:
         return 2
 
 
+def _run_px4(fleet: FleetSpec, args) -> int:
+    """--firmware px4 (sim/rig/px4.py): the same fleet and ready line, real PX4 firmware with its SIH simulator."""
+    from sim.rig import px4
+    if args.binary is None:
+        raise SitlError("--firmware px4 needs --binary PATH (the px4 of a PX4 SITL build, e.g. "
+                        "PX4-Autopilot/build/px4_sitl_default/bin/px4; docs/design/ARDUPILOT_SITL.md, PX4)")
+    if args.single_port is not None or args.signing_key is not None or args.defaults is not None:
+        raise SitlError("--firmware px4 sends the fleet to udp 14550 as PX4 SITL does, unsigned, with PX4's own "
+                        "defaults; fix: drop --single-port / --signing-key / --defaults (use --param NAME=VALUE)")
+    params: dict = {}
+    for text in args.param:
+        sysid, name, value = parse_param(text)
+        params.setdefault(sysid, {})[name] = value
+    try:
+        start_altitude_ok(fleet, "PX4")
+        return px4.run(fleet, args.binary, args.speedup, args.workdir, params)
+    except px4.FirmwareError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def start_altitude_ok(fleet: FleetSpec, firmware: str) -> None:
+    """Real firmware takes off to the start altitude: at least 30 m."""
+    for spec in fleet.aircraft:
+        if not (math.isfinite(spec.start_alt_agl_m) and spec.start_alt_agl_m >= 30.0):
+            raise SitlError(f"sysid {spec.sysid}: start altitude {spec.start_alt_agl_m:g} m: {firmware} takes off to "
+                            "it; fix: at least 30 m")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -921,6 +953,8 @@ def main(argv: list[str] | None = None) -> int:
                 fleet.profiles[spec.type] = load_profile(spec.type)
         if args.firmware == "arduplane":
             return _run_arduplane(fleet, args)
+        if args.firmware == "px4":
+            return _run_px4(fleet, args)
         for type_name, profile in fleet.profiles.items():
             if not profile.get("jsbsim_model"):
                 raise SitlError(f"aircraft/{type_name}.yaml: jsbsim_model: none, so the JSBSim rig cannot fly a "

@@ -29,11 +29,13 @@ from typing import Callable
 from dscvf_gcs.link.registry import OTHER_GCS_LISTEN_S
 
 GUIDED = "GUIDED"
+GUIDED_MODES = (GUIDED, "OFFBOARD", "AUTO.GUIDED_COURSE")   # a GCS steers it: ArduPilot; PX4's two (px4.py)
 RELEASE_MODE = "LOITER"
 # Modes an aircraft is engaged from: autonomous flight the operator handed over (ArduPlane; PX4 names). Never from
 # a pilot's mode (MANUAL, FBWA, ...: someone is flying it), a failsafe or landing mode (RTL, QLAND, AUTO.RTL, ...)
 # or a take-off: the GCS must not override any of them.
-ENGAGE_FROM_MODES = ("LOITER", "CIRCLE", "AUTO", "GUIDED", "AUTO.LOITER", "AUTO.MISSION", "OFFBOARD")
+ENGAGE_FROM_MODES = ("LOITER", "CIRCLE", "AUTO", "GUIDED", "AUTO.LOITER", "AUTO.MISSION", "OFFBOARD",
+                     "AUTO.GUIDED_COURSE")
 
 
 class State(str, Enum):
@@ -100,10 +102,10 @@ def eligibility(track, min_airspeed_mps: float, limits: SupervisionLimits, wall_
                 "(SYSID_THISMAV, MAV_SYSID on ArduPilot 4.7) or remove the other source")
     other = (track.other_gcs_on_link(wall_now_s)
              if wall_now_s is not None and hasattr(track, "other_gcs_on_link") else "")
-    if other and track.mode in (GUIDED, "OFFBOARD"):
+    if other and track.mode in GUIDED_MODES:
         return (f"already in {track.mode} with another ground station ({other}) on its link: it may be flying it; "
                 "stop that GCS (or put the aircraft in LOITER) before this one engages it")
-    if (wall_now_s is not None and track.mode in (GUIDED, "OFFBOARD")
+    if (wall_now_s is not None and track.mode in GUIDED_MODES
             and wall_now_s - getattr(track, "first_seen_wall_s", -math.inf) < OTHER_GCS_LISTEN_S):
         return f"already in {track.mode}: listening {OTHER_GCS_LISTEN_S:g} s for another ground station first"
     if not track.armed:

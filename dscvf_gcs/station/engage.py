@@ -24,7 +24,7 @@ from dscvf_gcs.station.laws import (
     wrap_pi,
 )
 from dscvf_gcs.station.setup import recover_time_s
-from dscvf_gcs.supervisor import GUIDED, State
+from dscvf_gcs.supervisor import GUIDED, GUIDED_MODES, State
 
 log = logging.getLogger("dscvf_gcs.station")
 
@@ -83,7 +83,10 @@ class EngagementMixin:
             if sysid not in seen:
                 continue
             try:
-                self.link.commander(sysid).request_streams(streams)
+                cmd = self.link.commander(sysid)
+                # WIND is ArduPilot's (PX4 has none: its interval request FAILS; the mission's wind stands in)
+                cmd.request_streams(streams if cmd.dialect == "ardupilot" else
+                                    {k: v for k, v in streams.items() if k != "WIND"})
                 usable.add(sysid)
             except Exception as exc:    # e.g. an unsupported autopilot: that aircraft is left alone, not the fleet
                 self.event("vehicle_refused", sysid=sysid, reason=f"{type(exc).__name__}: {exc}")
@@ -125,6 +128,7 @@ class EngagementMixin:
         self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps = lo, hi
         if source == "autopilot":           # T_recover is one full turn at the autopilot's limits (setup.py)
             self.metrics.recover_time_s[i] = recover_time_s(self.setup)[i]
+            self.supervisor.aircraft[sysid].min_airspeed_mps = a.min_airspeed_mps   # the engage gate's too
         self.event("limits", sysid=sysid, roll_limit_deg=roll_deg, profile_roll_limit_deg=profile_deg,
                    airspeed_range_mps=[self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps],
                    airspeed_mps=a.airspeed_mps, limits_source=source,
@@ -316,7 +320,7 @@ class EngagementMixin:
             if a.state not in (State.WAITING, State.FAILED) or a.engage_attempts == 0:
                 continue
             track = self._snapshot(sysid)
-            if track is not None and track.mode in (GUIDED, "OFFBOARD"):
+            if track is not None and track.mode in GUIDED_MODES:
                 out.append(sysid)
         return out
 

@@ -35,7 +35,10 @@ PROG = "dscvf-sitl"
 PX4_GCS_PORT = 14550                  # PX4 SITL's GCS link sends here (init.d-posix/px4-rc.mavlink)
 PX4_GCS_LOCAL_BASE = 18570            # ... from 18570 + instance
 PX4_SIH_AIRFRAME = "sihsim_airplane"
-RIG_PARAMS = {"NAV_DLL_ACT": 2}       # Return on a lost GCS link, as the JSBSim rig's failsafe (AUTOPILOT_MAVLINK.md)
+RIG_PARAMS = {"NAV_DLL_ACT": 2,       # Return on a lost GCS link, as the JSBSim rig's failsafe (AUTOPILOT_MAVLINK.md)
+              # the airframe's 6 N of thrust (its SIH_T_MAX): SIH reads a fixed wing's from SIH_F_T_MAX, whose 2 N
+              # default cannot reach flying speed on the runway
+              "SIH_F_T_MAX": 6.0}
 TAKEUP_WALL_S = 300.0
 MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 176, 400
 CUSTOM_MODE_ENABLED = 1
@@ -86,11 +89,12 @@ class TakeUp:
         self.conn.last_address = self.address[sysid]
         self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)    # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
 
-    def run(self, altitudes_m: dict[int, float], procs, timeout_s: float = TAKEUP_WALL_S) -> None:
+    def run(self, altitudes_m: dict[int, float], procs, speedup: float, timeout_s: float = TAKEUP_WALL_S) -> None:
         """Every instance airborne in AUTO.LOITER (module docstring), or FirmwareError naming the ones left."""
         deadline = time.monotonic() + timeout_s
         state = {s: "booting" for s in self.sysids}
         next_try = {s: 0.0 for s in self.sysids}
+        next_beat = {s: 0.0 for s in self.sysids}
         while time.monotonic() < deadline and any(v != "up" for v in state.values()):
             dead = [p for p in procs if p.poll() is not None]
             if dead:
@@ -113,9 +117,11 @@ class TakeUp:
                 msg = self.conn.recv_match(blocking=False)
             now = time.monotonic()
             for sysid in self.sysids:
+                if sysid in self.address and now >= next_beat[sysid]:
+                    next_beat[sysid] = now + 1.0 / max(speedup, 1.0)    # PX4 wants a GCS through the take-up
+                    self.heartbeat(sysid)
                 if state[sysid] == "arming" and now >= next_try[sysid]:
                     next_try[sysid] = now + 1.0
-                    self.heartbeat(sysid)
                     self.command(sysid, MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, AUTO, AUTO_TAKEOFF)
                     self.command(sysid, MAV_CMD_COMPONENT_ARM_DISARM, 1)
         left = [f"sysid {s} ({v})" for s, v in state.items() if v != "up"]
@@ -124,7 +130,9 @@ class TakeUp:
                                 "instance's px4.log (preflight checks, EKF)")
 
     def close(self) -> None:
-        self.conn.close()
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
 
 
 def run(fleet, binary: str, speedup: float, workdir: str | None, params: dict) -> int:
@@ -160,7 +168,7 @@ def run(fleet, binary: str, speedup: float, workdir: str | None, params: dict) -
             procs.append(subprocess.Popen(instance_command(exe, spec.instance), cwd=d, env=env,
                                           stdout=open(d / "px4.log", "w"), stderr=subprocess.STDOUT,
                                           stdin=subprocess.DEVNULL))
-        takeup.run({s.sysid: s.start_alt_agl_m for s in fleet.aircraft}, procs)
+        takeup.run({s.sysid: s.start_alt_agl_m for s in fleet.aircraft}, procs, speedup)
         takeup.close()
         print(ready_line([s.sysid for s in fleet.aircraft], f"udpin:127.0.0.1:{PX4_GCS_PORT}", None, speedup),
               flush=True)

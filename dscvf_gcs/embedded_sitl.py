@@ -72,7 +72,7 @@ class EmbeddedSitl:
         if self.tcp_only:                       # per-aircraft links (dscvf-gcs --shards: each shard its own)
             cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}",
                                     "--base-port", "0", "--exit-with-parent"] + self.extra_args
-        elif "arduplane" in self.extra_args:      # real firmware: its own TCP ports (5760+10*i), a long take-up
+        elif "arduplane" in self.extra_args or "px4" in self.extra_args:   # real firmware: own ports, long take-up
             cmd = sitl_command() + ["--mission", self.mission_path, "--speedup", f"{self.speedup:g}"] + self.extra_args
             self.ready_timeout_s = max(self.ready_timeout_s, ARDUPLANE_READY_WALL_S)
         else:

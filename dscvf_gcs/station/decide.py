@@ -370,7 +370,7 @@ class Decider:
         ready = list(ready)
         for i in new:
             path = self.paths[int(self.path_index[i])]
-            w_near = nearest_w(path, pos_m[i])
+            w_near = nearest_w(path, pos_m[i], beyond=path.period_w is None)   # a start past a line's end
             if ready:
                 target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
             else:

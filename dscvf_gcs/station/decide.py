@@ -123,6 +123,7 @@ class Decider:
     _lap_keep: np.ndarray | None = field(default=None, repr=False)
     _lap_sub: object = field(default=None, repr=False)
     _phase_cache: tuple | None = field(default=None, repr=False)
+    _avoid_speed: np.ndarray | None = field(default=None, repr=False)   # ground speed as each avoidance began
     _courses: list | None = field(default=None, repr=False)
 
     @classmethod
@@ -246,7 +247,7 @@ class Decider:
         return Decision(commands=commands, memory=memory_out, w=w_after, w_stepped=w_stepped, joined=joined,
                         blind=blind, robot_course=robot_course, u_bar=u_bar, roll_limit=roll_limit,
                         static_radius_m=static_radius, heading_rate=heading_rate, bank_cmd=bank_cmd,
-                        course_setpoint_rad=heading_setpoint_rad(robot_course, heading_rate),
+                        course_setpoint_rad=heading_setpoint_rad(robot_course, full_turn_lead(heading_rate, commands, u_bar)),
                         metres_per_w=metres_per_w, speed_target=speed_target, phase=self.phase_of(w_after, pic))
 
     def speed_targets(self, pic: FleetPicture, commands, w, joined) -> tuple[np.ndarray, np.ndarray]:
@@ -261,8 +262,16 @@ class Decider:
         progress = self.progress_ratio(w, pic.pos_m, pic.course_rad, active)
         degree = np.asarray(self.laplacian_for(pic.controlled).diagonal()).ravel()
         planned, metres_per_c = self.planned_ground_speeds(pic, w, metres_per_w)
-        target = spacing_ground_speed_mps(planned, commands.coordination_error, degree, metres_per_c)
-        return metres_per_w, target * progress
+        target = spacing_ground_speed_mps(planned, commands.coordination_error, degree, metres_per_c) * progress
+        # an avoiding aircraft is not sped up past its ground speed as the avoidance began: a full turn's radius
+        # grows as v², and the guards' certificates (limit circles at the measured speed) hold only while it does not
+        # (DSCVF.md 8.4, 8.7)
+        avoiding = np.asarray(commands.avoiding, dtype=bool)
+        if self._avoid_speed is None:
+            self._avoid_speed = np.full(self.n, np.nan)
+        began = avoiding & ~np.isfinite(self._avoid_speed)
+        self._avoid_speed = np.where(began, pic.ground_speed_mps, np.where(avoiding, self._avoid_speed, np.nan))
+        return metres_per_w, np.where(avoiding, np.minimum(target, np.maximum(self._avoid_speed, planned)), target)
 
     # -- wind (decisions/wind-spacing.md) -------------------------------------------------------------------
     def _wind_vectors(self, pic: FleetPicture) -> np.ndarray:
@@ -406,4 +415,16 @@ def ground_speed_hold(hold: SpeedHold, t_s: float, target_mps: float, course_rad
         hold.integral_mps = float(np.clip(hold.integral_mps + GROUND_SPEED_KI_PS * error * dt,
                                           -GROUND_SPEED_INT_MAX_MPS, GROUND_SPEED_INT_MAX_MPS))
     return v_raw
+
+
+FULL_TURN_LEAD = 1.25    # a full turn's course setpoint leads by this much more than θ + τ·u (below)
+
+
+def full_turn_lead(heading_rate, commands, u_bar) -> np.ndarray:
+    """The heading rate the course setpoint is built from: a full turn's (|u| at ū, the guards' backup) times
+    FULL_TURN_LEAD, so the autopilot's course loop asks for more than the roll limit and flies the full turn at it.
+    θ_sp = θ + τ·u alone decays between two sends (the commander's 1° / 5 Hz resend rules) and flies 92–96 % of it,
+    and the certificates of DSCVF.md 8.4 and 8.7 rest on the full turn being flown."""
+    full = np.abs(np.asarray(commands.turn_rate_cmd_rps, dtype=float)) >= np.asarray(u_bar, dtype=float) * (1 - 1e-9)
+    return np.where(full, FULL_TURN_LEAD, 1.0) * np.asarray(heading_rate, dtype=float)
 

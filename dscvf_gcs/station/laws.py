@@ -14,6 +14,7 @@ from dscvf_gcs.mission.frame import course_rad_to_heading_deg
 
 BANK_MIN_RATE_HZ = 5.0           # SET_ATTITUDE_TARGET times out after 3 s: stream at >= 5 Hz
 HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
+GUARD_LAG_S = 0.8                # the tower guard's r_c grows by V_ground,max·this: the roll-in of its full turn
 TRACKING_LAG_S = 1.5             # roll-in and link latency: the field sees each safety radius grown by
                                  # V_ground,max·lag (docs/design/decisions/lag-margin.md)
 SPEED_RESEND_MPS = 0.1           # airspeed setpoints: re-sent on a change larger than this ...
@@ -55,7 +56,11 @@ def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
     (step()). The separation guard takes this radius too: its pair margin carries the lag (separation_options)."""
     guarded = options.guard in ("towers", "towers+aircraft")
-    return np.asarray(safety_radius_m if guarded else field_radius_m, dtype=float)
+    if not guarded:
+        return np.asarray(field_radius_m, dtype=float)
+    safety = np.asarray(safety_radius_m, dtype=float)
+    # the guard's margin: V_ground,max·GUARD_LAG_S (the field radius carries V_ground,max·TRACKING_LAG_S)
+    return safety + (np.asarray(field_radius_m, dtype=float) - safety) * (GUARD_LAG_S / TRACKING_LAG_S)
 
 
 def separation_options(options):

@@ -92,8 +92,9 @@ def separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative,
     side = np.broadcast_to(np.asarray(side, dtype=float), (n,))
     centre = side_centres(pos, course, rho, side)
     margin_step = speed * (dt_s + lag_s)
-    # the bound is below +ū only while λh < 4·v·|k|, i.e. h < 4ρ/DECAY_TURN_RATES: farther pairs never bind
-    reach = (2.0 + 4.0 / DECAY_TURN_RATES) * rho.max() + 2.0 * safety_radius.max() + 2.0 * margin_step.max()
+    # the bound is below +ū only while λh < 4·v·|k|, i.e. h < 4ρ|k|/DECAY_TURN_RATES (|k| ≤ 2 in file), and
+    # ‖Δr‖ ≤ 2ρ: farther pairs never bind
+    reach = (2.0 + 8.0 / DECAY_TURN_RATES) * rho.max() + 2.0 * safety_radius.max() + 2.0 * margin_step.max()
     pairs = cKDTree(centre[coop]).query_pairs(min(reach, sensing_range + 2.0 * rho.max()), output_type="ndarray")
     if len(pairs) == 0:
         return floor, h_min
@@ -101,20 +102,45 @@ def separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative,
     gap = centre[i] - centre[j]
     dist = np.hypot(gap[:, 0], gap[:, 1])
     in_range = np.hypot(*(pos[i] - pos[j]).T) <= sensing_range
-    h = dist - rho[i] - rho[j] - safety_radius[i] - safety_radius[j] - margin_step[i] - margin_step[j]
-    ok = in_range & (h >= 0.0) & (dist > 0.0)
+    spread, e_hat, file = offsets_spread(pos, centre, turn_limit, side, i, j, 2.0 * (speed[i] + speed[j]) * dt_s)
+    # in file (same side, same ū: the two circles turn as one rigid body) ‖Δc‖ − ‖Δr‖, else ‖Δc‖ − ρ_i − ρ_j
+    h = (dist - np.where(file, spread, rho[i] + rho[j]) - safety_radius[i] - safety_radius[j] - margin_step[i]
+         - margin_step[j])
+    # a certified pair stays guarded through the one-step slack its margin holds ((v_i + v_j)·dt: the floor is
+    # evaluated at the measured state and held for a step, so h can dip by O(dt²) where k crosses 0), with h taken
+    # as 0 there (the full turn to the side)
+    ok = in_range & (h >= -(speed[i] + speed[j]) * dt_s) & (dist > 0.0)
     if not np.any(ok):
         return floor, h_min
-    i, j, h = i[ok], j[ok], h[ok]
+    i, j, h, file, e_hat = i[ok], j[ok], np.maximum(h[ok], 0.0), file[ok], e_hat[ok]
     n_hat = gap[ok] / dist[ok][:, None]
     for a, sign in ((i, 1.0), (j, -1.0)):                   # each robot of the pair, its own share
-        k = sign * (n_hat[:, 0] * np.cos(course[a]) + n_hat[:, 1] * np.sin(course[a]))
+        t_a = np.stack([np.cos(course[a]), np.sin(course[a])], axis=-1)
+        k = sign * np.sum(n_hat * t_a, axis=1)
+        # in file the offset's share joins: −ê·(ṙ − σū·J·r) = −ρ(σu − ū)·ê·t (ê = 0 at Δr = 0: the worst −1 below)
+        along = np.sum(e_hat * t_a, axis=1)
+        k = np.where(file, k + np.where(np.any(e_hat != 0.0, axis=1), sign * along, -1.0), k)
         lam = DECAY_TURN_RATES * turn_limit[a]
         need = np.where(k < 0.0, turn_limit[a] * (1.0 - lam * h / (2.0 * speed[a] * np.maximum(-k, 1e-12))),
                         -np.inf)
+        need = np.where(need > -turn_limit[a], need, -np.inf)          # at or below −ū: no bound
         np.maximum.at(floor, a, need)
         np.minimum.at(h_min, a, h)
     return floor, h_min
+
+
+def offsets_spread(pos, centre, turn_limit, side, i, j, near=0.0, tol=1e-9):
+    """Per pair (i, j) ‖Δr‖ (r = p − c: each robot's offset from its backup centre), ê = Δr/‖Δr‖ ((0, 0) where
+    ‖Δr‖ ≤ near: ‖Δr‖ has a corner at 0, and within a step's reach of it the sign of ê flips from step to step)
+    and whether the pair is in file: both back up to the same side at the same ū, so that the two offsets turn
+    together at σū and ‖Δr‖ stays as it is while both turn (DSCVF.md 8.7)."""
+    r = pos - centre
+    d = r[i] - r[j]
+    spread = np.hypot(d[:, 0], d[:, 1])
+    e_hat = np.where((spread > np.maximum(near, 1e-12))[:, None], d / np.maximum(spread, 1e-300)[:, None], 0.0)
+    file = (side[i] == side[j]) & (np.abs(turn_limit[i] - turn_limit[j]) <= tol * np.maximum(turn_limit[i],
+                                                                                          turn_limit[j]))
+    return spread, e_hat, file
 
 
 def guard_separation(u, pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,

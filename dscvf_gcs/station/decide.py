@@ -247,7 +247,8 @@ class Decider:
         return Decision(commands=commands, memory=memory_out, w=w_after, w_stepped=w_stepped, joined=joined,
                         blind=blind, robot_course=robot_course, u_bar=u_bar, roll_limit=roll_limit,
                         static_radius_m=static_radius, heading_rate=heading_rate, bank_cmd=bank_cmd,
-                        course_setpoint_rad=heading_setpoint_rad(robot_course, full_turn_lead(heading_rate, commands, u_bar)),
+                        course_setpoint_rad=heading_setpoint_rad(robot_course,
+                                                                 full_turn_lead(heading_rate, commands, u_bar)),
                         metres_per_w=metres_per_w, speed_target=speed_target, phase=self.phase_of(w_after, pic))
 
     def speed_targets(self, pic: FleetPicture, commands, w, joined) -> tuple[np.ndarray, np.ndarray]:

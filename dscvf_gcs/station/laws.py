@@ -49,12 +49,13 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
 
 def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     """r_c against the towers (RobotStates.static_safety_radius_m): with the tower guard (`guard: towers` or
-    `towers+aircraft`) the true r_c, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's
-    barrier closes on a tower's Q no faster than e^(−ū·t), so the roll-in lag costs a share of the clearance left, not
-    a fixed V·lag (DSCVF's trigger alone fires with a full turn grazing Q: it needs the margin;
-    docs/design/decisions/lag-margin.md). The discs of other
-    aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
-    (step()). The separation guard takes this radius too: its pair margin carries the lag (separation_options)."""
+    `towers+aircraft`) r_c + V_ground,max·GUARD_LAG_S, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S.
+    The guard's barrier closes on a tower's Q no faster than e^(−ū·t), so the lag costs a share of the clearance
+    left, but an aircraft riding the barrier at h ≈ 0 loses the roll-in of each full turn (DSCVF's trigger alone fires
+    with a full turn grazing Q: it needs the whole margin; docs/design/decisions/lag-margin.md, guard-hold.md). The
+    discs of other aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its
+    hypothesis ages (step()). The separation guard takes this radius too (its pair margin carries the lag,
+    separation_options; the roll-in share is then counted twice, on the safe side)."""
     guarded = options.guard in ("towers", "towers+aircraft")
     if not guarded:
         return np.asarray(field_radius_m, dtype=float)

@@ -111,14 +111,13 @@ START_LAG_S = 0.8   # an autopilot's turn-command lag (gains.HEADING_LAG_S): a f
 
 
 def check_start_turns(pos_m, course_rad, turn_radius_m, ground_speed_m_s, safety_radius_m, labels, period_s,
-                      lag_s: float = START_LAG_S, in_file: bool = True) -> list[Problem]:
+                      lag_s: float = START_LAG_S) -> list[Problem]:
     """Aircraft that start so close that no pair of full turns keeps them apart: for every side of each (left or
     right) the two limit circles come within r_ci + r_cj once the lag is allowed (field/separation.py's certificate,
     h = ‖c_i − c_j‖ − ρ_i − ρ_j − r_ci − r_cj − (v_i + v_j)·(dt + lag) < 0 for all four), and for one airframe (one
     ū) turning to one side the two circles turning together do too (in file, ‖c_i − c_j‖ − ‖r_i − r_j‖ in place of
-    ρ_i + ρ_j, r = p − c; DSCVF.md 8.7; only with in_file, i.e. when the separation guard flies it). From such a start
-    the separation guard has nothing to hold and two aircraft engaged together turn onto their paths through each
-    other (decisions/separation-guard.md)."""
+    ρ_i + ρ_j, r = p − c; DSCVF.md 8.7). From such a start the separation guard has nothing to hold and two aircraft
+    engaged together turn onto their paths through each other (decisions/separation-guard.md)."""
     from dscvf_gcs.field.separation import side_centres
     out = []
     n = len(pos_m)
@@ -127,8 +126,7 @@ def check_start_turns(pos_m, course_rad, turn_radius_m, ground_speed_m_s, safety
     i_all, j_all = np.triu_indices(n, 1)
     margin = (ground_speed_m_s[i_all] + ground_speed_m_s[j_all]) * (period_s + lag_s)
     turn_rate = ground_speed_m_s / turn_radius_m
-    one_rate = in_file & (np.abs(turn_rate[i_all] - turn_rate[j_all])
-                          <= 1e-9 * np.maximum(turn_rate[i_all], turn_rate[j_all]))
+    one_rate = np.abs(turn_rate[i_all] - turn_rate[j_all]) <= 1e-9 * np.maximum(turn_rate[i_all], turn_rate[j_all])
     best = np.full(len(i_all), -np.inf)
     for si in (-1.0, 1.0):
         ci = side_centres(pos_m, course_rad, turn_radius_m, si)

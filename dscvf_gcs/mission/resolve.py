@@ -160,8 +160,7 @@ def resolve_mission(mission: Mission, extra_profile_dirs: list[FsPath] | None = 
                 idx = np.flatnonzero(air)
                 found = checks.check_start_turns(start_pos[idx], start_course[idx], rho[idx],
                                                  limits.ground_speed_max_mps[idx], rc[idx],
-                                                 [labels[k] for k in idx], 1.0 / mission.control.rate_hz,
-                                                 in_file=options.guard in ("aircraft", "towers+aircraft"))
+                                                 [labels[k] for k in idx], 1.0 / mission.control.rate_hz)
                 problems += [_renumber(p, idx) for p in found]
         if not independent:     # without consensus the offsets are not held: no planned meeting to warn of
             problems += checks.check_planned_conflicts(paths, path_index, w_star, rc, options.k_s, labels)

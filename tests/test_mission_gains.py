@@ -218,22 +218,6 @@ def test_starts_from_which_no_pair_of_full_turns_keeps_two_aircraft_apart_are_re
     assert checks.check_start_turns(pos, np.array([0.0, np.pi]), rho, v, rc, labels, 0.1) == []
 
 
-def test_starts_in_file_on_one_course_are_certified_by_the_circles_turning_together():
-    """In file 100 m apart on one course, one airframe: the limit circles overlap whichever sides they take (no
-    pair of them 2ρ + 2r_c + m apart), but turning to one side at one ū they turn as one rigid body and keep the
-    100 m: h = 100 − 20 − 45 = 35 m. 60 m in file is refused as abreast is (60 < 65 m)."""
-    from dscvf_gcs.mission import checks
-    rho, v, rc = np.full(2, 76.0), np.full(2, 25.0), np.full(2, 10.0)
-    labels = ["vehicles[0] (sysid 1, aerosonde)", "vehicles[1] (sysid 2, aerosonde)"]
-    course = np.zeros(2)
-    assert checks.check_start_turns(np.array([[0.0, 0.0], [-100.0, 0.0]]), course, rho, v, rc, labels, 0.1) == []
-    assert checks.check_start_turns(np.array([[0.0, 0.0], [-60.0, 0.0]]), course, rho, v, rc, labels, 0.1)
-    # two airframes (ū unequal): only the circles, which this pair does not pass
-    mixed = checks.check_start_turns(np.array([[0.0, 0.0], [-100.0, 0.0]]), course, np.array([76.0, 120.0]), v,
-                                     rc, labels, 0.1)
-    assert len(mixed) == 1 and mixed[0].where == "vehicles[1].start"
-
-
 def test_a_mission_with_starts_in_a_row_is_refused_naming_the_vehicle():
     m = circle_mission(1200.0, n=3)
     for k, v in enumerate(m["vehicles"]):

@@ -114,10 +114,9 @@ def check_start_turns(pos_m, course_rad, turn_radius_m, ground_speed_m_s, safety
                       lag_s: float = START_LAG_S) -> list[Problem]:
     """Aircraft that start so close that no pair of full turns keeps them apart: for every side of each (left or
     right) the two limit circles come within r_ci + r_cj once the lag is allowed (field/separation.py's certificate,
-    h = ‖c_i − c_j‖ − ρ_i − ρ_j − r_ci − r_cj − (v_i + v_j)·(dt + lag) < 0 for all four), and for one airframe (one
-    ū) turning to one side the two circles turning together do too (in file, ‖c_i − c_j‖ − ‖r_i − r_j‖ in place of
-    ρ_i + ρ_j, r = p − c; DSCVF.md 8.7). From such a start the separation guard has nothing to hold and two aircraft
-    engaged together turn onto their paths through each other (decisions/separation-guard.md)."""
+    h = ‖c_i − c_j‖ − ρ_i − ρ_j − r_ci − r_cj − (v_i + v_j)·(dt + lag) < 0 for all four). From such a start the
+    separation guard has nothing to hold and two aircraft engaged together turn onto their paths through each
+    other (decisions/separation-guard.md)."""
     from dscvf_gcs.field.separation import side_centres
     out = []
     n = len(pos_m)
@@ -125,19 +124,13 @@ def check_start_turns(pos_m, course_rad, turn_radius_m, ground_speed_m_s, safety
         return out
     i_all, j_all = np.triu_indices(n, 1)
     margin = (ground_speed_m_s[i_all] + ground_speed_m_s[j_all]) * (period_s + lag_s)
-    turn_rate = ground_speed_m_s / turn_radius_m
-    one_rate = np.abs(turn_rate[i_all] - turn_rate[j_all]) <= 1e-9 * np.maximum(turn_rate[i_all], turn_rate[j_all])
     best = np.full(len(i_all), -np.inf)
     for si in (-1.0, 1.0):
         ci = side_centres(pos_m, course_rad, turn_radius_m, si)
         for sj in (-1.0, 1.0):
             cj = side_centres(pos_m, course_rad, turn_radius_m, sj)
-            centres_m = np.hypot(*(ci[i_all] - cj[j_all]).T)
-            h = (centres_m - turn_radius_m[i_all] - turn_radius_m[j_all] - safety_radius_m[i_all]
-                 - safety_radius_m[j_all] - margin)
-            if si == sj:                                   # in file: the circles turn as one rigid body
-                spread = np.hypot(*((pos_m - ci)[i_all] - (pos_m - cj)[j_all]).T)
-                h = np.where(one_rate, np.maximum(h, h + turn_radius_m[i_all] + turn_radius_m[j_all] - spread), h)
+            h = (np.hypot(*(ci[i_all] - cj[j_all]).T) - turn_radius_m[i_all] - turn_radius_m[j_all]
+                 - safety_radius_m[i_all] - safety_radius_m[j_all] - margin)
             best = np.maximum(best, h)
     for p in np.flatnonzero(best < 0):
         i, j = int(i_all[p]), int(j_all[p])

@@ -67,7 +67,7 @@ def test_the_bound_always_allows_the_full_right_turn_and_binds_only_when_the_cen
 def test_uncertified_and_uncooperative_pairs_are_left_to_the_field():
     close = fleet([[0.0, 0.0], [0.0, -50.0]], [0.0, 0.6])                 # 50 m apart, converging 34°: h < 0
     assert certificate_m(close[0], close[1]) < 0
-    assert np.all(np.isinf(separation_bound(*close, np.ones(2, bool), DT_S, 0.0, np.inf)[1]))   # in file too
+    assert np.all(np.isinf(separation_bound(*close, np.ones(2, bool), DT_S, 0.0, np.inf, in_file=True)[1]))
     u = np.array([0.2, 0.2])
     assert np.array_equal(guard_separation(u, *close, np.ones(2, bool), DT_S, 0.0, np.inf)[0], u)
     head_on = fleet([[-60.0, 0.0], [60.0, 0.0]], [0.0, np.pi])
@@ -79,17 +79,18 @@ def test_uncertified_and_uncooperative_pairs_are_left_to_the_field():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("angle_deg", [30, 60])
-def test_shallow_crossings_keep_separation_with_the_guard_and_the_certificate_holds(angle_deg):
+@pytest.mark.parametrize("in_file", [False, True])
+def test_shallow_crossings_keep_separation_with_the_guard_and_the_certificate_holds(angle_deg, in_file):
     """S2 at UAV scale: 30° and 60° crossings lose separation with the missions' options alone (-16.0 m, -7.1 m);
-    with `guard: towers+aircraft` the pair keeps 2 r_c and its h (certified at the start) never goes negative. One
-    side, one ū: the certificate is the in-file one, ‖Δc‖ − ‖Δr‖ (DSCVF.md 8.7)."""
+    with `guard: towers+aircraft` the pair keeps 2 r_c and its h (certified at the start) never goes negative: the
+    circles' h, or with `separation_in_file` (one side, one ū) ‖Δc‖ − ‖Δr‖ (DSCVF.md 8.7)."""
     from sim import kinematic
     from sim.bench import scenarios
 
     spec = scenarios.ScenarioSpec("S2", "uav", {"angle_deg": angle_deg}, 1, False)
     sc = scenarios.build(spec, 0).scenario
     sc.options = dataclasses.replace(sc.options, trigger="relative", gamma="reachable", w_episode="abreast",
-                                     guard="towers+aircraft")
+                                     guard="towers+aircraft", separation_in_file=in_file)
     result = kinematic.run(sc)
     assert kinematic.summarize(result)["fleet"]["separation_violations"] == 0
     rb = sc.robots
@@ -98,7 +99,8 @@ def test_shallow_crossings_keep_separation_with_the_guard_and_the_certificate_ho
     for pos, course in zip(result.pos_m, result.course_rad):
         c = right_centres(pos, course, rho)
         r = pos - c
-        h = np.hypot(*(c[0] - c[1])) - np.hypot(*(r[0] - r[1])) - rb.safety_radius_m.sum() - margin
+        spread = np.hypot(*(r[0] - r[1])) if in_file else rho.sum()
+        h = np.hypot(*(c[0] - c[1])) - spread - rb.safety_radius_m.sum() - margin
         assert h >= -2 * rb.speed_mps[0] * sc.dt_s        # sampled: within one step's motion of the centres
 
 
@@ -142,13 +144,13 @@ def test_a_loiter_formation_is_certified_in_file_on_the_inside_and_left_alone_on
         assert np.hypot(*(c[0] - c[1])) == pytest.approx(expected, abs=1.0)
     h_inside = 246.0 - 2 * rho - 2 * 10.0 - margin_m
     assert h_inside < 0                                      # the inside circles cannot certify the formation
-    floor_in, h_in = separation_floor(*args, -1.0)
+    floor_in, h_in = separation_floor(*args, -1.0, in_file=True)
     assert h_in == pytest.approx(np.full(4, 246.0 - rho * np.sqrt(2) - 2 * 10.0 - margin_m), abs=1.0)   # in file
-    floor_out, h_out = separation_floor(*args, 1.0)
+    floor_out, h_out = separation_floor(*args, 1.0, in_file=True)
     assert np.all(floor_out == -np.inf)                      # outside: 209 m of h, beyond the reach where it binds
 
 
-def _pursuit_flight(speed, turn_limit, guarded, seconds=150.0, lag_s=0.0, delay_s=0.0):
+def _pursuit_flight(speed, turn_limit, guarded, seconds=150.0, lag_s=0.0, delay_s=0.0, in_file=True):
     """Leader ahead weaving left and right at full rate; the trailer, 100 m behind in file on one course,
     pure-pursues it. Both apply the separation guard when `guarded` (margin lag_s); each turn command takes effect
     delay_s late. Returns the closest centre distance (m)."""
@@ -163,7 +165,8 @@ def _pursuit_flight(speed, turn_limit, guarded, seconds=150.0, lag_s=0.0, delay_
         chase = np.clip(4.0 * np.angle(np.exp(1j * (bearing - course[1]))), -turn_limit[1], turn_limit[1])
         u = np.array([weave, chase])
         if guarded:
-            u, _ = guard_separation(u, pos, course, speed, turn_limit, rc, np.ones(2, bool), DT_S, lag_s, np.inf)
+            u, _ = guard_separation(u, pos, course, speed, turn_limit, rc, np.ones(2, bool), DT_S, lag_s, np.inf,
+                                    in_file=in_file)
         queue.append(u)
         pos, course = arc_step(pos, course, speed, queue.pop(0), DT_S)
         closest = min(closest, float(np.hypot(*(pos[0] - pos[1]))))
@@ -179,7 +182,7 @@ def test_a_pair_in_file_the_circles_cannot_certify_is_certified_and_keeps_apart(
     assert certificate_m(pos, course) < 0.0                                   # the circles: not certified
     speed, turn_limit = np.array([V_MPS, 1.3 * V_MPS]), np.full(2, U_BAR)     # the trailer 30 % faster
     _, h_min = separation_floor(pos, course, speed, turn_limit, np.full(2, RC_M), np.ones(2, bool), DT_S, 0.0,
-                                np.inf, np.full(2, -1.0))
+                                np.inf, np.full(2, -1.0), in_file=True)
     assert np.all(np.isfinite(h_min)) and h_min[0] > 0.0                      # certified in file
     assert _pursuit_flight(speed, turn_limit, guarded=False) < 2 * RC_M       # the pursuit alone runs it down
     assert _pursuit_flight(speed, turn_limit, guarded=True) >= 2 * RC_M
@@ -193,7 +196,7 @@ def test_in_file_needs_one_turn_rate_and_the_lag_within_its_margin():
     pos, course = np.array([[0.0, 0.0], [-100.0, 0.0]]), np.zeros(2)
     speed = np.array([V_MPS, 1.3 * V_MPS])
     floor, h_min = separation_floor(pos, course, speed, np.array([U_BAR, 0.8 * U_BAR]), np.full(2, RC_M),
-                                    np.ones(2, bool), DT_S, 0.0, np.inf, np.full(2, -1.0))
+                                    np.ones(2, bool), DT_S, 0.0, np.inf, np.full(2, -1.0), in_file=True)
     assert np.all(np.isinf(h_min)) and np.all(np.isneginf(floor))
     same = np.full(2, U_BAR)
     assert _pursuit_flight(speed, same, guarded=True, delay_s=3.0) < 2 * RC_M

@@ -403,7 +403,7 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
         side = backup_sides(np.array([p.turning_sign() for p in paths])[robots.path_index])
         u, changed = guard_separation(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, rc_static_n,
                                       _cooperative_robots(robots, sensed), dt_s, options.separation_lag_s,
-                                      options.sensing_range_m / scale, side)
+                                      options.sensing_range_m / scale, side, options.separation_in_file)
         saturated = saturated | (changed & (np.abs(u) >= robots.turn_limit_rps))
         avoiding = avoiding | changed
     if options.guard in ("towers", "towers+aircraft"):

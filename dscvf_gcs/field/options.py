@@ -69,6 +69,7 @@ class FieldOptions:
                                          # | "aircraft" (pairs of commanded robots keep a certificate, separation.py)
                                          # | "towers+aircraft" (both)
     separation_lag_s: float = 0.0        # `aircraft` guard: sensing latency + roll-in lag in its margin (separation.py)
+    separation_in_file: bool = False     # `aircraft` guard: pairs of one side and one ū by ‖Δc‖ − ‖Δr‖ (DSCVF.md 8.7)
     w_substep_s: float = float("inf")    # step 10: a longer dt integrates w in sub-steps of at most this (seconds)
 
     def __post_init__(self):

@@ -68,17 +68,17 @@ def backup_sides(path_turning: np.ndarray) -> np.ndarray:
 
 
 def separation_bound(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,
-                     side=None):
+                     side=None, in_file=False):
     """Per robot the largest turn rate the guard allows (+inf: unconstrained) and its smallest certified h (+inf
     when it has no certified pair), all robots backing up to the right (see separation_floor)."""
     n = len(pos)
     floor, h_min = separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s,
-                                    sensing_range, np.full(n, -1.0) if side is None else side)
+                                    sensing_range, np.full(n, -1.0) if side is None else side, in_file)
     return -floor, h_min
 
 
 def separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,
-                     side):
+                     side, in_file=False):
     """Per robot the least σ·u the guard allows (σ its backup side; −inf: unconstrained) and its smallest certified
     h (+inf when it has no certified pair). One unit system throughout; cooperative (N,) bool: robots that apply the
     rule. With the backup u = σ·ū the centre c = p + σρ·n stands still (ċ = (v − σρu)·t); robot i's share of ḣ,
@@ -103,6 +103,7 @@ def separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative,
     dist = np.hypot(gap[:, 0], gap[:, 1])
     in_range = np.hypot(*(pos[i] - pos[j]).T) <= sensing_range
     spread, e_hat, file = offsets_spread(pos, centre, turn_limit, side, i, j, 2.0 * (speed[i] + speed[j]) * dt_s)
+    file &= bool(in_file)
     # in file (same side, same ū: the two circles turn as one rigid body) ‖Δc‖ − ‖Δr‖, else ‖Δc‖ − ρ_i − ρ_j
     h = (dist - np.where(file, spread, rho[i] + rho[j]) - safety_radius[i] - safety_radius[j] - margin_step[i]
          - margin_step[j])
@@ -144,12 +145,12 @@ def offsets_spread(pos, centre, turn_limit, side, i, j, near=0.0, tol=1e-9):
 
 
 def guard_separation(u, pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s, sensing_range,
-                     side=None):
+                     side=None, in_file=False):
     """u (N,) moved to the separation floor on each robot's backup side (default: right); returns (u, changed)."""
     n = len(u)
     side = np.full(n, -1.0) if side is None else np.broadcast_to(np.asarray(side, dtype=float), (n,))
     floor, _ = separation_floor(pos, course, speed, turn_limit, safety_radius, cooperative, dt_s, lag_s,
-                                sensing_range, side)
+                                sensing_range, side, in_file)
     signed = np.minimum(np.maximum(side * u, floor), turn_limit)
     new_u = side * signed
     return new_u, np.abs(new_u - u) > 1e-12

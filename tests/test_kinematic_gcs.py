@@ -22,7 +22,7 @@ CROSSING = """\
 name: crossing
 origin: {lat_deg: -35.3632621, lon_deg: 149.1652374, alt_amsl_m: 584}
 path: {type: line, start_m: [-1500, 0], end_m: [1500, 0]}
-field: {avoidance: off}
+field: {avoidance: off, guard: off}
 coordination: {graph: {edges: [[1, 2]]}, offsets: [0, 0]}
 vehicles:
   - {sysid: 1, type: aerosonde, start: {pos_m: [-1000, 0], course_deg: 0}}

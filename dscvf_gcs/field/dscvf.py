@@ -409,8 +409,10 @@ def dscvf_step(paths, robots: RobotStates, w_mem: FieldMemory, obstacles: Obstac
     if options.guard in ("towers", "towers+aircraft"):
         towers = np.flatnonzero(pairs.kind != KIND_SENSED)      # every tower within reach (candidate_pairs)
         if len(towers):
+            # the roll-in of the guard's full turn: each tower's radius grown by v·tower_lag_s (section 8.4)
+            grown = pairs.repulsive_n[towers] + v_n[r[towers]] * options.tower_lag_s
             u, changed = guard_turn(u, pos_n, robots.course_rad, v_n, robots.turn_limit_rps, r[towers],
-                                    pairs.center_n[towers], pairs.repulsive_n[towers], dt_s)
+                                    pairs.center_n[towers], grown, dt_s)
             saturated = saturated | (changed & (np.abs(u) >= robots.turn_limit_rps))
             avoiding = avoiding | changed          # the guard turned it away from a tower: it is avoiding
     # outputs and 10. w ← w + ẇ·dt

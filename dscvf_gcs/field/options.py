@@ -70,6 +70,7 @@ class FieldOptions:
                                          # | "towers+aircraft" (both)
     separation_lag_s: float = 0.0        # `aircraft` guard: sensing latency + roll-in lag in its margin (separation.py)
     separation_in_file: bool = False     # `aircraft` guard: pairs of one side and one ū by ‖Δc‖ − ‖Δr‖ (DSCVF.md 8.7)
+    tower_lag_s: float = 0.0             # `towers` guard: each tower's repulsive radius grows by v·this (DSCVF.md 8.4)
     w_substep_s: float = float("inf")    # step 10: a longer dt integrates w in sub-steps of at most this (seconds)
 
     def __post_init__(self):
@@ -77,7 +78,7 @@ class FieldOptions:
                      "w_substep_s"):
             _check_positive(name, getattr(self, name))
         for name in ("k1", "k2", "k_c", "k_r", "k_s", "bump_a", "bump_b", "exit_margin",
-                     "gamma_margin_m", "separation_lag_s"):
+                     "gamma_margin_m", "separation_lag_s", "tower_lag_s"):
             _check_positive(name, getattr(self, name), allow_zero=True)
         if isinstance(self.gamma, str):
             if self.gamma not in GAMMA_MODES:

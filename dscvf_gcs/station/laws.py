@@ -49,28 +49,27 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
 
 def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     """r_c against the towers (RobotStates.static_safety_radius_m): with the tower guard (`guard: towers` or
-    `towers+aircraft`) r_c + V_ground,max·GUARD_LAG_S, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S.
-    The guard's barrier closes on a tower's Q no faster than e^(−ū·t), so the lag costs a share of the clearance
-    left, but an aircraft riding the barrier at h ≈ 0 loses the roll-in of each full turn (DSCVF's trigger alone fires
-    with a full turn grazing Q: it needs the whole margin; docs/design/decisions/lag-margin.md, guard-hold.md). The
-    discs of other aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its
-    hypothesis ages (step()). The separation guard takes this radius too (its pair margin carries the lag,
-    separation_options; the roll-in share is then counted twice, on the safe side)."""
+    `towers+aircraft`) the true r_c, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's
+    barrier closes on a tower's Q no faster than e^(−ū·t), so the lag costs a share of the clearance left, but an
+    aircraft riding the barrier at h ≈ 0 loses the roll-in of each full turn: the guard grows each tower by
+    v·GUARD_LAG_S itself (FieldOptions.tower_lag_s, separation_options; DSCVF's trigger alone fires with a full turn
+    grazing Q: it needs the whole margin; docs/design/decisions/lag-margin.md, guard-hold.md). The discs of other
+    aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
+    (step()). The separation guard takes this radius too: its pair margin carries the lag (separation_options)."""
     guarded = options.guard in ("towers", "towers+aircraft")
-    if not guarded:
-        return np.asarray(field_radius_m, dtype=float)
-    safety = np.asarray(safety_radius_m, dtype=float)
-    # the guard's margin: V_ground,max·GUARD_LAG_S (the field radius carries V_ground,max·TRACKING_LAG_S)
-    return safety + (np.asarray(field_radius_m, dtype=float) - safety) * (GUARD_LAG_S / TRACKING_LAG_S)
+    return np.asarray(safety_radius_m if guarded else field_radius_m, dtype=float)
 
 
 def separation_options(options):
     """With the separation guard the station's lag (TRACKING_LAG_S) is in the pair certificate's margin
-    m = (v_i + v_j)·(dt + lag), at least (field/separation.py): the lag-margin radius would count it twice."""
-    if options.guard not in ("aircraft", "towers+aircraft") or options.separation_lag_s >= TRACKING_LAG_S:
-        return options
+    m = (v_i + v_j)·(dt + lag), at least (field/separation.py): the lag-margin radius would count it twice. With the
+    tower guard each tower grows by v·GUARD_LAG_S, at least (FieldOptions.tower_lag_s)."""
     from dataclasses import replace
-    return replace(options, separation_lag_s=TRACKING_LAG_S)
+    if options.guard in ("aircraft", "towers+aircraft") and options.separation_lag_s < TRACKING_LAG_S:
+        options = replace(options, separation_lag_s=TRACKING_LAG_S)
+    if options.guard in ("towers", "towers+aircraft") and options.tower_lag_s < GUARD_LAG_S:
+        options = replace(options, tower_lag_s=GUARD_LAG_S)
+    return options
 
 
 def engage_clearance_m(pos_m, course_rad, ground_speed_mps, rho_m, center_m, repulsive_m) -> np.ndarray:

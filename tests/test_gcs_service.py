@@ -365,16 +365,18 @@ def test_towers_are_judged_against_the_true_safety_radius_only_with_the_guard(st
 
 def test_the_separation_guard_carries_the_stations_lag_in_its_pair_margin():
     """guard: aircraft takes the true r_c (its margin (v_i + v_j)·(dt + lag) is the lag allowance): the station
-    raises separation_lag_s to TRACKING_LAG_S, never lowers a larger one, and leaves other guards alone."""
-    import dataclasses
-
+    raises separation_lag_s to TRACKING_LAG_S, never lowers a larger one; the tower guard's tower_lag_s is raised to
+    GUARD_LAG_S the same way; a guard that is off is left alone."""
     from dscvf_gcs.field import FieldOptions
-    from dscvf_gcs.station.laws import TRACKING_LAG_S, separation_options
+    from dscvf_gcs.station.laws import GUARD_LAG_S, TRACKING_LAG_S, separation_options
     assert separation_options(FieldOptions(guard="aircraft")).separation_lag_s == TRACKING_LAG_S
-    assert separation_options(FieldOptions(guard="towers+aircraft", separation_lag_s=3.0)).separation_lag_s == 3.0
-    towers = FieldOptions(guard="towers")
-    assert separation_options(towers) is towers
-    assert dataclasses.replace(towers).separation_lag_s == 0.0
+    assert separation_options(FieldOptions(guard="aircraft")).tower_lag_s == 0.0
+    both = separation_options(FieldOptions(guard="towers+aircraft", separation_lag_s=3.0, tower_lag_s=2.0))
+    assert (both.separation_lag_s, both.tower_lag_s) == (3.0, 2.0)
+    towers = separation_options(FieldOptions(guard="towers"))
+    assert (towers.separation_lag_s, towers.tower_lag_s) == (0.0, GUARD_LAG_S)
+    off = FieldOptions(guard="off")
+    assert separation_options(off) is off
 
 
 def test_the_speed_law_stays_inside_the_autopilots_airspeed_range():

@@ -14,6 +14,7 @@ from dscvf_gcs.mission.frame import course_rad_to_heading_deg
 
 BANK_MIN_RATE_HZ = 5.0           # SET_ATTITUDE_TARGET times out after 3 s: stream at >= 5 Hz
 HEADING_LOOP_TAU_S = 2.5         # the autopilot's heading loop is ~first order, τ 2-3 s (AUTOPILOT_MAVLINK.md)
+GUARD_LAG_S = 0.8                # the tower guard's r_c grows by V_ground,max·this: the roll-in of its full turn
 TRACKING_LAG_S = 1.5             # roll-in and link latency: the field sees each safety radius grown by
                                  # V_ground,max·lag (docs/design/decisions/lag-margin.md)
 SPEED_RESEND_MPS = 0.1           # airspeed setpoints: re-sent on a change larger than this ...
@@ -49,9 +50,10 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
 def static_safety_radius_m(safety_radius_m, field_radius_m, options):
     """r_c against the towers (RobotStates.static_safety_radius_m): with the tower guard (`guard: towers` or
     `towers+aircraft`) the true r_c, else the lag-margin radius r_c + V_ground,max·TRACKING_LAG_S. The guard's
-    barrier closes on a tower's Q no faster than e^(−ū·t), so the roll-in lag costs a share of the clearance left, not
-    a fixed V·lag (DSCVF's trigger alone fires with a full turn grazing Q: it needs the margin;
-    docs/design/decisions/lag-margin.md). The discs of other
+    barrier closes on a tower's Q no faster than e^(−ū·t), so the lag costs a share of the clearance left, but an
+    aircraft riding the barrier at h ≈ 0 loses the roll-in of each full turn: the guard grows each tower by
+    v·GUARD_LAG_S itself (FieldOptions.tower_lag_s, separation_options; DSCVF's trigger alone fires with a full turn
+    grazing Q: it needs the whole margin; docs/design/decisions/lag-margin.md, guard-hold.md). The discs of other
     aircraft keep the margin: they are not guarded. An aircraft steered blind gets it back as its hypothesis ages
     (step()). The separation guard takes this radius too: its pair margin carries the lag (separation_options)."""
     guarded = options.guard in ("towers", "towers+aircraft")
@@ -60,11 +62,14 @@ def static_safety_radius_m(safety_radius_m, field_radius_m, options):
 
 def separation_options(options):
     """With the separation guard the station's lag (TRACKING_LAG_S) is in the pair certificate's margin
-    m = (v_i + v_j)·(dt + lag), at least (field/separation.py): the lag-margin radius would count it twice."""
-    if options.guard not in ("aircraft", "towers+aircraft") or options.separation_lag_s >= TRACKING_LAG_S:
-        return options
+    m = (v_i + v_j)·(dt + lag), at least (field/separation.py): the lag-margin radius would count it twice. With the
+    tower guard each tower grows by v·GUARD_LAG_S, at least (FieldOptions.tower_lag_s)."""
     from dataclasses import replace
-    return replace(options, separation_lag_s=TRACKING_LAG_S)
+    if options.guard in ("aircraft", "towers+aircraft") and options.separation_lag_s < TRACKING_LAG_S:
+        options = replace(options, separation_lag_s=TRACKING_LAG_S)
+    if options.guard in ("towers", "towers+aircraft") and options.tower_lag_s < GUARD_LAG_S:
+        options = replace(options, tower_lag_s=GUARD_LAG_S)
+    return options
 
 
 def engage_clearance_m(pos_m, course_rad, ground_speed_mps, rho_m, center_m, repulsive_m) -> np.ndarray:

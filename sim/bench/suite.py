@@ -1,14 +1,16 @@
 """Benchmark: DSCVF against the strongest baselines on the scenario suite S0–S7 (BENCHMARKS.md).
 
     python -m sim.bench [--quick] [--out DIR] [--families S1 S4] [--scales paper uav] [--methods dscvf cbf]
-                        [--seeds K] [--max-duration S] [--no-plots]
+                        [--seeds K] [--max-duration S] [--no-plots] [--engine local|ray] [--workers K]
     python -m sim.bench --cost [--sizes 10 100 1000] [--out DIR]
     python -m sim.bench merge OUT DIR1 DIR2 ...      (one report from runs made in parallel)
 
 Every method flies the same seeded scenarios in the kinematic simulator (sim.kinematic.run) behind `dscvf_step`'s
 signature, with the same turn-rate limit ū: a demand beyond ū is clipped and counted. Prints method × scenario
 tables (violations, success rate, min separation / clearance, path and coordination errors, detour ratio,
-saturation, clipped demand), writes DIR/bench.json, DIR/tables.md and DIR/plots/*.png. `--cost` times each
+saturation, clipped demand), writes DIR/bench.json, DIR/tables.md and DIR/plots/*.png. Each flight is one sim.engine
+task (a local process pool or Ray tasks; a flight whose process died is run again); bench.json is rewritten with the
+finished runs as they come (`complete: false` until the end and after an interrupt). `--cost` times each
 controller per aircraft-step for N = 10, 100, 1000 (single thread) and fits the growth exponent.
 """
 from __future__ import annotations
@@ -32,6 +34,7 @@ from sim.bench.baselines.cbf_filter import cbf_filter_step  # noqa: E402
 from sim.bench.baselines.composite_gvf import composite_gvf_step  # noqa: E402
 from sim.bench.baselines.gvf_only import gvf_only_step  # noqa: E402
 from sim.bench.baselines.orca import orca_step  # noqa: E402
+from sim.engine import ENGINES  # noqa: E402
 from sim.kinematic import metrics  # noqa: E402
 
 # ---------------------------------------------------------------- methods
@@ -374,37 +377,73 @@ def plot_success(runs, methods, out_png):
 
 
 # ---------------------------------------------------------------- the quality benchmark
+def flight_task(spec, seed: int, quick: bool, method: str, max_duration_s, keep_result: bool) -> dict:
+    """One sim.engine task: one method flying one seed of one scenario row; its run row (with `_result`, the
+    RunResult for the plots, when keep_result)."""
+    t0 = time.perf_counter()
+    r = run_one(method, scenarios.build(spec, seed, quick=quick), max_duration_s)
+    if not keep_result:
+        del r["_result"]
+    r["task_wall_s"] = time.perf_counter() - t0
+    return r
+
+
+def suite_jobs(specs, methods, seeds=None, quick=False, max_duration_s=None, plots=True) -> dict:
+    """(row, seed, method) -> flight_task arguments, in the order the tables list them."""
+    jobs = {}
+    for k, spec in enumerate(specs):
+        for seed in range(seeds if seeds is not None else (1 if quick else spec.seeds)):
+            for j, m in enumerate(methods):
+                jobs[(k, seed, j)] = (spec, seed, quick, m, max_duration_s, plots and seed == 0)
+    return jobs
+
+
 def run_suite(specs, methods, seeds=None, quick=False, max_duration_s=None, out_dir=None, plots=True,
-              progress=True) -> dict:
-    runs = []
+              progress=True, engine="local", workers=1, on_run=None) -> dict:
+    """Every (row, seed, method) flight as one sim.engine task; runs in table order whatever order they finish in.
+    on_run(runs so far) is called as each finishes (the streamed bench.json). A flight that raises is a failed run
+    row with its error; a flight whose process died is run again (sim.engine.RETRIES) before it counts as lost."""
+    from sim import engine as bench_engine
     out = FsPath(out_dir) if out_dir else None
     if out and plots:
         (out / "plots").mkdir(parents=True, exist_ok=True)
-    for spec in specs:
-        n_seeds = seeds if seeds is not None else (1 if quick else spec.seeds)
-        first = {}
-        for seed in range(n_seeds):
-            built = scenarios.build(spec, seed, quick=quick)
-            for m in methods:
-                t0 = time.perf_counter()
-                r = run_one(m, built, max_duration_s)
-                if seed == 0:
-                    first[m] = r["_result"]
-                del r["_result"]
-                runs.append(r)
-                if progress:
-                    print(f"{spec.name} seed {seed} {m:>10}: viol {r['violations']:>3} success {r['success']!s:>5} "
-                          f"min sep {_fmt(r['min_separation_m'], '{:.3g}'):>7} clear "
-                          f"{_fmt(r['min_clearance_m'], '{:.3g}'):>7} ({time.perf_counter() - t0:.1f} s)",
-                          file=sys.stderr)
-        if out and plots and len(built.scenario.w0) <= 64:
-            plot_scenario(first, out / "plots" / f"{spec.name}.png")
-    names = list(dict.fromkeys(r["scenario"] for r in runs))
-    agg = {(m, s): aggregate([r for r in runs if r["method"] == m and r["scenario"] == s])
+    jobs = suite_jobs(specs, methods, seeds, quick, max_duration_s, plots)
+    done = {}
+    first = {}                                           # row index -> {method: RunResult of seed 0}
+    for key, outcome in bench_engine.run(flight_task, jobs, engine, workers):
+        spec, seed, _, m = jobs[key][:4]
+        if isinstance(outcome, bench_engine.Done):
+            r = outcome.value
+            result = r.pop("_result", None)
+            if result is not None:
+                first.setdefault(key[0], {})[m] = result
+        else:
+            r = {"method": m, "scenario": spec.name, "family": spec.family, "scale": spec.scale, "seed": seed,
+                 "error": outcome.error, "lost": isinstance(outcome, bench_engine.Lost)}
+        if outcome.attempts > 1:
+            r["attempts"] = outcome.attempts
+        done[key] = r
+        if progress:
+            print(f"{spec.name} seed {seed} {m:>10}: " + (f"error {r['error']}" if "error" in r else
+                  f"viol {r['violations']:>3} success {r['success']!s:>5} min sep "
+                  f"{_fmt(r['min_separation_m'], '{:.3g}'):>7} clear {_fmt(r['min_clearance_m'], '{:.3g}'):>7} "
+                  f"({r['task_wall_s']:.1f} s)"), file=sys.stderr)
+        if on_run is not None:
+            on_run([done[k] for k in sorted(done)])
+    runs = [done[k] for k in sorted(done)]
+    if out and plots:
+        for k, results in sorted(first.items()):
+            if len(next(iter(results.values())).scenario.w0) <= 64:
+                ordered = {m: results[m] for m in methods if m in results}
+                plot_scenario(ordered, out / "plots" / f"{specs[k].name}.png")
+    flown = [r for r in runs if "error" not in r]
+    names = list(dict.fromkeys(r["scenario"] for r in flown))
+    agg = {(m, s): aggregate([r for r in flown if r["method"] == m and r["scenario"] == s])
            for m in methods for s in names}
-    if out and plots and runs:
-        plot_success(runs, methods, out / "plots" / "success_by_family.png")
-    return {"runs": runs, "aggregate": agg, "scenarios": names, "methods": list(methods)}
+    if out and plots and flown:
+        plot_success(flown, methods, out / "plots" / "success_by_family.png")
+    return {"runs": runs, "aggregate": agg, "scenarios": names, "methods": list(methods),
+            "errors": [r for r in runs if "error" in r]}
 
 
 # ---------------------------------------------------------------- cost
@@ -473,6 +512,8 @@ def build_parser():
     p.add_argument("--steps", type=int, default=100, help="--cost: timed steps per size")
     p.add_argument("--warmup", type=int, default=50, help="--cost: untimed steps first")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--engine", choices=ENGINES, default="local", help="local process pool or Ray tasks (one a flight)")
+    p.add_argument("--workers", type=int, default=1, help="parallel flights (1: in this process)")
     return p
 
 
@@ -482,6 +523,9 @@ def main(argv=None) -> int:
         return merge_main(argv[1:])
     args = build_parser().parse_args(argv)
     methods = args.methods or list(METHODS)
+    if args.workers < 1:
+        print("error: --workers must be >= 1. Fix: e.g. --workers 2", file=sys.stderr)
+        return 2
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         print(f"error: --methods {unknown[0]!r} is unknown. Fix: use some of {', '.join(METHODS)}", file=sys.stderr)
@@ -504,15 +548,47 @@ def main(argv=None) -> int:
         print("error: no scenario matches the filters. Fix: check --families/--scales/--scenarios", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    res = run_suite(specs, methods, seeds=args.seeds, quick=args.quick, max_duration_s=args.max_duration,
-                    out_dir=out, plots=not args.no_plots)
-    doc = {"benchmark": "control quality", "quick": args.quick, "methods": methods,
-           "scenarios": [s.to_dict() | {"name": s.name} for s in specs],
+    head = {"benchmark": "control quality", "quick": args.quick, "methods": methods,
+            "scenarios": [s.to_dict() | {"name": s.name} for s in specs], "engine": args.engine,
+            "workers": args.workers}
+    stream = Streamer(out, head, t0)
+    try:
+        res = run_suite(specs, methods, seeds=args.seeds, quick=args.quick, max_duration_s=args.max_duration,
+                        out_dir=out, plots=not args.no_plots, engine=args.engine, workers=args.workers,
+                        on_run=stream)
+    except KeyboardInterrupt:                      # keep what has finished: bench.json with complete: false
+        stream.write(stream.runs)
+        print(f"interrupted; {out}/bench.json holds the {len(stream.runs)} finished runs", file=sys.stderr)
+        return 130
+    doc = {**head, "complete": True,
            "aggregate": [{"method": m, "scenario": s, **a} for (m, s), a in res["aggregate"].items()],
-           "runs": res["runs"], "wall_time_s": time.perf_counter() - t0}
+           "runs": res["runs"], "errors": len(res["errors"]), "wall_time_s": time.perf_counter() - t0}
     write_report(doc, out)
     print(f"wrote {out}/bench.json, tables.md" + ("" if args.no_plots else ", plots/"), file=sys.stderr)
     return 0
+
+
+WRITE_EVERY_S = 2.0     # the streamed bench.json is rewritten at most this often while runs finish
+
+
+class Streamer:
+    """on_run for run_suite: bench.json with the finished runs (`complete: false`, no aggregate yet)."""
+
+    def __init__(self, out: FsPath, head: dict, t0: float):
+        self.out, self.head, self.t0, self.written, self.runs = out, head, t0, 0.0, []
+
+    def __call__(self, runs: list[dict]) -> None:
+        self.runs = runs
+        if time.perf_counter() - self.written >= WRITE_EVERY_S:
+            self.write(runs)
+
+    def write(self, runs: list[dict]) -> None:
+        doc = {**self.head, "complete": False, "aggregate": [], "runs": runs,
+               "wall_time_s": time.perf_counter() - self.t0}
+        tmp = self.out / "bench.json.tmp"
+        tmp.write_text(json.dumps(kinematic.json_safe(doc), indent=1, allow_nan=False))
+        tmp.replace(self.out / "bench.json")
+        self.written = time.perf_counter()
 
 
 def write_report(doc: dict, out: FsPath) -> str:
@@ -520,8 +596,9 @@ def write_report(doc: dict, out: FsPath) -> str:
     methods = doc["methods"]
     agg = {(a["method"], a["scenario"]): a for a in doc["aggregate"]}
     names = [s["name"] for s in doc["scenarios"] if any(k[1] == s["name"] for k in agg)]
+    flown = [r for r in doc["runs"] if "error" not in r]
     md = "### Success rate / violations per run, per family\n\n" + \
-        family_summary_markdown(doc["runs"], methods) + "\n\n" + tables_markdown(agg, methods, names)
+        family_summary_markdown(flown, methods) + "\n\n" + tables_markdown(agg, methods, names)
     print(md)
     (out / "tables.md").write_text(md)
     (out / "bench.json").write_text(json.dumps(kinematic.json_safe(doc), indent=1, allow_nan=False))

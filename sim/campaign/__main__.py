@@ -4,8 +4,10 @@
                            [--sitl M] [--duration S]
 
 Writes DIR/missions/*.yaml (each one `dscvf-gcs validate` reads), DIR/campaign.json (totals and one row per mission)
-and DIR/report.md with its figures (DIR/plots/). The same seed writes byte-identical missions and the same
-campaign.json apart from its timing fields (`*wall_s`, `started_utc`).
+and DIR/report.md with its figures (DIR/plots/). One sim.engine task per flight, model and rig flights alike (a local
+process pool or Ray tasks; a task whose process died is run again). campaign.json is rewritten with the finished rows
+as they come, `complete: false` until the end and after an interrupt. The same seed writes byte-identical missions
+and the same campaign.json apart from its timing fields (`*wall_s`, `started_utc`) and `attempts`.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from sim.campaign.generate import write_missions
 DEFAULT_DURATION_S = 120.0
 WORST_PLOTTED = 5
 PROGRESS_EVERY = 50
+WRITE_EVERY_S = 2.0      # campaign.json is rewritten with the finished rows at most this often (and at the end)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,16 +50,24 @@ def main(argv=None) -> int:
     t0 = time.time()
     files = write_missions(args.seed, args.count, out / "missions")
     jobs = [(k, str(f), args.seed, args.duration) for k, f in enumerate(files)]
-    engine = runner.run_ray(jobs, args.workers) if args.engine == "ray" else runner.run_local(jobs, args.workers)
     rows: list[dict] = []
-    for row in engine:
-        rows.append(row)
-        if len(rows) % PROGRESS_EVERY == 0 or len(rows) == len(jobs):
-            print(f"campaign: {len(rows)}/{len(jobs)} missions, {time.time() - t0:.0f} s", file=sys.stderr)
-            write_json(out, campaign_dict(args, rows, t0, complete=len(rows) == len(jobs)))
-    rows.sort(key=lambda r: r["index"])
-    if args.sitl:
-        fly_sitl_leg(args, out, rows)
+    written = time.time()
+    try:
+        for row in runner.run_engine(jobs, args.engine, args.workers):
+            rows.append(row)
+            if len(rows) % PROGRESS_EVERY == 0 or len(rows) == len(jobs):
+                print(f"campaign: {len(rows)}/{len(jobs)} missions, {time.time() - t0:.0f} s", file=sys.stderr)
+            if time.time() - written >= WRITE_EVERY_S or len(rows) == len(jobs):
+                write_json(out, campaign_dict(args, rows, t0, complete=False))
+                written = time.time()
+        rows.sort(key=lambda r: r["index"])
+        if args.sitl:
+            fly_sitl_leg(args, out, rows)
+    except KeyboardInterrupt:                       # keep what has finished: campaign.json with complete: false
+        write_json(out, campaign_dict(args, rows, t0, complete=False))
+        print(f"campaign: interrupted; {out / 'campaign.json'} holds the {len(rows)} finished missions "
+              "(the same --seed flies the same missions again)", file=sys.stderr)
+        return 130
     campaign = campaign_dict(args, rows, t0, complete=True)
     if not args.no_report:
         campaign["worst"] = report.worst(rows, WORST_PLOTTED)
@@ -71,10 +82,14 @@ def main(argv=None) -> int:
 
 
 def fly_sitl_leg(args, out: FsPath, rows: list[dict]) -> None:
-    for row in sitl.choose(rows, args.sitl, args.seed):
-        folder = out / "sitl" / FsPath(row["file"]).stem
-        print(f"campaign: rig flight of {row['file']}", file=sys.stderr)
-        row["sitl"] = sitl.fly_sitl(out / "missions" / row["file"], folder, args.duration)
+    """The rig flights, one sim.engine task each (spread over the workers like the model flights)."""
+    from sim import engine
+    chosen = {row["index"]: row for row in sitl.choose(rows, args.sitl, args.seed)}
+    jobs = {index: (str(out / "missions" / row["file"]), str(out / "sitl" / FsPath(row["file"]).stem),
+                    args.duration) for index, row in chosen.items()}
+    for index, outcome in engine.run(sitl.fly_sitl, jobs, args.engine, args.workers):
+        print(f"campaign: rig flight of {chosen[index]['file']} finished", file=sys.stderr)
+        chosen[index]["sitl"] = outcome.value if isinstance(outcome, engine.Done) else {"error": outcome.error}
 
 
 def campaign_dict(args, rows: list[dict], t0: float, complete: bool) -> dict:
@@ -93,6 +108,7 @@ def campaign_dict(args, rows: list[dict], t0: float, complete: bool) -> dict:
         "refused": sum(r.get("refused") is not None for r in rows),
         "flown": len(flown),
         "errors": sum(bool(r.get("error")) for r in rows),
+        "lost": sum(bool(r.get("lost")) for r in rows),
         "separation_violations": total("separation_violations"),
         "obstacle_violations": total("obstacle_violations"),
         "curvature_violations": total("curvature_violations"),

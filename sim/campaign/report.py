@@ -27,6 +27,9 @@ def mission_row(r: dict) -> dict:
         row["violations"] = {k.removesuffix("_violations"): f[k] for k in VIOLATIONS}
     if "sitl" in r:
         row["sitl"] = r["sitl"]
+    for k in ("attempts", "lost"):          # sim.engine: a task run again after its process died, or lost
+        if r.get(k):
+            row[k] = r[k]
     return row
 
 

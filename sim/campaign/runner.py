@@ -1,19 +1,13 @@
-"""Validate and fly a folder of campaign missions: one task per mission, on a local process pool or as Ray tasks.
+"""Validate and fly a folder of campaign missions: one sim.engine task per mission (local process pool or Ray).
 
 A task never raises: a refusal records the first error line, a flight that raises records its error, both in the
 mission's row. Rows come back as they finish and are ordered by mission index.
 """
 from __future__ import annotations
 
-import os
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path as FsPath
-
-RAY_RETRIES = 2     # Ray re-runs a task only when its worker died (infrastructure), never on the task's own error
-RAY_HINT = "the ray engine needs Ray. Fix: pip install -e '.[ray]'"
 
 
 def mission_task(index: int, file: str, seed: int, duration_s: float) -> dict:
@@ -90,40 +84,33 @@ def _starts_on_path(geometry, mission) -> bool:
     return bool(np.all(gaps < ON_PATH_M + float(np.max(np.hypot(*np.diff(pts, axis=0).T)))))
 
 
+def run_engine(jobs: list[tuple], engine: str = "local", workers: int = 1):
+    """Yield rows as they finish, one sim.engine task per mission; `jobs` are mission_task argument tuples. A task
+    whose process died is run again (sim.engine.RETRIES); after that its row says `lost` with the error."""
+    from sim import engine as campaign_engine
+    by_index = {job[0]: job for job in jobs}
+    for index, outcome in campaign_engine.run(mission_task, by_index, engine, workers):
+        yield outcome_row(by_index[index], outcome)
+
+
+def outcome_row(job: tuple, outcome) -> dict:
+    """The mission's row from a sim.engine outcome: the task's own row, or an error row when it raised or was lost."""
+    from sim.engine import Done, Lost
+    if isinstance(outcome, Done):
+        row = outcome.value
+    else:
+        row = {"index": job[0], "file": FsPath(job[1]).name, "refused": None, "flight": None,
+               "error": outcome.error, "lost": isinstance(outcome, Lost)}
+    if outcome.attempts > 1:
+        row["attempts"] = outcome.attempts
+    return row
+
+
 def run_local(jobs: list[tuple], workers: int):
-    """Yield rows as they finish; `jobs` are mission_task argument tuples. workers=1 runs in this process."""
-    if workers <= 1:
-        for job in jobs:
-            yield mission_task(*job)
-        return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(mission_task, *job): job for job in jobs}
-        for future in as_completed(futures):
-            try:
-                yield future.result()
-            except BrokenProcessPool as exc:      # a worker died: the mission's row says so (infrastructure)
-                index, file = futures[future][:2]
-                yield {"index": index, "file": FsPath(file).name, "refused": None, "flight": None,
-                       "error": f"worker died: {exc}"}
+    """run_engine on the local process pool (workers=1: in this process)."""
+    return run_engine(jobs, "local", workers)
 
 
 def run_ray(jobs: list[tuple], workers: int | None):
-    """Yield rows as they finish, one Ray task per flight (retried only when its worker dies)."""
-    try:
-        import ray
-    except ImportError:
-        raise SystemExit(f"error: {RAY_HINT}") from None
-    if not ray.is_initialized():
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", ""), "MPLBACKEND": "Agg"}})
-    task = ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False)(mission_task)
-    pending = {task.remote(*job): job for job in jobs}
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        for ref in done:
-            job = pending.pop(ref)
-            try:
-                yield ray.get(ref)
-            except Exception as exc:               # the worker died RAY_RETRIES + 1 times
-                yield {"index": job[0], "file": FsPath(job[1]).name, "refused": None, "flight": None,
-                       "error": f"ray task failed: {type(exc).__name__}: {str(exc).splitlines()[0]}"}
+    """run_engine as Ray tasks."""
+    return run_engine(jobs, "ray", workers or 1)

@@ -68,6 +68,14 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="relay every aircraft's MAVLink to another ground station (repeatable, pymavlink URL, e.g. "
                         "udpout:127.0.0.1:14550), as MAVProxy's --out; what it sends goes to the aircraft it "
                         "addresses and its commands are reported (forward_command events)")
+    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+                   help="the state bus (Zenoh endpoint, e.g. tcp/0.0.0.0:7447): the primary listens there and "
+                        "publishes the fleet's state; with --standby, the primary's endpoint to follow")
+    p.add_argument("--standby", action="store_true",
+                   help="hot standby: follow the primary over --zenoh with the --connect links muted (nothing "
+                        "sent), take its aircraft over when it ends (station/standby.py)")
+    p.add_argument("--standby-wait", type=float, default=30.0, metavar="S",
+                   help="--standby: wall seconds to wait for the primary on the bus before refusing (default 30)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     g.add_argument("-q", "--quiet", action="store_true", help="no live status; only errors and the final line")
@@ -117,6 +125,21 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
             args.web = parse_address(args.web)
         except WebAddressError as exc:
             p.error(str(exc))
+    if args.zenoh is not None:
+        from dscvf_gcs.link.bus import check_endpoint
+        try:
+            check_endpoint(args.zenoh)
+        except ValueError as exc:
+            p.error(str(exc))
+    if args.standby:
+        from dscvf_gcs.station.standby import refuse_links
+        refusal = ("--standby needs the primary's bus: give --zenoh ENDPOINT (e.g. tcp/192.168.1.10:7447)"
+                   if args.zenoh is None else refuse_links(args.connect))
+        if refusal:
+            p.error(refusal)
+        if args.forward or args.web is not None or args.firmware != "jsbsim":
+            p.error("--standby takes --connect, --zenoh, --duration, --speedup, --out and -q/-v only. Fix: drop "
+                    "--forward, --web and --firmware")
     if args.web_tiles is not None and not all(k in args.web_tiles for k in ("{z}", "{x}", "{y}")):
         p.error(f"--web-tiles {args.web_tiles!r}: a tile URL template needs {{z}}, {{x}} and {{y}}. Fix: e.g. "
                 "--web-tiles 'https://tiles.example/{z}/{x}/{y}.png'")
@@ -219,10 +242,15 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
                                 status=not args.quiet and sys.stderr.isatty(), set_failsafe=args.set_failsafe,
                                 no_failsafe_ok=args.no_failsafe_ok,
                                 progress=not args.quiet and not sys.stderr.isatty(), web=args.web,
-                                web_tiles=args.web_tiles, forward=args.forward,
+                                web_tiles=args.web_tiles, forward=args.forward, zenoh=args.zenoh,
                                 audit_print="none" if args.quiet else ("table" if args.connect else "brief"))
     try:
-        code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)
+        if args.standby:
+            from dscvf_gcs.station.standby import run_standby
+            code = run_standby(setup, recorder, run["opts"], args.zenoh, stop_event, teardown_event,
+                               primary_wait_wall_s=args.standby_wait)
+        else:
+            code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)
     finally:
         recorder.event("exit", run_dir=str(recorder.run_dir))
         recorder.close()

@@ -135,3 +135,82 @@ class LossyRelay(UdpRelay):
         with self._cond:
             self._cond.notify_all()
         super().close()
+
+
+class TcpTap:
+    """One aircraft's TCP endpoint (HOST:PORT) behind a relay on a free loopback port: every byte passes both ways at
+    once, and what the client sends toward the aircraft is kept as (arrival wall s, MAVLink message type), parsed
+    with pymavlink. `address` is the HOST:PORT to connect to."""
+
+    def __init__(self, upstream: str):
+        host, port = upstream.rsplit(":", 1)
+        self.upstream = (host, int(port))
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(4)
+        self.server.settimeout(0.1)
+        self.sent: list[tuple[float, str]] = []       # client → aircraft
+        self.sent_bytes = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._accept, daemon=True)
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.server.getsockname()[1]}"
+
+    def start(self) -> "TcpTap":
+        self._thread.start()
+        return self
+
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                client, _ = self.server.accept()
+            except (socket.timeout, OSError):
+                continue
+            up = socket.create_connection(self.upstream, timeout=2.0)
+            for sock in (client, up):
+                sock.settimeout(0.1)
+            threading.Thread(target=self._pump, args=(up, client, False), daemon=True).start()
+            threading.Thread(target=self._pump, args=(client, up, True), daemon=True).start()
+
+    def _pump(self, src, dst, record: bool) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        while not self._stop.is_set():
+            try:
+                data = src.recv(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            if not data:
+                break
+            if record:
+                wall_s = time.time()
+                with self._lock:
+                    self.sent_bytes += len(data)
+                    for msg in parser.parse_buffer(data) or []:
+                        command = getattr(msg, "command", None)      # COMMAND_INT / COMMAND_LONG: which one
+                        self.sent.append((wall_s, msg.get_type() + ("" if command is None else f":{command}")))
+            try:
+                dst.sendall(data)
+            except OSError:
+                break
+        for sock in (src, dst):
+            try:
+                sock.close()
+            except OSError:
+                pass
+
+    def sent_between(self, start_wall_s: float, end_wall_s: float) -> list[tuple[float, str]]:
+        with self._lock:
+            return [m for m in self.sent if start_wall_s <= m[0] < end_wall_s]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.server.close()

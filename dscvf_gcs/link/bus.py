@@ -245,9 +245,10 @@ class StateBus:
     Zenoh's callback threads (a failing sink is logged). on_shard(shard, alive) is called on each token change."""
 
     def __init__(self, mission: str, shard: int, listen: list[str] | None = None, connect: list[str] | None = None,
-                 on_event=None, on_shard=None):
+                 on_event=None, on_shard=None, token_key: str | None = None):
         self.mission = str(mission)
         self.shard = int(shard)
+        self.token_key = token_key or shard_key(self.mission, self.shard)   # a standby declares its own key
         self.listen = [check_endpoint(e, "--zenoh-listen") for e in (listen or [])]
         self.connect = [check_endpoint(e) for e in (connect or [])]
         self._on_event = on_event
@@ -278,7 +279,7 @@ class StateBus:
         live = self.session.liveliness()
         self._live_sub = live.declare_subscriber(f"dscvf/{mission_key(self.mission)}/shard/*", self._on_token,
                                                  history=True)
-        self._token = live.declare_token(shard_key(self.mission, self.shard))
+        self._token = live.declare_token(self.token_key)
         return self
 
     def close(self) -> None:

@@ -125,6 +125,8 @@ class Connection:
         self.connect_error = ""  # why the last tcp connect failed (e.g. "Connection refused"), "" once connected
         self.closed = False
         self.kernel_stamps = False   # UDP datagrams carry the kernel's receive time (module docstring)
+        self.muted = False           # a listening standby (station/standby.py): send() sends nothing, counts it
+        self.muted_packets = 0
 
     # -- lifecycle ---------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -369,7 +371,11 @@ class Connection:
         return [a for a, t in self.peers_last_rx.items() if now - t < PEER_ALIVE_S]
 
     def send(self, buf: bytes, addr: tuple | None = None) -> bool:
-        """Send to one peer (addr) or to every live peer (addr None). Returns False if nothing was sent."""
+        """Send to one peer (addr) or to every live peer (addr None). Returns False if nothing was sent (always
+        while muted: every packet of the link passes here)."""
+        if self.muted:
+            self.muted_packets += 1
+            return False
         targets = [addr] if addr is not None else self.peers()
         sent = False
         for target in targets:

@@ -44,6 +44,7 @@ class FlightOptions:
     web: tuple | None = None              # (host, port) of the web map (web/server.py), None: none
     web_tiles: str | None = None          # the map's tile URL template
     forward: list[str] = field(default_factory=list)   # --forward URLs (link/forward.py)
+    zenoh: str | None = None              # --zenoh: publish the fleet's state for a standby (station/standby.py)
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
@@ -60,7 +61,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
 
     wall0 = time.monotonic()
     teardown = teardown_event if teardown_event is not None else threading.Event()
-    sitl = link = station = checkpoint = web = None
+    sitl = link = station = checkpoint = web = publisher = None
     exit_code = 0
     fatal = None
 
@@ -114,6 +115,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             web = _start_web(setup, station, opts, recorder)
         if link.forwarder is not None:
             link.forwarder.commanded = station.supervisor.commanded
+        if opts.zenoh is not None:
+            publisher = _start_publisher(setup, station, opts, recorder)
         if stop_event.is_set():
             raise KeyboardInterrupt
         seen = _wait_vehicles(link, setup.sysids, opts.wait_vehicles_wall_s, stop_event)
@@ -155,6 +158,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             if station is not None:
                 station.release_all("fatal" if fatal else "exit")   # once: a no-op after the loop's own release
                 station.wait_released()
+            if publisher is not None:        # after the hand-back: a standby then takes nothing over
+                publisher.close()
             if checkpoint is not None:
                 checkpoint.stop()
             if web is not None:
@@ -171,6 +176,22 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                     code = sitl.stop()
                     recorder.event("sitl_stopped", exit_code=code)
     return exit_code
+
+
+def _start_publisher(setup: ControlSetup, station, opts: FlightOptions, recorder):
+    """The fleet's state on the bus for a hot standby (station/standby.py); a bus that cannot be opened is a
+    SetupError, before any engagement."""
+    from dscvf_gcs.station.standby import PrimaryPublisher
+    try:
+        publisher = PrimaryPublisher(setup, opts.zenoh, on_event=recorder.event).open()
+    except ImportError:
+        raise SetupError("--zenoh needs Zenoh. Fix: pip install 'dscvf-gcs[zenoh]'") from None
+    except Exception as exc:
+        raise SetupError(f"--zenoh {opts.zenoh}: the bus cannot be opened ({type(exc).__name__}: {exc}). Fix: "
+                         "give a free local endpoint, e.g. tcp/0.0.0.0:7447") from None
+    publisher.attach(station)
+    recorder.event("bus_started", endpoint=opts.zenoh, role="primary")
+    return publisher
 
 
 def _start_web(setup: ControlSetup, station, opts: FlightOptions, recorder):

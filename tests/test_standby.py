@@ -1,0 +1,178 @@
+"""Hot standby (station/standby.py): the take-over decision, refusing to start without a bus, and on the real JSBSim
+rig with real Zenoh on loopback the standby sending nothing while the primary lives, then taking over from a
+SIGKILLed primary with no aircraft leaving GUIDED and the w carried on."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from dscvf_gcs.link.bus import AircraftState
+from dscvf_gcs.station import standby
+from gcs_process import MISSION, ROOT, SYSIDS, finish, read_events, start_gcs, wait_events
+
+STANDBY_SPEEDUP = 2.0     # 1 s of wall without a GCS heartbeat is 2 vehicle s: under the rig's FS_LONG_TIMEOUT 5 s
+MAV_CMD_DO_SET_MODE = 176
+TAKEOVER_TARGET_S = 1.0   # the issue's target, printed beside the measurement (never asserted: a wall-clock time)
+
+
+def state(seq: int, t_s: float, w: float, engaged: bool = True) -> AircraftState:
+    return AircraftState(sysid=1, shard=0, seq=seq, vehicle_time_s=t_s, stale_age_s=0.0, east_m=0.0, north_m=0.0,
+                         course_rad=0.0, ground_speed_mps=20.0, airspeed_mps=20.0, turn_rate_rps=0.0,
+                         engaged=engaged, w=w if engaged else math.nan)
+
+
+# ---------------------------------------------------------------- the decision
+def test_no_takeover_while_the_token_is_there_or_just_gone():
+    assert standby.takeover_verdict(True, None, 0.0, -math.inf, 10.0)
+    assert "token" in standby.takeover_verdict(False, 10.0, 9.0, -math.inf, 10.0 + standby.TOKEN_ABSENT_WALL_S / 2)
+    assert standby.takeover_verdict(False, 10.0, 9.0, -math.inf, 10.0 + standby.TOKEN_ABSENT_WALL_S) == ""
+
+
+def test_states_or_a_heartbeat_after_the_token_went_mean_the_primary_lives():
+    later = 10.0 + 2 * standby.TOKEN_ABSENT_WALL_S
+    assert "states" in standby.takeover_verdict(False, 10.0, 10.05, -math.inf, later)
+    assert "heartbeat" in standby.takeover_verdict(False, 10.0, 9.9, 10.05, later)
+    assert standby.takeover_verdict(False, 10.0, 9.9, 9.95, later) == ""
+
+
+def test_w_is_carried_on_at_the_published_rate_and_held_when_unknown():
+    f = standby.Followed()
+    f.add(state(1, 100.0, 2.0), 1.0)
+    assert f.w_at(101.0) == 2.0                              # one state: no rate, w held
+    f.add(state(2, 100.1, 2.01), 1.1)
+    f.add(state(2, 100.1, 2.01), 1.2)                        # the same message twice is one state
+    assert f.before.seq == 1
+    assert f.w_rate() == pytest.approx(0.1)
+    assert f.w_at(100.6) == pytest.approx(2.06)
+    assert f.w_at(100.0) == pytest.approx(2.01)              # never carried backwards
+    f.add(state(3, 100.2, math.nan, engaged=False), 1.3)
+    assert f.w_rate() == 0.0
+
+
+def test_a_udpout_link_cannot_be_followed_silently():
+    assert "udpout" in standby.refuse_links(["udpout:127.0.0.1:14550"])
+    assert "--connect" in standby.refuse_links([])
+    assert standby.refuse_links(["tcp:127.0.0.1:5760", "udpin:0.0.0.0:14551"]) == ""
+
+
+def _cli(*args, timeout_s=60.0):
+    env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0")
+    return subprocess.run([sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(MISSION), *args], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_the_standby_refuses_to_start_without_a_bus(tmp_path):
+    proc = _cli("--standby", "--connect", "tcp:127.0.0.1:9", "--out", str(tmp_path / "a"))
+    assert proc.returncode == 2 and "--zenoh" in proc.stderr and "Traceback" not in proc.stderr
+    proc = _cli("--standby", "--connect", "udpout:127.0.0.1:9", "--zenoh", "tcp/127.0.0.1:9", "--out",
+                str(tmp_path / "b"))
+    assert proc.returncode == 2 and "udpout" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_the_standby_refuses_to_run_with_no_primary_on_the_bus(tmp_path):
+    """A bus with nobody on it: the standby never takes over a primary it has not seen."""
+    pytest.importorskip("zenoh")
+    proc = _cli("--standby", "--connect", f"tcp:127.0.0.1:{_free_port()}", "--zenoh", f"tcp/127.0.0.1:{_free_port()}",
+                "--standby-wait", "2", "-q", "--out", str(tmp_path / "c"))
+    assert proc.returncode == 2 and "no primary on the bus" in proc.stderr and "Traceback" not in proc.stderr
+    kinds = [e["event"] for e in read_events(tmp_path / "c")]
+    assert "standby_takeover" not in kinds
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---------------------------------------------------------------- on the rig
+def _connect(addresses):
+    return [arg for a in addresses for arg in ("--connect", f"tcp:{a}")]
+
+
+def _kill(proc):
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+def test_the_standby_takes_over_from_a_sigkilled_primary(tmp_path):
+    """Primary and standby on the same rig (the standby through recording TCP taps): nothing from the standby while
+    the primary lives; the primary SIGKILLed; the standby commands every aircraft without a mode change, on the w the
+    primary published, and no aircraft leaves GUIDED until the standby's own hand-back (LOITER)."""
+    pytest.importorskip("zenoh")
+    from relays import TcpTap
+    from rig import FleetWatch, tcp_rig
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with tcp_rig(MISSION, speedup=STANDBY_SPEEDUP) as addresses:
+        watch = FleetWatch(addresses, SYSIDS).start()
+        taps = [TcpTap(a).start() for a in addresses]
+        primary = standby_proc = None
+        try:
+            primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh", endpoint, "--duration", "900",
+                                speedup=STANDBY_SPEEDUP)
+            wait_events(tmp_path / "primary", primary,
+                        lambda ev: {e["sysid"] for e in ev if e["event"] == "engage"} == set(SYSIDS), 180.0)
+            standby_proc = start_gcs(tmp_path / "standby", "--standby", *_connect(t.address for t in taps),
+                                     "--zenoh", endpoint, "--duration", "20", speedup=STANDBY_SPEEDUP)
+            wait_events(tmp_path / "standby", standby_proc,
+                        lambda ev: any(e["event"] == "standby_following" for e in ev), 60.0)
+            time.sleep(5.0)                                      # following, muted
+            kill_wall_s = time.time()
+            _kill(primary)
+            quiet = [t.sent_between(0.0, kill_wall_s) for t in taps]
+            events = wait_events(tmp_path / "standby", standby_proc,
+                                 lambda ev: any(e["event"] == "standby_commanding" for e in ev), 30.0)
+            time.sleep(3.0)
+            code, _, err = finish(_interrupt(standby_proc), 90.0)
+        finally:
+            for proc in (primary, standby_proc):
+                if proc is not None:
+                    _kill(proc)
+            watch.close()
+            for t in taps:
+                t.close()
+    assert code == 0, err[-2000:]
+    assert quiet == [[] for _ in taps]                         # not one packet while the primary lived
+    sent = sorted(m for t in taps for m in t.sent_between(kill_wall_s, math.inf))
+    commands = [w for w, kind in sent if kind.startswith("COMMAND_")]
+    takeover_s = commands[0] - kill_wall_s
+    print(f"\nstandby take-over: first command {takeover_s:.3f} s after the SIGKILL "
+          f"(target {TAKEOVER_TARGET_S:g} s)")
+    events = read_events(tmp_path / "standby")
+    release_wall_s = next(_wall(e) for e in events if e["event"] == "release_all")
+    mode_changes = {f"COMMAND_LONG:{MAV_CMD_DO_SET_MODE}", f"COMMAND_INT:{MAV_CMD_DO_SET_MODE}", "SET_MODE"}
+    assert not [k for w, k in sent if k in mode_changes and w < release_wall_s - EVENT_STAMP_S]  # the LOITER only
+    took = next(e for e in events if e["event"] == "standby_takeover")
+    assert took["engaged"] == SYSIDS and took["left_alone"] == {} and took["muted_packets"] > 0
+    engaged = {e["sysid"]: e for e in events if e["event"] == "standby_engaged"}
+    for e in engaged.values():       # the primary's w carried on: ẇ > 0 (flying along), a fraction of a lap's jump
+        assert e["w_rate"] > 0 and abs(e["w"] - e["w_published"]) <= e["w_rate"] * standby.W_RATE_MAX_GAP_S
+    assert not [e for e in events if e["event"] in ("w_initialised", "engage_requested")]
+    for sysid in SYSIDS:             # GUIDED from the primary's engagement to the standby's LOITER, nothing between
+        modes = [m for _, m, _ in watch.modes[sysid]]
+        assert modes[modes.index("GUIDED"):] == ["GUIDED", "LOITER"], (sysid, watch.modes[sysid])
+
+
+EVENT_STAMP_S = 0.001     # events.jsonl stamps are milliseconds
+
+
+def _wall(event) -> float:
+    from datetime import datetime
+    return datetime.fromisoformat(event["wall_time_utc"]).timestamp()
+
+
+def _interrupt(proc):
+    os.kill(proc.pid, signal.SIGINT)
+    return proc

@@ -2,7 +2,8 @@
 
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
               [--set-failsafe] [--no-failsafe-ok] [--no-plots] [--web [HOST:]PORT] [--web-tiles URL]
-              [--forward URL ...] [-v|-q]
+              [--forward URL ...] [--zenoh ENDPOINT] [-v|-q]
+    dscvf-gcs --standby --mission FILE --connect URL ... --zenoh ENDPOINT [--standby-wait S]
     dscvf-gcs validate FILE [--simulate [--duration S]]
     dscvf-gcs replay RUN_FOLDER [--web [HOST:]PORT] [--web-tiles URL]
 

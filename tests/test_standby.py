@@ -37,9 +37,11 @@ def test_no_takeover_while_the_token_is_there_or_just_gone():
 
 def test_states_or_a_heartbeat_after_the_token_went_mean_the_primary_lives():
     later = 10.0 + 2 * standby.TOKEN_ABSENT_WALL_S
-    assert "states" in standby.takeover_verdict(False, 10.0, 10.05, -math.inf, later)
-    assert "heartbeat" in standby.takeover_verdict(False, 10.0, 9.9, 10.05, later)
-    assert standby.takeover_verdict(False, 10.0, 9.9, 9.95, later) == ""
+    assert "states" in standby.takeover_verdict(False, 10.0, later - standby.TOKEN_ABSENT_WALL_S / 2, -math.inf, later)
+    assert standby.takeover_verdict(False, 10.0, 10.01, -math.inf, later) == ""    # the last one, on its way
+    heartbeat = 10.0 + 2 * standby.HEARTBEAT_GRACE_S
+    assert "heartbeat" in standby.takeover_verdict(False, 10.0, 9.9, heartbeat, later)
+    assert standby.takeover_verdict(False, 10.0, 9.9, 10.0 + standby.HEARTBEAT_GRACE_S / 2, later) == ""
 
 
 def test_w_is_carried_on_at_the_published_rate_and_held_when_unknown():
@@ -157,11 +159,14 @@ def test_the_standby_takes_over_from_a_sigkilled_primary(tmp_path):
     took = next(e for e in events if e["event"] == "standby_takeover")
     assert took["engaged"] == SYSIDS and took["left_alone"] == {} and took["muted_packets"] > 0
     engaged = {e["sysid"]: e for e in events if e["event"] == "standby_engaged"}
-    for e in engaged.values():       # the primary's w carried on: ẇ > 0 (flying along), a fraction of a lap's jump
-        assert e["w_rate"] > 0 and abs(e["w"] - e["w_published"]) <= e["w_rate"] * standby.W_RATE_MAX_GAP_S
+    assert sorted(engaged) == SYSIDS
+    for e in engaged.values():       # the primary's w carried on at its ẇ (flying along), not a new nearest point
+        gap_s = e["vehicle_time_s"] - e["published_vehicle_time_s"]
+        assert e["w_rate"] != 0.0
+        assert e["w"] == pytest.approx(e["w_published"] + e["w_rate"] * min(max(gap_s, 0.0), standby.W_RATE_MAX_GAP_S))
     assert not [e for e in events if e["event"] in ("w_initialised", "engage_requested")]
     for sysid in SYSIDS:             # GUIDED from the primary's engagement to the standby's LOITER, nothing between
-        modes = [m for _, m, _ in watch.modes[sysid]]
+        modes = [m for k, (_, m, _) in enumerate(watch.modes[sysid]) if k == 0 or watch.modes[sysid][k - 1][1] != m]
         assert modes[modes.index("GUIDED"):] == ["GUIDED", "LOITER"], (sysid, watch.modes[sysid])
 
 
@@ -176,3 +181,64 @@ def _wall(event) -> float:
 def _interrupt(proc):
     os.kill(proc.pid, signal.SIGINT)
     return proc
+
+
+def test_a_primary_heard_after_the_takeover_makes_the_standby_stand_down():
+    """Behind a partition of the bus the primary may live: its heartbeat on our link after the take-over mutes the
+    links again, leaves every aircraft to it and stops the loop (a fake station: the sink's logic alone)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from dscvf_gcs.link.connection import Connection
+    from dscvf_gcs.supervisor import Aircraft, State
+
+    conns = [Connection("tcp:127.0.0.1:9"), Connection("udpin:127.0.0.1:0")]
+    link = SimpleNamespace(connections=conns)
+    aircraft = {1: Aircraft(1, 10.0, state=State.ENGAGED), 2: Aircraft(2, 10.0, state=State.TAKEN_OVER)}
+    stops = []
+    station = SimpleNamespace(supervisor=SimpleNamespace(aircraft=aircraft), request_stop=stops.append)
+    firsts, downs = [], []
+    sink = standby.Commanding(link, 100.0, firsts.append, downs.append)
+    pic = SimpleNamespace(tracks=[SimpleNamespace(other_gcs_wall_s=99.0)], controlled=np.array([True]))
+    sink(station, pic, object())
+    assert firsts and not downs and not any(c.muted for c in conns)
+    pic.tracks[0].other_gcs_wall_s = 100.0 + 2 * standby.HEARTBEAT_GRACE_S
+    sink(station, pic, object())
+    assert downs and stops == ["stood down"] and all(c.muted for c in conns)
+    assert aircraft[1].state is State.TAKEN_OVER and aircraft[2].state is State.TAKEN_OVER
+    assert conns[0].send(b"x") is False and conns[0].muted_packets == 1      # muted: nothing leaves
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+def test_a_primary_that_ends_normally_leaves_nothing_to_take_over(tmp_path):
+    """The primary's own end (its --duration): it hands its aircraft back (LOITER) and publishes them released before
+    its token goes; the standby then takes nothing over and never sends a packet."""
+    pytest.importorskip("zenoh")
+    from relays import TcpTap
+    from rig import tcp_rig
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with tcp_rig(MISSION, speedup=STANDBY_SPEEDUP) as addresses:
+        taps = [TcpTap(a).start() for a in addresses]
+        primary = standby_proc = None
+        try:
+            primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh", endpoint, "--duration", "20",
+                                speedup=STANDBY_SPEEDUP)
+            standby_proc = start_gcs(tmp_path / "standby", "--standby", *_connect(t.address for t in taps),
+                                     "--zenoh", endpoint, speedup=STANDBY_SPEEDUP)
+            primary_code, _, primary_err = finish(primary, 240.0)
+            standby_code, _, standby_err = finish(standby_proc, 60.0)
+        finally:
+            for proc in (primary, standby_proc):
+                if proc is not None:
+                    _kill(proc)
+            for t in taps:
+                t.close()
+    assert primary_code == 0, primary_err[-2000:]
+    assert standby_code == 0, standby_err[-2000:]
+    assert "no aircraft to take over" in standby_err
+    assert all(t.sent_bytes == 0 for t in taps)
+    kinds = [e["event"] for e in read_events(tmp_path / "standby")]
+    assert "standby_nothing_to_take" in kinds and "standby_commanding" not in kinds

@@ -45,6 +45,7 @@ TOKEN_ABSENT_WALL_S = 0.15        # the token absent this long (and no state sin
 FOLLOW_POLL_WALL_S = 0.01         # the follower's loop period
 PRIMARY_WAIT_WALL_S = 30.0        # the standby waits this long for a primary on the bus, then refuses to run
 W_RATE_MAX_GAP_S = 2.0            # ẇ from two states at most this far apart (vehicle s); else w is held
+HEARTBEAT_GRACE_S = 0.05          # a heartbeat arriving this soon after an instant may have been sent before it
 
 
 def standby_token_key(mission: str) -> str:
@@ -145,11 +146,17 @@ def takeover_verdict(token_alive: bool, token_lost_wall_s: float | None, last_st
         return "the primary's token is present"
     if now_wall_s - token_lost_wall_s < TOKEN_ABSENT_WALL_S:
         return f"the token has been gone {now_wall_s - token_lost_wall_s:.2f} s (< {TOKEN_ABSENT_WALL_S:g} s)"
-    if last_state_wall_s > token_lost_wall_s:
-        return "states of the primary still arrive after its token went (a partition of the liveliness only)"
-    if other_gcs_wall_s > token_lost_wall_s:
+    if now_wall_s - last_state_wall_s < TOKEN_ABSENT_WALL_S:
+        return "states of the primary still arrive without its token (the primary lives)"
+    if primary_heard_after(other_gcs_wall_s, token_lost_wall_s):
         return "another ground station's heartbeat came over our links after the token went (the primary lives)"
     return ""
+
+
+def primary_heard_after(other_gcs_wall_s: float, since_wall_s: float) -> bool:
+    """A heartbeat of another ground station (its session token not ours: link/registry.py) that arrived after
+    since_wall_s, beyond what was already on its way (HEARTBEAT_GRACE_S)."""
+    return other_gcs_wall_s > since_wall_s + HEARTBEAT_GRACE_S
 
 
 class Follower:
@@ -237,17 +244,36 @@ def seed_station(station, follower: Follower, on_event) -> dict:
     return {"engaged": engaged, "left_alone": left}
 
 
-class FirstCommand:
-    """A snapshot sink that records the wall time of the first step that commanded aircraft."""
+class Commanding:
+    """The standby's snapshot sink once it commands: records the first step that commanded aircraft, and stands
+    down when a heartbeat of another ground station arrives over its links after the take-over (the primary lives
+    behind a partition of the bus): the links are muted again, its aircraft left to the primary, the loop stopped."""
 
-    def __init__(self, on_first):
-        self.on_first = on_first
-        self.wall_s: float | None = None
+    def __init__(self, link, takeover_wall_s: float, on_first, on_stand_down):
+        self.link = link
+        self.takeover_wall_s = takeover_wall_s
+        self.on_first, self.on_stand_down = on_first, on_stand_down
+        self.first_wall_s: float | None = None
+        self.stood_down = False
 
     def __call__(self, station, pic, dec) -> None:
-        if self.wall_s is None and dec is not None and np.any(pic.controlled):
-            self.wall_s = time.time()
-            self.on_first(self.wall_s)
+        if self.stood_down:
+            return
+        heard = max((getattr(tr, "other_gcs_wall_s", -math.inf) for tr in pic.tracks if tr is not None),
+                    default=-math.inf)
+        if primary_heard_after(heard, self.takeover_wall_s):
+            self.stood_down = True
+            for conn in self.link.connections:
+                conn.muted = True
+            for a in station.supervisor.aircraft.values():      # nothing of ours to hand back: the primary has them
+                if a.state in (State.ENGAGED, State.STALE, State.ENGAGING):
+                    a.state, a.reason = State.TAKEN_OVER, "standby: the primary's heartbeat is on the link again"
+            station.request_stop("stood down")
+            self.on_stand_down(heard)
+            return
+        if self.first_wall_s is None and dec is not None and np.any(pic.controlled):
+            self.first_wall_s = time.time()
+            self.on_first(self.first_wall_s)
 
 
 def run_standby(setup, recorder, opts, endpoint: str, stop_event: threading.Event,
@@ -339,7 +365,11 @@ def run_standby(setup, recorder, opts, endpoint: str, stop_event: threading.Even
             events("standby_commanding", after_primary_lost_s=round(wall_s - lost_wall_s, 3))
             print(f"dscvf-gcs standby: took over {len(took['engaged'])} aircraft, first commands "
                   f"{wall_s - lost_wall_s:.3f} s after the primary's token ended", file=sys.stderr, flush=True)
-        station.snapshot_sink = FirstCommand(first_command)
+        def stand_down(heard_wall_s: float) -> None:
+            events("standby_stood_down", heard_after_takeover_s=round(heard_wall_s - decided_wall_s, 3))
+            print("dscvf-gcs standby: another ground station's heartbeat is on the links after the take-over: the "
+                  "primary lives; links muted, aircraft left to it", file=sys.stderr, flush=True)
+        station.snapshot_sink = Commanding(link, decided_wall_s, first_command, stand_down)
         for conn in link.connections:             # from here on it is the ground station
             conn.muted = False
         checkpoint = Checkpoint(setup, station, opts, recorder, wall0)

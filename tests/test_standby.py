@@ -226,6 +226,7 @@ def test_a_primary_that_ends_normally_leaves_nothing_to_take_over(tmp_path):
         try:
             primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh", endpoint, "--duration", "20",
                                 speedup=STANDBY_SPEEDUP)
+            wait_events(tmp_path / "primary", primary, lambda ev: any(e["event"] == "bus_started" for e in ev), 60.0)
             standby_proc = start_gcs(tmp_path / "standby", "--standby", *_connect(t.address for t in taps),
                                      "--zenoh", endpoint, speedup=STANDBY_SPEEDUP)
             primary_code, _, primary_err = finish(primary, 240.0)

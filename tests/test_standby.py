@@ -243,3 +243,57 @@ def test_a_primary_that_ends_normally_leaves_nothing_to_take_over(tmp_path):
     assert all(t.sent_bytes == 0 for t in taps)
     kinds = [e["event"] for e in read_events(tmp_path / "standby")]
     assert "standby_nothing_to_take" in kinds and "standby_commanding" not in kinds
+
+
+def test_the_takeover_seeds_a_station_from_the_published_states_and_commands_without_a_mode_change(station):
+    """A primary station (the stand-in link) publishes its steps; a second station seeded from those states commands
+    the aircraft that are GUIDED on its link on the carried-on w, changes no mode, initialises no w, and leaves the
+    one the pilot took back (FBWA) alone."""
+    import numpy as np
+
+    from dscvf_gcs.station.loop import GroundStation
+    from dscvf_gcs.supervisor import State
+    from fakes import FakeLink, engage_all
+
+    st, link, _ = station
+    engage_all(st, link)
+    published = []
+    st.snapshot_sink = lambda s, pic, dec: published.append(standby.states_of_step(s, pic, dec))
+    for _ in range(5):
+        link.advance(0.1)
+        st.step(time.monotonic())
+    follower = standby.Follower(None, st.sysids)
+    seq = 0
+    for step_states in published[-2:]:
+        for s in step_states:
+            seq += 1
+            s.seq = seq
+            follower.followed[s.sysid].add(s, time.time())
+    assert all(s.engaged and math.isfinite(s.w) and s.mode == "GUIDED" for s in published[-1])
+
+    mirror = FakeLink(st.setup)
+    for sysid, track in mirror.tracks.items():
+        track.time_boot_ms = link.tracks[sysid].time_boot_ms + 300        # 0.3 vehicle s after the last state
+        track.mode = "FBWA" if sysid == 4 else "GUIDED"
+    events = []
+    st2 = GroundStation(st.setup, mirror, lambda kind, **f: events.append((kind, f)), duration_s=None,
+                        clock_rate_hint=1.0, watchdog_wall_s=0.5)
+    try:
+        took = standby.seed_station(st2, follower, lambda kind, **f: events.append((kind, f)))
+        assert took["engaged"] == [1, 2, 3] and list(took["left_alone"]) == [4] and "FBWA" in took["left_alone"][4]
+        last = {s.sysid: s for s in published[-1]}
+        for i, sysid in enumerate(st2.sysids[:3]):
+            f = follower.followed[sysid]
+            assert f.w_rate() != 0.0
+            assert st2.memory.w[i] == pytest.approx(last[sysid].w + f.w_rate() * (mirror.tracks[sysid].time_boot_ms
+                                                                                  * 1e-3 - last[sysid].vehicle_time_s))
+        mirror.advance(0.1)
+        st2.step(time.monotonic())
+        assert [st2.supervisor.state(s) for s in st2.sysids] == [State.ENGAGED] * 3 + [State.TAKEN_OVER]
+        assert all(mirror.commanders[s].courses for s in (1, 2, 3)) and not mirror.commanders[4].courses
+        assert all(not c.modes for c in mirror.commanders.values())            # no mode change
+        assert not [k for k, _ in events if k in ("w_initialised", "engage_requested")]
+        assert np.all(np.isfinite(np.asarray(st2.memory.w)[:3]))
+    finally:
+        st2.watchdog.stop()
+        st2._workers.shutdown(wait=True)

@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     out = FsPath(args.out)
     t0 = time.time()
     files = write_missions(args.seed, args.count, out / "missions")
-    jobs = [(k, str(f), args.seed, args.duration) for k, f in enumerate(files)]
+    jobs = [(k, str(f.resolve()), args.seed, args.duration) for k, f in enumerate(files)]   # Ray: any cwd
     rows: list[dict] = []
     written = time.time()
     try:
@@ -85,6 +85,7 @@ def fly_sitl_leg(args, out: FsPath, rows: list[dict]) -> None:
     """The rig flights, one sim.engine task each (spread over the workers like the model flights)."""
     from sim import engine
     chosen = {row["index"]: row for row in sitl.choose(rows, args.sitl, args.seed)}
+    out = out.resolve()                         # a Ray worker runs in a folder of its own
     jobs = {index: (str(out / "missions" / row["file"]), str(out / "sitl" / FsPath(row["file"]).stem),
                     args.duration) for index, row in chosen.items()}
     for index, outcome in engine.run(sitl.fly_sitl, jobs, args.engine, args.workers):

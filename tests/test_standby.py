@@ -153,9 +153,10 @@ def test_the_standby_takes_over_from_a_sigkilled_primary(tmp_path):
     print(f"\nstandby take-over: first command {takeover_s:.3f} s after the SIGKILL "
           f"(target {TAKEOVER_TARGET_S:g} s)")
     events = read_events(tmp_path / "standby")
-    release_wall_s = next(_wall(e) for e in events if e["event"] == "release_all")
+    signal_wall_s = next(_wall(e) for e in events if e["event"] == "signal")       # our Ctrl-C: the hand-back
     mode_changes = {f"COMMAND_LONG:{MAV_CMD_DO_SET_MODE}", f"COMMAND_INT:{MAV_CMD_DO_SET_MODE}", "SET_MODE"}
-    assert not [k for w, k in sent if k in mode_changes and w < release_wall_s - EVENT_STAMP_S]  # the LOITER only
+    assert [k for w, k in sent if k in mode_changes and w < signal_wall_s - EVENT_STAMP_S] == []   # LOITER only
+    assert len([k for w, k in sent if k in mode_changes]) >= len(SYSIDS)
     took = next(e for e in events if e["event"] == "standby_takeover")
     assert took["engaged"] == SYSIDS and took["left_alone"] == {} and took["muted_packets"] > 0
     engaged = {e["sysid"]: e for e in events if e["event"] == "standby_engaged"}

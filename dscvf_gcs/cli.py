@@ -2,7 +2,7 @@
 
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
               [--set-failsafe] [--no-failsafe-ok] [--no-plots] [--web [HOST:]PORT] [--web-tiles URL]
-              [--forward URL ...] [--zenoh ENDPOINT] [-v|-q]
+              [--forward URL ...] [--zenoh-listen ENDPOINT ...] [--zenoh ENDPOINT ...] [-v|-q]
     dscvf-gcs --standby --mission FILE --connect URL ... --zenoh ENDPOINT [--standby-wait S]
     dscvf-gcs validate FILE [--simulate [--duration S]]
     dscvf-gcs replay RUN_FOLDER [--web [HOST:]PORT] [--web-tiles URL]
@@ -69,9 +69,12 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="relay every aircraft's MAVLink to another ground station (repeatable, pymavlink URL, e.g. "
                         "udpout:127.0.0.1:14550), as MAVProxy's --out; what it sends goes to the aircraft it "
                         "addresses and its commands are reported (forward_command events)")
-    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
-                   help="the state bus (Zenoh endpoint, e.g. tcp/0.0.0.0:7447): the primary listens there and "
-                        "publishes the fleet's state; with --standby, the primary's endpoint to follow")
+    p.add_argument("--zenoh", action="append", default=[], metavar="ENDPOINT",
+                   help="a state-bus peer to connect to (repeatable, Zenoh locator, e.g. tcp/192.168.1.10:7447); "
+                        "with --standby: the primary's --zenoh-listen endpoint")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="where this station's state bus listens (repeatable, e.g. tcp/0.0.0.0:7447): it publishes "
+                        "the fleet's state there for a hot standby")
     p.add_argument("--standby", action="store_true",
                    help="hot standby: follow the primary over --zenoh with the --connect links muted (nothing "
                         "sent), take its aircraft over when it ends (station/standby.py)")
@@ -126,16 +129,18 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
             args.web = parse_address(args.web)
         except WebAddressError as exc:
             p.error(str(exc))
-    if args.zenoh is not None:
-        from dscvf_gcs.link.bus import check_endpoint
-        try:
-            check_endpoint(args.zenoh)
-        except ValueError as exc:
-            p.error(str(exc))
+    from dscvf_gcs.link.bus import check_endpoint
+    try:
+        for e in args.zenoh:
+            check_endpoint(e, "--zenoh")
+        for e in args.zenoh_listen:
+            check_endpoint(e, "--zenoh-listen")
+    except ValueError as exc:
+        p.error(str(exc))
     if args.standby:
         from dscvf_gcs.station.standby import refuse_links
-        refusal = ("--standby needs the primary's bus: give --zenoh ENDPOINT (e.g. tcp/192.168.1.10:7447)"
-                   if args.zenoh is None else refuse_links(args.connect))
+        refusal = ("--standby needs the primary's bus: give --zenoh ENDPOINT, the primary's --zenoh-listen (e.g. "
+                   "tcp/192.168.1.10:7447)" if not args.zenoh else refuse_links(args.connect))
         if refusal:
             p.error(refusal)
         if args.forward or args.web is not None or args.firmware != "jsbsim":
@@ -243,12 +248,13 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
                                 status=not args.quiet and sys.stderr.isatty(), set_failsafe=args.set_failsafe,
                                 no_failsafe_ok=args.no_failsafe_ok,
                                 progress=not args.quiet and not sys.stderr.isatty(), web=args.web,
-                                web_tiles=args.web_tiles, forward=args.forward, zenoh=args.zenoh,
+                                web_tiles=args.web_tiles, forward=args.forward,
+                                zenoh_connect=args.zenoh, zenoh_listen=args.zenoh_listen,
                                 audit_print="none" if args.quiet else ("table" if args.connect else "brief"))
     try:
         if args.standby:
             from dscvf_gcs.station.standby import run_standby
-            code = run_standby(setup, recorder, run["opts"], args.zenoh, stop_event, teardown_event,
+            code = run_standby(setup, recorder, run["opts"], stop_event, teardown_event,
                                primary_wait_wall_s=args.standby_wait)
         else:
             code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)

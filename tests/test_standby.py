@@ -122,8 +122,8 @@ def test_the_standby_takes_over_from_a_sigkilled_primary(tmp_path):
         taps = [TcpTap(a).start() for a in addresses]
         primary = standby_proc = None
         try:
-            primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh", endpoint, "--duration", "900",
-                                speedup=STANDBY_SPEEDUP)
+            primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh-listen", endpoint,
+                                "--duration", "900", speedup=STANDBY_SPEEDUP)
             wait_events(tmp_path / "primary", primary,
                         lambda ev: {e["sysid"] for e in ev if e["event"] == "engage"} == set(SYSIDS), 180.0)
             standby_proc = start_gcs(tmp_path / "standby", "--standby", *_connect(t.address for t in taps),
@@ -225,8 +225,8 @@ def test_a_primary_that_ends_normally_leaves_nothing_to_take_over(tmp_path):
         taps = [TcpTap(a).start() for a in addresses]
         primary = standby_proc = None
         try:
-            primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh", endpoint, "--duration", "20",
-                                speedup=STANDBY_SPEEDUP)
+            primary = start_gcs(tmp_path / "primary", *_connect(addresses), "--zenoh-listen", endpoint,
+                                "--duration", "20", speedup=STANDBY_SPEEDUP)
             wait_events(tmp_path / "primary", primary, lambda ev: any(e["event"] == "bus_started" for e in ev), 60.0)
             standby_proc = start_gcs(tmp_path / "standby", "--standby", *_connect(t.address for t in taps),
                                      "--zenoh", endpoint, speedup=STANDBY_SPEEDUP)

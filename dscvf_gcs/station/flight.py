@@ -44,7 +44,8 @@ class FlightOptions:
     web: tuple | None = None              # (host, port) of the web map (web/server.py), None: none
     web_tiles: str | None = None          # the map's tile URL template
     forward: list[str] = field(default_factory=list)   # --forward URLs (link/forward.py)
-    zenoh: str | None = None              # --zenoh: publish the fleet's state for a standby (station/standby.py)
+    zenoh_connect: list[str] = field(default_factory=list)   # --zenoh: the state bus's peers (link/bus.py)
+    zenoh_listen: list[str] = field(default_factory=list)    # --zenoh-listen: where it listens
 
 
 def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: threading.Event,
@@ -115,7 +116,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             web = _start_web(setup, station, opts, recorder)
         if link.forwarder is not None:
             link.forwarder.commanded = station.supervisor.commanded
-        if opts.zenoh is not None:
+        if opts.zenoh_listen or opts.zenoh_connect:     # the fleet's state for a hot standby
             publisher = _start_publisher(setup, station, opts, recorder)
         if stop_event.is_set():
             raise KeyboardInterrupt
@@ -183,14 +184,14 @@ def _start_publisher(setup: ControlSetup, station, opts: FlightOptions, recorder
     SetupError, before any engagement."""
     from dscvf_gcs.station.standby import PrimaryPublisher
     try:
-        publisher = PrimaryPublisher(setup, opts.zenoh, on_event=recorder.event).open()
+        publisher = PrimaryPublisher(setup, opts.zenoh_listen, opts.zenoh_connect, on_event=recorder.event).open()
     except ImportError:
         raise SetupError("--zenoh needs Zenoh. Fix: pip install 'dscvf-gcs[zenoh]'") from None
     except Exception as exc:
-        raise SetupError(f"--zenoh {opts.zenoh}: the bus cannot be opened ({type(exc).__name__}: {exc}). Fix: "
-                         "give a free local endpoint, e.g. tcp/0.0.0.0:7447") from None
+        raise SetupError(f"--zenoh-listen/--zenoh: the bus cannot be opened ({type(exc).__name__}: {exc}). Fix: "
+                         "give a free local endpoint, e.g. --zenoh-listen tcp/0.0.0.0:7447") from None
     publisher.attach(station)
-    recorder.event("bus_started", endpoint=opts.zenoh, role="primary")
+    recorder.event("bus_started", listen=opts.zenoh_listen, connect=opts.zenoh_connect, role="primary")
     return publisher
 
 

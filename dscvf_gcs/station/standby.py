@@ -1,6 +1,6 @@
 """Hot standby (ARCHITECTURE.md "Hot standby"; docs/design/decisions/hot-standby.md).
 
-    dscvf-gcs --mission FILE --connect URL ... --zenoh tcp/0.0.0.0:7447                 (the primary)
+    dscvf-gcs --mission FILE --connect URL ... --zenoh-listen tcp/0.0.0.0:7447          (the primary)
     dscvf-gcs --standby --mission FILE --connect URL ... --zenoh tcp/PRIMARY:7447       (the standby)
 
 The primary publishes every aircraft's state on the state bus (link/bus.py) each control step (`PrimaryPublisher`,
@@ -57,9 +57,9 @@ class PrimaryPublisher:
     """The primary's bus: a snapshot sink of the loop (loop.py `snapshot_sink`) publishing each aircraft's state once
     a step; `close()` publishes every aircraft as not engaged (a normal end) and withdraws the token."""
 
-    def __init__(self, setup, endpoint: str, on_event=None):
+    def __init__(self, setup, listen: list[str], connect: list[str] | None = None, on_event=None):
         self.setup = setup
-        self.bus = StateBus(setup.name, PRIMARY_SHARD, listen=[endpoint], on_event=on_event)
+        self.bus = StateBus(setup.name, PRIMARY_SHARD, listen=listen, connect=connect, on_event=on_event)
         self.last: dict[int, AircraftState] = {}
         self.chained = None               # the sink it replaced (the web map's)
 
@@ -276,8 +276,8 @@ class Commanding:
             self.on_first(self.first_wall_s)
 
 
-def run_standby(setup, recorder, opts, endpoint: str, stop_event: threading.Event,
-                teardown_event: threading.Event, primary_wait_wall_s: float = PRIMARY_WAIT_WALL_S) -> int:
+def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_event: threading.Event,
+                primary_wait_wall_s: float = PRIMARY_WAIT_WALL_S) -> int:
     """Follow the primary muted; take over when it ends (module docstring); then fly as the ground station.
     Returns the exit code (2: no bus or no primary on it, nothing sent)."""
     from dscvf_gcs.link import FleetLink
@@ -287,6 +287,7 @@ def run_standby(setup, recorder, opts, endpoint: str, stop_event: threading.Even
     from dscvf_gcs.station.timing import heartbeat_period_s
 
     wall0 = time.monotonic()
+    endpoint = ", ".join(opts.zenoh_connect)
     link = bus = station = checkpoint = None
     fatal = None
     exit_code = 0
@@ -308,7 +309,8 @@ def run_standby(setup, recorder, opts, endpoint: str, stop_event: threading.Even
         link.start()
         follower = Follower(None, setup.sysids)
         try:
-            bus = StateBus(setup.name, 0xFFFF, connect=[endpoint], on_event=lambda kind, **f: events(kind, **f),
+            bus = StateBus(setup.name, 0xFFFF, connect=list(opts.zenoh_connect), listen=list(opts.zenoh_listen),
+                           on_event=lambda kind, **f: events(kind, **f),
                            on_shard=follower.on_shard, token_key=standby_token_key(setup.name))
             follower.bus = bus
             bus.open()
@@ -329,7 +331,7 @@ def run_standby(setup, recorder, opts, endpoint: str, stop_event: threading.Even
             if time.monotonic() > deadline:
                 raise SetupError(f"--standby: no primary on the bus at {endpoint} within {primary_wait_wall_s:g} s "
                                  "(the standby follows a running primary and never takes over one it has not "
-                                 "seen). Fix: start the primary with --zenoh first, and give its endpoint")
+                                 "seen). Fix: start the primary with --zenoh-listen first, and give that endpoint")
         follower.token_seen = True
         events("standby_following", endpoint=endpoint, sysids=list(setup.sysids))
         print(f"dscvf-gcs standby: following the primary of {setup.name} on {endpoint}, links muted",

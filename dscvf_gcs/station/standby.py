@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
 import threading
 import time
@@ -49,7 +50,8 @@ HEARTBEAT_GRACE_S = 0.05          # a heartbeat arriving this soon after an inst
 
 
 def standby_token_key(mission: str) -> str:
-    return f"dscvf/{mission_key(mission)}/standby/{id(object()) & 0xFFFF}"
+    """The standby's own liveliness key: outside `shard/*`, so no shard counts it as one."""
+    return f"dscvf/{mission_key(mission)}/standby/{os.getpid()}"
 
 
 # ---------------------------------------------------------------- the primary's side
@@ -167,14 +169,12 @@ class Follower:
         self.sysids = list(sysids)
         self.followed = {s: Followed() for s in self.sysids}
         self.token_lost_wall_s: float | None = None
-        self.token_seen = False
         self.states_received = 0
 
     def on_shard(self, shard: int, alive: bool) -> None:      # Zenoh's thread
         if shard != PRIMARY_SHARD:
             return
         if alive:
-            self.token_seen = True
             self.token_lost_wall_s = None
         else:
             self.token_lost_wall_s = time.time()
@@ -332,7 +332,6 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
                 raise SetupError(f"--standby: no primary on the bus at {endpoint} within {primary_wait_wall_s:g} s "
                                  "(the standby follows a running primary and never takes over one it has not "
                                  "seen). Fix: start the primary with --zenoh-listen first, and give that endpoint")
-        follower.token_seen = True
         events("standby_following", endpoint=endpoint, sysids=list(setup.sysids))
         print(f"dscvf-gcs standby: following the primary of {setup.name} on {endpoint}, links muted",
               file=sys.stderr, flush=True)

@@ -298,3 +298,49 @@ def test_the_takeover_seeds_a_station_from_the_published_states_and_commands_wit
     finally:
         st2.watchdog.stop()
         st2._workers.shutdown(wait=True)
+
+
+@pytest.mark.slow
+def test_the_primary_publishes_its_steps_and_a_normal_end_over_real_zenoh(station):
+    """The primary's publisher on a loopback bus (real Zenoh, peer to peer): a follower sees its token and every
+    aircraft's state, engaged with its w; at the publisher's close the aircraft come as released, then the token
+    ends, and the take-over verdict opens on a fleet with nothing engaged."""
+    pytest.importorskip("zenoh")
+    from dscvf_gcs.link.bus import StateBus
+    from fakes import engage_all
+
+    st, link, _ = station
+    engage_all(st, link)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    publisher = standby.PrimaryPublisher(st.setup, [endpoint]).open()
+    publisher.attach(st)
+    follower = standby.Follower(None, st.sysids)
+    bus = StateBus(st.setup.name, 0xFFFF, connect=[endpoint], on_shard=follower.on_shard,
+                   token_key=standby.standby_token_key(st.setup.name))
+    follower.bus = bus
+    try:
+        bus.open()
+        bus.subscribe(st.sysids)
+        deadline = time.monotonic() + 10.0
+        while not (follower.token_alive and all(f.last is not None for f in follower.followed.values())):
+            assert time.monotonic() < deadline, "no token or states over the bus"
+            link.advance(0.1)
+            st.step(time.monotonic())
+            time.sleep(0.05)
+            follower.poll()
+        assert all(f.last.engaged and math.isfinite(f.last.w) for f in follower.followed.values())
+        assert standby.takeover_verdict(follower.token_alive, follower.token_lost_wall_s,
+                                        follower.last_state_wall_s(), -math.inf, time.time())
+        publisher.close()
+        deadline = time.monotonic() + 10.0
+        while follower.token_alive or any(f.last.engaged for f in follower.followed.values()):
+            assert time.monotonic() < deadline, "the primary's end did not come over the bus"
+            time.sleep(0.02)
+            follower.poll()
+        time.sleep(2 * standby.TOKEN_ABSENT_WALL_S)
+        follower.poll()
+        assert standby.takeover_verdict(False, follower.token_lost_wall_s, follower.last_state_wall_s(),
+                                        -math.inf, time.time()) == ""
+    finally:
+        bus.close()
+        publisher.bus.close()          # a no-op after publisher.close()

@@ -12,6 +12,9 @@ Two kinds of failure are told apart (docs/design/decisions/campaign-engine.md):
 - **the task's own**: `fn` raised. It is never run again (the same inputs raise again: a retry would hide nothing
   and cost a flight); it comes back as `Raised`. A flight whose figures are bad returns normally: it is `Done`.
 
+Ray: a local instance of `workers` CPUs, or with RAY_ADDRESS set (`ray start --head` on one node, `ray start
+--address HEAD:6379` on the others) the running cluster, whose CPUs bound the flights in parallel.
+
 The local pool keeps one single-worker `ProcessPoolExecutor` per slot with one task in flight each, so a broken pool
 names exactly the task its dead worker held; the slot's pool is replaced and the other slots run on. Ray retries a
 task on a worker or node failure by itself (`max_retries`, `retry_exceptions=False`).
@@ -127,9 +130,11 @@ def _run_ray(fn, jobs, workers, retries):
     except ImportError:
         raise SystemExit(f"error: {RAY_HINT}") from None
     if not ray.is_initialized():
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {k: os.environ[k] for k in ("PYTHONPATH", "MPLBACKEND", "JSBSIM_DEBUG")
-                                           if k in os.environ}})
+        env = {"env_vars": {k: os.environ[k] for k in ("PYTHONPATH", "MPLBACKEND", "JSBSIM_DEBUG") if k in os.environ}}
+        if os.environ.get("RAY_ADDRESS"):       # a running cluster (`ray start` on each node): all its CPUs
+            ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=False, runtime_env=env)
+        else:                                   # a local instance of `workers` CPUs
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=env)
     task = ray.remote(max_retries=retries, retry_exceptions=False)(_call)
     pending = {task.remote(fn, args): key for key, args in jobs.items()}
     while pending:

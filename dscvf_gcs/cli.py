@@ -2,9 +2,10 @@
 
     dscvf-gcs --mission FILE [--connect URL ...] [--duration S] [--speedup X] [--out DIR] [--signing-key FILE]
               [--set-failsafe] [--no-failsafe-ok] [--no-plots] [--web [HOST:]PORT] [--web-tiles URL]
-              [--forward URL ...] [-v|-q]
+              [--forward URL ...] [--zenoh-listen ENDPOINT ...] [--zenoh ENDPOINT ...] [-v|-q]
     dscvf-gcs --mission FILE --shard K/N --connect URL ... [--zenoh ENDPOINT ...] [--zenoh-listen ENDPOINT ...]
     dscvf-gcs --mission FILE --shards N [--duration S] [--speedup X] [--out DIR]
+    dscvf-gcs --standby --mission FILE --connect URL ... --zenoh ENDPOINT [--standby-wait S]
     dscvf-gcs validate FILE [--simulate [--duration S]]
     dscvf-gcs replay RUN_FOLDER [--web [HOST:]PORT] [--web-tiles URL]
 
@@ -85,9 +86,15 @@ def _run_parser() -> argparse.ArgumentParser:
                         "mission; one run folder: shard-K/ each, summary.json merged")
     p.add_argument("--zenoh", action="append", default=[], metavar="ENDPOINT",
                    help="a state-bus peer to connect to (repeatable, Zenoh locator, e.g. tcp/192.168.1.10:7447); "
-                        "peer mode, no multicast scouting")
+                        "peer mode, no multicast scouting; with --standby: the primary's --zenoh-listen endpoint")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
-                   help="where this shard's state bus listens (repeatable, e.g. tcp/0.0.0.0:7447)")
+                   help="where this station's state bus listens (repeatable, e.g. tcp/0.0.0.0:7447): a shard's, or "
+                        "a whole-fleet station's that publishes the fleet's state for a hot standby")
+    p.add_argument("--standby", action="store_true",
+                   help="hot standby: follow the primary over --zenoh with the --connect links muted (nothing "
+                        "sent), take its aircraft over when it ends (station/standby.py)")
+    p.add_argument("--standby-wait", type=float, default=30.0, metavar="S",
+                   help="--standby: wall seconds to wait for the primary on the bus before refusing (default 30)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     g.add_argument("-q", "--quiet", action="store_true", help="no live status; only errors and the final line")
@@ -140,6 +147,15 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
         except WebAddressError as exc:
             p.error(str(exc))
     _check_shard_args(p, args)
+    if args.standby:
+        from dscvf_gcs.station.standby import refuse_links
+        refusal = ("--standby needs the primary's bus: give --zenoh ENDPOINT, the primary's --zenoh-listen (e.g. "
+                   "tcp/192.168.1.10:7447)" if not args.zenoh else refuse_links(args.connect))
+        if refusal:
+            p.error(refusal)
+        if args.forward or args.web is not None or args.firmware != "jsbsim" or args.shard or args.shards:
+            p.error("--standby takes --connect, --zenoh, --duration, --speedup, --out and -q/-v only. Fix: drop "
+                    "--forward, --web, --firmware, --shard and --shards")
     if args.web_tiles is not None and not all(k in args.web_tiles for k in ("{z}", "{x}", "{y}")):
         p.error(f"--web-tiles {args.web_tiles!r}: a tile URL template needs {{z}}, {{x}} and {{y}}. Fix: e.g. "
                 "--web-tiles 'https://tiles.example/{z}/{x}/{y}.png'")
@@ -164,9 +180,9 @@ def _check_shard_args(p: argparse.ArgumentParser, args) -> None:
         if args.connect or args.firmware != "jsbsim" or args.web is not None or args.forward:
             p.error("--shards N starts its own JSBSim rig and shards: it takes no --connect, --firmware, --web or "
                     "--forward. Fix: run --shard K/N --connect URL per shard for those")
-    if (args.zenoh or args.zenoh_listen) and args.shard is None:
-        p.error("--zenoh/--zenoh-listen go with --shard K/N (--shards N chooses loopback endpoints itself). Fix: add "
-                "--shard K/N")
+    if (args.zenoh or args.zenoh_listen) and args.shards is not None:
+        p.error("--shards N chooses loopback endpoints itself: it takes no --zenoh/--zenoh-listen. Fix: drop them, "
+                "or run --shard K/N per shard")
     from dscvf_gcs.link.bus import check_endpoint
     try:
         for e in args.zenoh:
@@ -281,7 +297,12 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
                                 zenoh_connect=args.zenoh, zenoh_listen=args.zenoh_listen,
                                 audit_print="none" if args.quiet else ("table" if args.connect else "brief"))
     try:
-        code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)
+        if args.standby:
+            from dscvf_gcs.station.standby import run_standby
+            code = run_standby(setup, recorder, run["opts"], stop_event, teardown_event,
+                               primary_wait_wall_s=args.standby_wait)
+        else:
+            code = run_mission(setup, recorder, run["opts"], stop_event, teardown_event)
     finally:
         recorder.event("exit", run_dir=str(recorder.run_dir))
         recorder.close()

@@ -63,7 +63,7 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
 
     wall0 = time.monotonic()
     teardown = teardown_event if teardown_event is not None else threading.Event()
-    sitl = link = station = checkpoint = web = bus = None
+    sitl = link = station = checkpoint = web = bus = publisher = None
     exit_code = 0
     fatal = None
 
@@ -124,6 +124,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
             web = _start_web(setup, station, opts, recorder)
         if link.forwarder is not None:
             link.forwarder.commanded = station.supervisor.commanded
+        if opts.shard is None and (opts.zenoh_listen or opts.zenoh_connect):   # the fleet's state for a standby
+            publisher = _start_publisher(setup, station, opts, recorder)
         if stop_event.is_set():
             raise KeyboardInterrupt
         seen = _wait_vehicles(link, own, opts.wait_vehicles_wall_s, stop_event)
@@ -167,6 +169,8 @@ def run_mission(setup: ControlSetup, recorder, opts: FlightOptions, stop_event: 
                 station.wait_released()
                 if station.remote is not None:      # the others: these aircraft are no longer commanded
                     station.remote.publish_released(station)
+            if publisher is not None:        # after the hand-back: a standby then takes nothing over
+                publisher.close()
             if checkpoint is not None:
                 checkpoint.stop()
             if web is not None:
@@ -208,6 +212,22 @@ def _start_bus(setup: ControlSetup, station, opts: FlightOptions, recorder):
                    listen=opts.zenoh_listen, connect=opts.zenoh_connect,
                    interest_range_m=round(station.remote.range_m, 1))
     return bus
+
+
+def _start_publisher(setup: ControlSetup, station, opts: FlightOptions, recorder):
+    """The fleet's state on the bus for a hot standby (station/standby.py); a bus that cannot be opened is a
+    SetupError, before any engagement."""
+    from dscvf_gcs.station.standby import PrimaryPublisher
+    try:
+        publisher = PrimaryPublisher(setup, opts.zenoh_listen, opts.zenoh_connect, on_event=recorder.event).open()
+    except ImportError:
+        raise SetupError("--zenoh needs Zenoh. Fix: pip install 'dscvf-gcs[zenoh]'") from None
+    except Exception as exc:
+        raise SetupError(f"--zenoh-listen/--zenoh: the bus cannot be opened ({type(exc).__name__}: {exc}). Fix: "
+                         "give a free local endpoint, e.g. --zenoh-listen tcp/0.0.0.0:7447") from None
+    publisher.attach(station)
+    recorder.event("bus_started", listen=opts.zenoh_listen, connect=opts.zenoh_connect, role="primary")
+    return publisher
 
 
 def _start_web(setup: ControlSetup, station, opts: FlightOptions, recorder):

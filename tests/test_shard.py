@@ -178,7 +178,8 @@ def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
     (["--shards", "2", "--connect", "tcp:127.0.0.1:5760"], "--shards N starts its own JSBSim rig"),
     (["--shards", "0"], "--shards 0: at least 1"),
     (["--shard", "1/2", "--shards", "2"], "give one"),
-    (["--zenoh", "tcp/127.0.0.1:7447"], "--zenoh/--zenoh-listen go with --shard K/N"),
+    (["--shards", "2", "--zenoh", "tcp/127.0.0.1:7447"], "--shards N chooses loopback endpoints itself"),
+    (["--standby", "--shards", "2", "--zenoh", "tcp/127.0.0.1:7447"], "--shards N chooses loopback endpoints"),
     (["--shard", "1/2", "--connect", "tcp:127.0.0.1:5760", "--zenoh", "localhost:7447"],
      "--zenoh 'localhost:7447' is not a Zenoh endpoint. Fix:"),
 ])

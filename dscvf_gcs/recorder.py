@@ -330,9 +330,14 @@ class History:
     roll_deg: list = field(default_factory=list)
     bank_cmd_deg: list = field(default_factory=list)
     w: list = field(default_factory=list)
+    # the bank command's terms (nan where not given): the course θ, the field's θ_d and u, and ẇ
+    course_deg: list = field(default_factory=list)
+    course_cmd_deg: list = field(default_factory=list)
+    turn_rate_cmd_dps: list = field(default_factory=list)
+    wdot: list = field(default_factory=list)
 
     def append(self, t_s, pos_m, controlled, path_error_m, coordination_error, gamma, roll_deg, bank_cmd_deg,
-               w=None):
+               w=None, course_deg=None, course_cmd_deg=None, turn_rate_cmd_dps=None, wdot=None):
         self.t_s.append(float(t_s))
         self.pos_m.append(np.array(pos_m, dtype=float))
         self.controlled.append(np.array(controlled, dtype=bool))
@@ -341,10 +346,13 @@ class History:
         self.gamma.append(np.array(gamma, dtype=float))
         self.roll_deg.append(np.array(roll_deg, dtype=float))
         self.bank_cmd_deg.append(np.array(bank_cmd_deg, dtype=float))
-        self.w.append(np.full(len(self.sysids), np.nan) if w is None else np.array(w, dtype=float))
+        for name, value in (("w", w), ("course_deg", course_deg), ("course_cmd_deg", course_cmd_deg),
+                            ("turn_rate_cmd_dps", turn_rate_cmd_dps), ("wdot", wdot)):
+            getattr(self, name).append(np.full(len(self.sysids), np.nan) if value is None
+                                       else np.array(value, dtype=float))
 
     SERIES = ("t_s", "pos_m", "controlled", "path_error_m", "coordination_error", "gamma", "roll_deg",
-              "bank_cmd_deg", "w")
+              "bank_cmd_deg", "w", "course_deg", "course_cmd_deg", "turn_rate_cmd_dps", "wdot")
 
     def arrays(self, name: str) -> np.ndarray:
         return np.asarray(getattr(self, name))

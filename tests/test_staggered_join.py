@@ -6,6 +6,7 @@ bank command does not swing from side to side."""
 from __future__ import annotations
 
 import json
+import math
 import re
 
 import numpy as np
@@ -24,26 +25,34 @@ RADIUS_M, SAFETY_RADIUS_M = 250.0, 10.0
 W_BACK_TOLERANCE = SAFETY_RADIUS_M / RADIUS_M    # w never steps back more than r_c along the path (|f'| = R)
 
 
-def _staggered_mission(tmp_path):
-    """missions/loiter.yaml without its tower (no avoidance episode switches the bank), calm, courses turned."""
+def _staggered_mission(tmp_path, swap=False):
+    """missions/loiter.yaml without its tower (no avoidance episode switches the bank), calm, courses turned.
+    swap: sysids 1 and 2 start at each other's place (ArduPlane's take-up leaves each loiter wherever its climb
+    ended, in no order along the path)."""
     text = MISSION.read_text()
     text = re.sub(r"obstacles:\n(  #.*\n)*  - \{name: tower[^\n]*\n", "obstacles: []\n", text)
     text = text.replace("turbulence: light", "turbulence: none").replace("name: loiter", "name: staggered")
 
+    found = re.findall(r"sysid: (\d), type: aerosonde, start: \{pos_m: \[([^\]]*)\], course_deg: ([-\d.]+)\}", text)
+    starts = {sysid: pos for sysid, pos, _ in found}
+    courses = {sysid: course for sysid, _, course in found}
+    place = {"1": "2", "2": "1"} if swap else {}
+
     def turned(m):
-        sysid, course = int(m.group(1)), float(m.group(3))
-        new = (course + COURSE_OFFSETS_DEG[sysid] + 180.0) % 360.0 - 180.0
-        return f"sysid: {sysid}, type: aerosonde, start: {{pos_m: [{m.group(2)}], course_deg: {new:g}}}"
+        sysid = int(m.group(1))
+        at = place.get(m.group(1), m.group(1))        # the start (position and path tangent) it takes
+        new = (float(courses[at]) + COURSE_OFFSETS_DEG[sysid] + 180.0) % 360.0 - 180.0
+        return f"sysid: {sysid}, type: aerosonde, start: {{pos_m: [{starts[at]}], course_deg: {new:g}}}"
     text = re.sub(r"sysid: (\d), type: aerosonde, start: \{pos_m: \[([^\]]*)\], course_deg: ([-\d.]+)\}", turned, text)
     assert "tower" not in text.split("vehicles:")[1] and text.count("course_deg:") >= 4
-    path = tmp_path / "staggered.yaml"
+    path = tmp_path / ("swapped.yaml" if swap else "staggered.yaml")
     path.write_text(text)
     return path
 
 
-def test_a_staggered_join_keeps_w_monotone_and_the_bank_steady(tmp_path):
+def _fly_and_check(tmp_path, mission):
     out = tmp_path / "run"
-    proc = start_gcs(out, "--duration", "45", "--no-plots", mission=_staggered_mission(tmp_path), speedup=SPEEDUP)
+    proc = start_gcs(out, "--duration", "45", "--no-plots", mission=mission, speedup=SPEEDUP)
     rc, _, err = finish(proc, timeout_wall_s=240)
     assert rc == 0, err[-3000:]
     summary = load_summary(out)
@@ -61,7 +70,22 @@ def test_a_staggered_join_keeps_w_monotone_and_the_bank_steady(tmp_path):
         assert not np.any(flips), (sysid, t[idx][1:][flips], b[1:][flips])
         w_steps = np.diff(w[idx, i])
         assert w_steps.min() >= -W_BACK_TOLERANCE, (sysid, w_steps.min(), t[idx][1:][np.argmin(w_steps)])
-    joins = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()
-             if '"w_initialised"' in line]
-    assert len(joins) == 4
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert len([e for e in events if e["event"] == "w_initialised"]) == 4
     assert summary["fleet"]["curvature_violations"] == 0 and summary["fleet"]["separation_violations"] == 0
+    return events
+
+
+def test_a_staggered_join_keeps_w_monotone_and_the_bank_steady(tmp_path):
+    _fly_and_check(tmp_path, _staggered_mission(tmp_path))
+
+
+def test_a_join_out_of_order_takes_the_slot_of_its_place(tmp_path):
+    """Sysids 1 and 2 loiter at each other's slot: the slots are shared out by order along the path (slots.py),
+    and the neighbours of each join feel its slot error over JOIN_RAMP_S, not in one step."""
+    events = _fly_and_check(tmp_path, _staggered_mission(tmp_path, swap=True))
+    shares = [e for e in events if e["event"] == "slots_assigned"]
+    assert shares, "the slots were not shared out by order along the path"
+    final = shares[-1]["w_star"]
+    # 1 and 2 hold each other's mission slot, up to a rotation of the whole set: 2 follows 1 by a quarter turn
+    assert math.isclose((final["1"] - final["2"]) % (2 * math.pi), 0.5 * math.pi, abs_tol=1e-9), final

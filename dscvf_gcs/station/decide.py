@@ -27,6 +27,7 @@ from dscvf_gcs.station.laws import (
     GROUND_SPEED_INT_MAX_MPS,
     GROUND_SPEED_KI_PS,
     GROUND_SPEED_KP,
+    JOIN_RAMP_S,
     PROGRESS_COS_MIN,
     PROGRESS_RATIO_MAX,
     SPEED_MARGIN_MPS,
@@ -44,6 +45,7 @@ from dscvf_gcs.station.laws import (
     wdot_bound,
 )
 from dscvf_gcs.station.phase import PhaseMap
+from dscvf_gcs.station.slots import assign_slots
 from dscvf_gcs.station.timing import W_SUBSTEP_PERIODS
 
 PATH_COURSE_SAMPLES = 256     # tangent courses per path for the flyable ground-speed band
@@ -124,6 +126,7 @@ class Decider:
     _lap_sub: object = field(default=None, repr=False)
     _phase_cache: tuple | None = field(default=None, repr=False)
     _courses: list | None = field(default=None, repr=False)
+    _join_weight: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def from_setup(cls, setup) -> "Decider":
@@ -170,6 +173,20 @@ class Decider:
             self._lap_keep = np.array(controlled, dtype=bool)
             self._lap_sub = sub_laplacian(self.laplacian, controlled)
         return self._lap_sub
+
+    def consensus_laplacian(self, controlled: np.ndarray, dt_s: float):
+        """The graph the consensus acts on this step (updates the join weights): each commanded aircraft's weight
+        grows from 0 to 1 over JOIN_RAMP_S of being commanded, an edge weighs the product of its ends'. A join far
+        from its slot then moves its neighbours' consensus term over seconds, not in one step (the step of c is a
+        step of θ̇_d, a bank command swung from one side to the other: decisions/slot-order.md)."""
+        controlled = np.asarray(controlled, dtype=bool)
+        if self._join_weight is None:
+            self._join_weight = np.zeros(self.n)
+        grown = self._join_weight + max(float(dt_s), 0.0) / JOIN_RAMP_S
+        self._join_weight = np.where(controlled, np.minimum(grown, 1.0), 0.0)
+        if np.all(self._join_weight[controlled] >= 1.0):
+            return self.laplacian_for(controlled)
+        return sub_laplacian(self.laplacian, self._join_weight)
 
     def sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps, turn_rate_rps):
         """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
@@ -223,7 +240,7 @@ class Decider:
             priority=np.arange(n), path_index=self.path_index)
         w_before = np.array(memory.w, dtype=float)
         w_in = pic.w_field if pic.w_field is not None else w_before
-        laplacian = self.laplacian_for(pic.controlled)
+        laplacian = self.consensus_laplacian(pic.controlled, pic.dt_s)
         coordination = fld.Coordination(laplacian=laplacian, w_star=self.w_star,
                                         consensus=self.phase_consensus(w_in, laplacian, pic))
         memory_in = fld.FieldMemory(np.array(w_in, dtype=float), memory.episodes)
@@ -362,12 +379,34 @@ class Decider:
                 ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
         return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)
 
-    def initial_w(self, w, ready, new, pos_m) -> np.ndarray:
+    def initial_w(self, w, ready, new, pos_m, waiting_known=()) -> np.ndarray:
         """w of newly engaged aircraft (`new`, in order): nearest point of its path, on the lap that best matches
         the aircraft already flying (`ready`) or its own w*_i, so coordination does not chase whole laps
-        (section 1). Returns the new w array."""
+        (section 1). On a closed path the slots w*_i of the aircraft not flying yet (`new` and the rest of the
+        path's aircraft) are first shared out by where the new ones and `waiting_known` (aircraft heard but not
+        engaged yet, positions in pos_m) are along it (slots.py); self.w_star is updated in place.
+        Returns the new w array."""
         w = np.array(w, dtype=float)
         ready = list(ready)
+        new = list(new)
+        for k in sorted({int(self.path_index[i]) for i in new}):
+            path = self.paths[k]
+            if path.period_w is None or path.period_w <= 0:
+                continue
+            pool = [i for i in range(self.n) if int(self.path_index[i]) == k and i not in ready]
+            cands = [i for i in new if int(self.path_index[i]) == k]
+            cands += [i for i in waiting_known if i in pool and i not in cands]
+            if len(pool) < 2:
+                continue
+            w_near = [nearest_w(path, pos_m[i]) for i in cands]
+            ref = float(np.mean([w[j] - self.w_star[j] for j in ready])) if ready else None
+            slots = self.w_star[pool].copy()
+            order, _ = assign_slots(w_near, slots, float(path.period_w), ref, current=[pool.index(i) for i in cands])
+            taken = set(int(o) for o in order)
+            rest = iter(s for s in range(len(pool)) if s not in taken)
+            by_index = dict(zip(cands, order))
+            for i in pool:
+                self.w_star[i] = slots[int(by_index[i])] if i in by_index else slots[next(rest)]
         for i in new:
             path = self.paths[int(self.path_index[i])]
             w_near = nearest_w(path, pos_m[i])

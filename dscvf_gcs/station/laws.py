@@ -31,6 +31,7 @@ WDOT_GROUND_SPEED_FACTOR = 1.0   # f(w) moves along the path no faster than this
 PROGRESS_RATIO_MAX = 1.2         # progress feed-forward: at most this times the ground speed that moves f(w) at the
 PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # target speed (docs/design/decisions/speed-progress-feedforward.md)
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint take this long
+JOIN_RAMP_S = 3.0                # a joining aircraft's consensus edges grow to full weight over this
 JOIN_COURSE_MAX_DEG = 60.0       # engage gate: taken over only while flying within this of its path's direction
 
 

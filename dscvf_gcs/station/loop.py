@@ -124,9 +124,9 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
                                   clock=ClockRate(clock_rate_hint), airspeed_min_mps=a.min_airspeed_mps,
                                   airspeed_max_mps=a.max_airspeed_mps) for a in setup.aircraft]
         self.clock_rate_hint = clock_rate_hint
-        self.w_star = np.array([a.w_star for a in setup.aircraft], dtype=float)
-        self.memory = fld.FieldMemory.initial(self.w_star.copy())
         self.decider = Decider.from_setup(setup)     # the decision law (decide.py)
+        self.w_star = self.decider.w_star           # one array: the slots are shared out at engagement (slots.py)
+        self.memory = fld.FieldMemory.initial(self.w_star.copy())
         self.metrics = FleetMetrics(
             safety_radius_m=np.array([a.safety_radius_m for a in setup.aircraft]),
             obstacle_center_m=setup.obstacle_center_m, obstacle_radius_m=setup.obstacle_radius_m,
@@ -348,7 +348,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         pos_dr, course_dr = dead_reckon(np.where(known[:, None], pos, 0.0), course, speed, turn_rate,
                                         np.where(stale, 0.0, age_s))
         dt_raw_s = self._vehicle_dt_s(engaged, known & ~stale, t_now)
-        self._init_w(np.flatnonzero(engaged), pos_dr)
+        self._init_w(np.flatnonzero(engaged), pos_dr, np.flatnonzero(known & ~engaged))
         controlled = engaged & np.array([lv.w_ready for lv in self.live])
         self._used_position_wall_s = {self.sysids[i]: float(getattr(tracks[i], "last_position_wall_s", 0.0))
                                       for i in np.flatnonzero(controlled)}
@@ -447,7 +447,10 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         if self.history is not None:
             self.history.append(self.t_ctrl_s, np.where(known[:, None], pic.pos_dr, np.nan), pic.controlled,
                                 c.path_error_m, c.coordination_error, c.gamma, np.degrees(pic.roll),
-                                np.degrees(dec.bank_cmd), dec.w)
+                                np.degrees(dec.bank_cmd), dec.w, course_deg=np.degrees(pic.course_dr),
+                                course_cmd_deg=np.degrees(np.asarray(c.course_cmd_rad, dtype=float)),
+                                turn_rate_cmd_dps=np.degrees(np.asarray(c.turn_rate_cmd_rps, dtype=float)),
+                                wdot=np.asarray(c.wdot, dtype=float))
         self._update_rows(pic, c)
 
     def _measure(self, i: int, tr, wall_epoch: float) -> tuple:
@@ -478,14 +481,21 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             return max(float(track.wind[1]), self.setup.wind_speed_mps)
         return self.setup.wind_speed_mps
 
-    def _init_w(self, engaged_idx: np.ndarray, pos_m: np.ndarray) -> None:
+    def _init_w(self, engaged_idx: np.ndarray, pos_m: np.ndarray, waiting_idx=()) -> None:
         """w of a newly engaged aircraft: nearest point of its path, on the lap that best matches the aircraft
-        already flying (or its own w*_i), so coordination does not chase whole laps (section 1)."""
+        already flying (or its own w*_i), so coordination does not chase whole laps (section 1); the slots of the
+        aircraft not flying yet are shared out by their order along the path first (slots.py)."""
         new = [i for i in engaged_idx if not self.live[i].w_ready]
         if not new:
             return
         ready = [j for j in range(self.n) if self.live[j].w_ready]
-        w = self.decider.initial_w(self.memory.w, ready, new, pos_m)
+        waiting = [int(i) for i in waiting_idx if not self.live[i].w_ready]
+        before = self.w_star.copy()
+        w = self.decider.initial_w(self.memory.w, ready, new, pos_m, waiting_known=waiting)
+        self.metrics.w_star[:] = self.w_star
+        if not np.array_equal(before, self.w_star):
+            self.event("slots_assigned", w_star={str(self.sysids[i]): float(self.w_star[i]) for i in range(self.n)},
+                       w_star_before={str(self.sysids[i]): float(before[i]) for i in range(self.n)})
         for i in new:
             self.live[i].w_ready = True
             self.event("w_initialised", sysid=self.sysids[i], w=float(w[i]), w_star=float(self.w_star[i]))

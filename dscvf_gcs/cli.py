@@ -57,6 +57,9 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="the embedded SITL: jsbsim (the project's rig, default) or arduplane (real ArduPlane SITL "
                         "instances from --binary, taken up to LOITER first; docs/design/ARDUPILOT_SITL.md)")
     p.add_argument("--binary", metavar="PATH", help="--firmware arduplane: the arduplane SITL executable")
+    p.add_argument("--lag-from", default=None, metavar="RUN",
+                   help="course setpoints θ + τ·u with each aircraft's heading-loop τ identified in the run folder "
+                        "RUN (its summary.json's heading_lag.tau_s, per sysid) instead of the default 2.5 s")
     p.add_argument("--no-plots", action="store_true", help="do not write plots/*.png")
     p.add_argument("--web", default=None, metavar="[HOST:]PORT",
                    help="serve the live web map there (default host 127.0.0.1; another host has no "
@@ -184,11 +187,16 @@ def _fly(args, argv: list[str], stop_event: threading.Event, teardown_event: thr
     try:
         plan = load_plan(args.mission)
         setup = setup_from_plan(plan)
+        if args.lag_from:
+            from dscvf_gcs.station.lag import taus_from_run
+            taus = taus_from_run(args.lag_from, setup.sysids)
+            for a in setup.aircraft:
+                a.heading_tau_s = taus[a.sysid]
     except MissionError as exc:
         print(str(exc), file=sys.stderr)
         return 2
     except ValueError as exc:
-        print(f"{args.mission}: {exc}", file=sys.stderr)
+        print(str(exc) if str(exc).startswith("--lag-from") else f"{args.mission}: {exc}", file=sys.stderr)
         return 2
     refusal = None if args.connect else rig_refusal(plan, args.firmware)
     if refusal:

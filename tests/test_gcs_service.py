@@ -8,7 +8,13 @@ import time
 import numpy as np
 import pytest
 
-from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, SPEED_MARGIN_MPS, compass_course_deg, heading_setpoint_rad
+from dscvf_gcs.station.laws import (
+    BANK_CAP_MARGIN_DEG,
+    HEADING_LOOP_TAU_S,
+    SPEED_MARGIN_MPS,
+    compass_course_deg,
+    heading_setpoint_rad,
+)
 from dscvf_gcs.station.report import aircraft_summaries
 from dscvf_gcs.supervisor import State
 from fakes import engage_all
@@ -34,8 +40,13 @@ def test_loop_engages_uses_stricter_roll_limit_and_sends_compass_courses(station
         sent = link.commanders[s].courses
         assert sent, f"no course sent to {s}"
         course_deg, accel = sent[-1]
-        # the autopilot's ROLL_LIMIT_DEG 35 is stricter than the profile's 40: a = g·tan 35°
-        assert accel == pytest.approx(9.80665 * math.tan(math.radians(35.0)))
+        # the autopilot's ROLL_LIMIT_DEG 35 is stricter than the profile's 40: the bank cap is inside 35° by the
+        # margin, but never below the bank ū needs at the fastest airspeed (laws.autopilot_bank_cap_deg)
+        cap_deg = math.degrees(math.atan(accel / 9.80665))
+        v_max = st.live[i].airspeed_max_mps
+        needed_deg = math.degrees(math.atan(math.tan(math.radians(35.0)) * v_max / (v_max + 3.0)))
+        assert cap_deg == pytest.approx(min(35.0, max(35.0 - BANK_CAP_MARGIN_DEG, needed_deg)))
+        assert needed_deg - 1e-9 <= cap_deg < 35.0
         assert 0.0 <= course_deg < 360.0
         # |u| <= ū (with the 35° limit) and the setpoint is the compass form of θ + τ·u
         u_bar = 9.80665 * math.tan(math.radians(35.0)) / (22.0 + 3.0)

@@ -12,7 +12,7 @@ from dscvf_gcs import cli
 from dscvf_gcs.field.physics import G_MPS2
 from dscvf_gcs.mission import load_plan
 from dscvf_gcs.mission.frame import wind_velocity_mps
-from dscvf_gcs.station.decide import Decider, FleetPicture
+from dscvf_gcs.station.decide import FleetPicture
 from dscvf_gcs.station.laws import compass_course_deg, turn_rate_from_roll_rps
 from fakes import LOITER_MISSION, engage_all
 from sim.kinematic.aircraft import ROLL_TAU_S, FixedWingFleet
@@ -144,6 +144,7 @@ def test_decider_on_the_model_picture_commands_what_the_station_sends(station):
         advance()
         st.step(time.monotonic())
     memory, joined = copy.deepcopy(st.memory), np.array([lv.joined for lv in st.live])
+    decider = copy.deepcopy(st.decider)      # its state too: the slots shared out and the joins' consensus weights
     advance()
     st.step(time.monotonic())
 
@@ -156,7 +157,7 @@ def test_decider_on_the_model_picture_commands_what_the_station_sends(station):
         airspeed_mps=airspeed, turn_rate_rps=turn_rate_from_roll_rps(roll, airspeed),
         known=np.ones(4, bool), stale=np.zeros(4, bool), controlled=np.ones(4, bool), age_s=np.zeros(4),
         wind_speed_mps=np.full(4, 3.0), roll_limit_deg=np.full(4, 35.0), dt_s=0.1)
-    dec = Decider.from_setup(st.setup).decide(pic, memory, joined)
+    dec = decider.decide(pic, memory, joined)
     sent = np.array([link.commanders[s].courses[-1][0] for s in st.sysids])
     expected = compass_course_deg(dec.course_setpoint_rad)
     np.testing.assert_allclose((sent - expected + 180.0) % 360.0 - 180.0, 0.0, atol=1e-9)

@@ -27,6 +27,7 @@ from dscvf_gcs.station.laws import (
     GROUND_SPEED_INT_MAX_MPS,
     GROUND_SPEED_KI_PS,
     GROUND_SPEED_KP,
+    HEADING_LOOP_TAU_S,
     JOIN_RAMP_S,
     PROGRESS_COS_MIN,
     PROGRESS_RATIO_MAX,
@@ -122,6 +123,7 @@ class Decider:
     options: object                  # FieldOptions, w sub-steps of at most W_SUBSTEP_PERIODS control periods
     min_airspeed_mps: np.ndarray | None = None
     mission_wind_enu_mps: np.ndarray | None = None   # (2,) the mission's wind vector
+    heading_tau_s: np.ndarray | None = None  # (N,) the heading loop's τ of the course setpoint θ + τ·u
     _lap_keep: np.ndarray | None = field(default=None, repr=False)
     _lap_sub: object = field(default=None, repr=False)
     _phase_cache: tuple | None = field(default=None, repr=False)
@@ -147,6 +149,7 @@ class Decider:
             mission_wind_mps=float(setup.wind_speed_mps), laplacian=setup.laplacian,
             min_airspeed_mps=np.array([a.min_airspeed_mps for a in setup.aircraft], dtype=float),
             mission_wind_enu_mps=wind_velocity_mps(float(setup.wind_speed_mps), float(setup.wind_from_deg)),
+            heading_tau_s=np.array([a.heading_tau_s for a in setup.aircraft], dtype=float),
             obstacles=fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
                                     radius_m=np.asarray(setup.obstacle_radius_m, dtype=float)),
             # w in sub-steps of at most W_SUBSTEP_PERIODS (dscvf.py step 10), |ẇ| within what the fastest aircraft
@@ -156,6 +159,9 @@ class Decider:
                             wdot_max=min(setup.options.wdot_max, wdot_bound(
                                 setup.paths, max(a.max_airspeed_mps for a in setup.aircraft)
                                 + setup.wind_speed_mps))))
+
+    def _tau(self) -> np.ndarray:
+        return self.heading_tau_s if self.heading_tau_s is not None else np.full(self.n, HEADING_LOOP_TAU_S)
 
     @property
     def n(self) -> int:
@@ -263,7 +269,7 @@ class Decider:
         return Decision(commands=commands, memory=memory_out, w=w_after, w_stepped=w_stepped, joined=joined,
                         blind=blind, robot_course=robot_course, u_bar=u_bar, roll_limit=roll_limit,
                         static_radius_m=static_radius, heading_rate=heading_rate, bank_cmd=bank_cmd,
-                        course_setpoint_rad=heading_setpoint_rad(robot_course, heading_rate),
+                        course_setpoint_rad=heading_setpoint_rad(robot_course, heading_rate, self._tau()),
                         metres_per_w=metres_per_w, speed_target=speed_target, phase=self.phase_of(w_after, pic))
 
     def speed_targets(self, pic: FleetPicture, commands, w, joined) -> tuple[np.ndarray, np.ndarray]:

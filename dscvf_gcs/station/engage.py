@@ -19,6 +19,7 @@ from dscvf_gcs.station.laws import (
     G_MPS2,
     JOIN_COURSE_MAX_DEG,
     SPEED_MARGIN_MPS,
+    autopilot_bank_cap_deg,
     engage_clearance_m,
     turn_limit_rps,
     wrap_pi,
@@ -116,16 +117,19 @@ class EngagementMixin:
         ap_deg = params.get("FW_R_LIM" if dialect == "px4" else "ROLL_LIMIT_DEG")
         roll_deg = min(profile_deg, float(ap_deg)) if ap_deg and ap_deg > 0 else profile_deg
         self.live[i].roll_limit_deg = roll_deg
-        self.live[i].lateral_accel_mps2 = G_MPS2 * math.tan(math.radians(roll_deg))
         # the speed law stays inside the autopilot's airspeed range too: a setpoint outside it FAILS
         lo_name, hi_name = ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX") if dialect == "px4" else ("AIRSPEED_MIN", "AIRSPEED_MAX")
         ap_lo, ap_hi = params.get(lo_name), params.get(hi_name)
         lo = max(a.min_airspeed_mps, float(ap_lo)) if ap_lo and 0 < ap_lo < a.max_airspeed_mps else a.min_airspeed_mps
         hi = min(a.max_airspeed_mps, float(ap_hi)) if ap_hi and ap_hi > lo else a.max_airspeed_mps
         self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps = lo, hi
+        # the heading loop's bank cap: inside the roll limit by the autopilot's overshoot, never below the field's ū
+        cap_deg = float(autopilot_bank_cap_deg(roll_deg, hi, self.setup.wind_speed_mps))
+        self.live[i].lateral_accel_mps2 = G_MPS2 * math.tan(math.radians(cap_deg))
         if source == "autopilot":           # T_recover is one full turn at the autopilot's limits (setup.py)
             self.metrics.recover_time_s[i] = recover_time_s(self.setup)[i]
         self.event("limits", sysid=sysid, roll_limit_deg=roll_deg, profile_roll_limit_deg=profile_deg,
+                   heading_bank_cap_deg=round(cap_deg, 2),
                    airspeed_range_mps=[self.live[i].airspeed_min_mps, self.live[i].airspeed_max_mps],
                    airspeed_mps=a.airspeed_mps, limits_source=source,
                    autopilot_params={k: float(v) for k, v in params.items()})

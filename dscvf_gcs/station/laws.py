@@ -31,6 +31,8 @@ WDOT_GROUND_SPEED_FACTOR = 1.0   # f(w) moves along the path no faster than this
 PROGRESS_RATIO_MAX = 1.2         # progress feed-forward: at most this times the ground speed that moves f(w) at the
 PROGRESS_COS_MIN = math.cos(math.radians(45.0))   # target speed (docs/design/decisions/speed-progress-feedforward.md)
 ENGAGE_LEAD_S = 1.5              # engage gate: the GUIDED transaction and the first setpoint take this long
+BANK_CAP_MARGIN_DEG = 4.0        # the course setpoint's bank cap (param3) stays this far inside the roll limit, but
+                                 # never below the bank the field's ū needs (autopilot_bank_cap_deg)
 JOIN_RAMP_S = 3.0                # a joining aircraft's consensus edges grow to full weight over this
 JOIN_COURSE_MAX_DEG = 60.0       # engage gate: taken over only while flying within this of its path's direction
 
@@ -45,6 +47,17 @@ def turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps):
     """ū at V_air + |W| (R1: the ground-speed bound in wind), vectorised."""
     v_ground_max = np.asarray(airspeed_mps, dtype=float) + np.abs(np.asarray(wind_speed_mps, dtype=float))
     return turn_rate_limit_rps(roll_limit_deg, v_ground_max)
+
+
+def autopilot_bank_cap_deg(roll_limit_deg, airspeed_mps, wind_speed_mps):
+    """The bank the autopilot's heading loop may command (GUIDED_CHANGE_HEADING's lateral acceleration g·tan of it):
+    BANK_CAP_MARGIN_DEG inside the roll limit - ArduPlane's roll controller flies up to ~5° past its saturated
+    nav_roll - but at least the bank that turns the field's ū (R1, at V_air + wind) at V_air: the field never asks
+    for more, so the cap only takes away the heading loop's saturation (docs/design/decisions/bank-cap.md)."""
+    u_bar = turn_limit_rps(roll_limit_deg, airspeed_mps, wind_speed_mps)
+    needed_deg = np.degrees(np.arctan(u_bar * np.asarray(airspeed_mps, dtype=float) / G_MPS2))
+    return np.minimum(roll_limit_deg, np.maximum(np.asarray(roll_limit_deg, dtype=float) - BANK_CAP_MARGIN_DEG,
+                                                 needed_deg))
 
 
 def static_safety_radius_m(safety_radius_m, field_radius_m, options):

@@ -27,9 +27,11 @@ from dscvf_gcs.metrics import FleetMetrics, StepSample
 from dscvf_gcs.station.blind import BlindSteeringMixin
 from dscvf_gcs.station.decide import Decider, Decision, FleetPicture, SpeedHold
 from dscvf_gcs.station.engage import EngagementMixin
+from dscvf_gcs.station.lag import HeadingLagFit
 from dscvf_gcs.station.laws import (
     G_MPS2,
     SPEED_LEAD_S,
+    autopilot_bank_cap_deg,
     compass_course_deg,
     dead_reckon,
     turn_rate_from_roll_rps,
@@ -120,7 +122,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.supervisor = Supervisor({a.sysid: a.min_airspeed_mps for a in setup.aircraft},
                                      limits or SupervisionLimits(), self._supervisor_event)
         self.live = [AircraftLive(roll_limit_deg=a.roll_limit_deg,
-                                  lateral_accel_mps2=G_MPS2 * math.tan(math.radians(a.roll_limit_deg)),
+                                  lateral_accel_mps2=G_MPS2 * math.tan(math.radians(float(autopilot_bank_cap_deg(
+                                      a.roll_limit_deg, a.max_airspeed_mps, setup.wind_speed_mps)))),
                                   clock=ClockRate(clock_rate_hint), airspeed_min_mps=a.min_airspeed_mps,
                                   airspeed_max_mps=a.max_airspeed_mps) for a in setup.aircraft]
         self.clock_rate_hint = clock_rate_hint
@@ -157,6 +160,7 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         self.path_index = self.decider.path_index
         self.static_radius_m = self.decider.static_radius_m
         self.static_radius_step_m = self.static_radius_m.copy()     # as given to the field at the last step
+        self.lag_fit = HeadingLagFit(n, setup.rate_hz)              # the heading loop's lag, from the flight
 
     # -- events --------------------------------------------------------------------------------------------------
     def event(self, kind: str, **fields) -> None:
@@ -444,6 +448,9 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
             bank_cmd_rad=np.abs(dec.bank_cmd), bank_limit_rad=np.radians(dec.roll_limit),
             metres_per_w=dec.metres_per_w, phase=dec.phase)
         self.metrics.record(sample)
+        if self.setup.command == "heading":
+            self.lag_fit.add(self.t_ctrl_s, pic.course_dr, dec.course_setpoint_rad, pic.controlled & ~pic.stale,
+                             pic.roll, dec.roll_limit)
         if self.history is not None:
             self.history.append(self.t_ctrl_s, np.where(known[:, None], pic.pos_dr, np.nan), pic.controlled,
                                 c.path_error_m, c.coordination_error, c.gamma, np.degrees(pic.roll),

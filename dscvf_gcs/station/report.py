@@ -53,6 +53,9 @@ def aircraft_summaries(station) -> list[dict]:
         m["turn_rate_limit_min_dps"] = m["turn_rate_limit_dps"]
         m["turn_rate_limit_dps"] = math.degrees(u_bar)
         entry.update(m)
+        # the heading loop's first-order lag identified from this flight (lag.py), and the τ the setpoints used
+        entry["heading_lag"] = station.lag_fit.fit(i) if getattr(station, "lag_fit", None) is not None else None
+        entry["heading_tau_used_s"] = float(station.decider.heading_tau_s[i])
         last_mode = track.mode if track is not None and track.mode else None   # as last heard: the pilot may
         entry.update({"commands_sent": sent, "commands_rejected": rejected,   # have moved on after a take-over
                       "final_mode": last_mode or sup.final_mode,

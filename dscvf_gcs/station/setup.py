@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dscvf_gcs.station.laws import turn_limit_rps
+from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, turn_limit_rps
 
 
 @dataclass
@@ -23,6 +23,7 @@ class AircraftSetup:
     altitude_m: float                # above the origin
     w_star: float
     limits_from_autopilot: bool = False   # the profile's limits are defaults: the autopilot's replace them (engage.py)
+    heading_tau_s: float = HEADING_LOOP_TAU_S   # the course setpoint's τ (θ + τ·u); --lag-from: identified (lag.py)
 
 
 @dataclass

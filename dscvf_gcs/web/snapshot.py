@@ -97,6 +97,7 @@ class Capture:
     link_age_s: np.ndarray
     rows: list[dict]             # the status table's rows (status.py), as the loop made them
     wall_s: float = 0.0
+    w_star: np.ndarray | None = None   # the slots as shared out at engagement (station/slots.py); None: the mission's
 
 
 def capture_step(station, pic, dec, wall_s: float) -> Capture:
@@ -117,7 +118,8 @@ def capture_step(station, pic, dec, wall_s: float) -> Capture:
         turn_limit_rps=np.array(dec.u_bar, dtype=float) if dec is not None else nan,
         controlled=np.array(pic.controlled, dtype=bool), states=[st.value for st in pic.states],
         modes=[(tr.mode or "-") if tr is not None else "-" for tr in pic.tracks],
-        link_age_s=np.where(pic.known, pic.age_s, np.nan), rows=list(station.rows), wall_s=wall_s)
+        link_age_s=np.where(pic.known, pic.age_s, np.nan), rows=list(station.rows), wall_s=wall_s,
+        w_star=np.array(station.w_star, dtype=float) if getattr(station, "w_star", None) is not None else None)
 
 
 def virtual_points(view: MissionView, w: np.ndarray) -> np.ndarray:
@@ -130,12 +132,13 @@ def virtual_points(view: MissionView, w: np.ndarray) -> np.ndarray:
     return out
 
 
-def edge_errors(view: MissionView, w: np.ndarray, active: np.ndarray) -> list[dict]:
+def edge_errors(view: MissionView, w: np.ndarray, active: np.ndarray, w_star=None) -> list[dict]:
     """Each graph edge's coordination error w_i − w_j − Δ_ij with Δ_ij = w*_i − w*_j (DSCVF.md section 1); null
-    unless both ends are commanded."""
+    unless both ends are commanded. w_star: the slots flown (default the mission's)."""
     out = []
+    w_star = view.w_star if w_star is None else w_star
     for i, j in view.edges:
-        err = (w[i] - view.w_star[i]) - (w[j] - view.w_star[j])
+        err = (w[i] - w_star[i]) - (w[j] - w_star[j])
         ok = bool(active[i] and active[j]) and math.isfinite(err)
         out.append({"a": view.sysids[i], "b": view.sysids[j], "error": _finite(err, 4) if ok else None})
     return out
@@ -174,7 +177,7 @@ def frame(view: MissionView, cap: Capture) -> dict:
             "turn_radius_m": _finite(radius[i], 1),
         })
     return {"t_s": round(cap.t_s, 3), "mission": view.json["name"], "aircraft": aircraft,
-            "edges": edge_errors(view, cap.w, cap.controlled), "rows": [_row(r) for r in cap.rows]}
+            "edges": edge_errors(view, cap.w, cap.controlled, cap.w_star), "rows": [_row(r) for r in cap.rows]}
 
 
 def _row(row: dict) -> dict:

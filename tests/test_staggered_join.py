@@ -28,7 +28,9 @@ W_BACK_TOLERANCE = SAFETY_RADIUS_M / RADIUS_M    # w never steps back more than 
 def _staggered_mission(tmp_path, swap=False):
     """missions/loiter.yaml without its tower (no avoidance episode switches the bank), calm, courses turned.
     swap: sysids 1 and 2 start at each other's place (ArduPlane's take-up leaves each loiter wherever its climb
-    ended, in no order along the path)."""
+    ended, in no order along the path), with the tower guard alone: the separation guard's certificate of a pair
+    begins at its join and steps the neighbour's bank once by itself (docs/design/ARDUPILOT_SITL.md, "Staggered
+    joins"), which is not what this scenario is about."""
     text = MISSION.read_text()
     text = re.sub(r"obstacles:\n(  #.*\n)*  - \{name: tower[^\n]*\n", "obstacles: []\n", text)
     text = text.replace("turbulence: light", "turbulence: none").replace("name: loiter", "name: staggered")
@@ -37,6 +39,9 @@ def _staggered_mission(tmp_path, swap=False):
     starts = {sysid: pos for sysid, pos, _ in found}
     courses = {sysid: course for sysid, _, course in found}
     place = {"1": "2", "2": "1"} if swap else {}
+    if swap:
+        text = re.sub(r"\n  guard: towers\+aircraft\n", "\n  guard: towers\n", text)
+        assert "guard: towers\n" in text
 
     def turned(m):
         sysid = int(m.group(1))

@@ -395,33 +395,30 @@ class Decider:
         w = np.array(w, dtype=float)
         ready = list(ready)
         new = list(new)
-        for k in sorted({int(self.path_index[i]) for i in new}):
+        for k in dict.fromkeys(int(self.path_index[i]) for i in new):     # each path once, in the order of `new`
             path = self.paths[k]
-            if path.period_w is None or path.period_w <= 0:
-                continue
+            joining = [i for i in new if int(self.path_index[i]) == k]
             pool = [i for i in range(self.n) if int(self.path_index[i]) == k and i not in ready]
-            cands = [i for i in new if int(self.path_index[i]) == k]
-            cands += [i for i in waiting_known if i in pool and i not in cands]
-            if len(pool) < 2:
-                continue
-            w_near = [nearest_w(path, pos_m[i]) for i in cands]
-            ref = float(np.mean([w[j] - self.w_star[j] for j in ready])) if ready else None
-            slots = self.w_star[pool].copy()
-            order, _ = assign_slots(w_near, slots, float(path.period_w), ref, current=[pool.index(i) for i in cands])
-            taken = set(int(o) for o in order)
-            rest = iter(s for s in range(len(pool)) if s not in taken)
-            by_index = dict(zip(cands, order))
-            for i in pool:
-                self.w_star[i] = slots[int(by_index[i])] if i in by_index else slots[next(rest)]
-        for i in new:
-            path = self.paths[int(self.path_index[i])]
-            w_near = nearest_w(path, pos_m[i])
-            if ready:
-                target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
-            else:
-                target = self.w_star[i]
-            w[i] = lap_aligned(w_near, target, path.period_w)
-            ready.append(i)
+            if path.period_w is not None and path.period_w > 0 and len(pool) >= 2:
+                cands = joining + [i for i in waiting_known if i in pool and i not in joining]
+                w_near = [nearest_w(path, pos_m[i]) for i in cands]
+                ref = float(np.mean([w[j] - self.w_star[j] for j in ready])) if ready else None
+                slots = self.w_star[pool].copy()
+                order, _ = assign_slots(w_near, slots, float(path.period_w), ref,
+                                        current=[pool.index(i) for i in cands])
+                taken = set(int(o) for o in order)
+                rest = iter(s for s in range(len(pool)) if s not in taken)
+                by_index = dict(zip(cands, order))
+                for i in pool:
+                    self.w_star[i] = slots[int(by_index[i])] if i in by_index else slots[next(rest)]
+            for i in joining:
+                w_near = nearest_w(path, pos_m[i])
+                if ready:
+                    target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
+                else:
+                    target = self.w_star[i]
+                w[i] = lap_aligned(w_near, target, path.period_w)
+                ready.append(i)
         return w
 
 

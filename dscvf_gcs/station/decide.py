@@ -129,6 +129,7 @@ class Decider:
     _phase_cache: tuple | None = field(default=None, repr=False)
     _courses: list | None = field(default=None, repr=False)
     _join_weight: np.ndarray | None = field(default=None, repr=False)
+    _last_dt_s: float | None = field(default=None, repr=False)
 
     @classmethod
     def from_setup(cls, setup) -> "Decider":
@@ -250,9 +251,17 @@ class Decider:
         coordination = fld.Coordination(laplacian=laplacian, w_star=self.w_star,
                                         consensus=self.phase_consensus(w_in, laplacian, pic))
         memory_in = fld.FieldMemory(np.array(w_in, dtype=float), memory.episodes)
+        # a step on which no vehicle time passed (a starved loop's catch-up step on the median aircraft's old sample)
+        # moves no w, but the field gets the last step's interval: its θ̇_d feed-forward then follows a w-rate flown
+        # over an interval, not ẇ at the step's start, which near ẇ's zero swung u to the other limit for that one
+        # step (ArduPlane flights at 8 of 10 Hz: 4 bank flips a flight; docs/design/ARDUPILOT_SITL.md)
+        timed = pic.dt_s > 0 or self._last_dt_s is None
+        dt_field = pic.dt_s if timed else self._last_dt_s
         commands, memory_out = fld.dscvf_step(self.paths, robots, memory_in, self.obstacles, sensed, coordination,
-                                              self.options, pic.dt_s)
-        w_stepped = np.array(memory_out.w, dtype=float)
+                                              self.options, dt_field)
+        if pic.dt_s > 0:
+            self._last_dt_s = float(pic.dt_s)
+        w_stepped = np.array(memory_out.w if timed else w_in, dtype=float)
         w_after = w_stepped.copy()
         frozen = ~pic.controlled | ~np.isfinite(w_after)       # frozen: not commanded, stale, taken over (R11)
         w_after[frozen] = w_before[frozen]

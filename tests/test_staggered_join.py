@@ -86,8 +86,8 @@ def test_a_staggered_join_keeps_w_monotone_and_the_bank_steady(tmp_path):
 
 
 def test_a_join_out_of_order_takes_the_slot_of_its_place(tmp_path):
-    """Sysids 1 and 2 loiter at each other's slot: the slots are shared out by order along the path (slots.py),
-    and the neighbours of each join feel its slot error over JOIN_RAMP_S, not in one step."""
+    """Sysids 1 and 2 loiter at each other's slot: the slots are shared out by order along the path (slots.py), so
+    no join starts far from its slot and no bank command swings from side to side."""
     events = _fly_and_check(tmp_path, _staggered_mission(tmp_path, swap=True))
     shares = [e for e in events if e["event"] == "slots_assigned"]
     assert shares, "the slots were not shared out by order along the path"

@@ -27,6 +27,8 @@ from dscvf_gcs.station.laws import (
     GROUND_SPEED_INT_MAX_MPS,
     GROUND_SPEED_KI_PS,
     GROUND_SPEED_KP,
+    HEADING_LOOP_TAU_S,
+    JOIN_RAMP_S,
     PROGRESS_COS_MIN,
     PROGRESS_RATIO_MAX,
     SPEED_MARGIN_MPS,
@@ -44,6 +46,7 @@ from dscvf_gcs.station.laws import (
     wdot_bound,
 )
 from dscvf_gcs.station.phase import PhaseMap
+from dscvf_gcs.station.slots import assign_slots
 from dscvf_gcs.station.timing import W_SUBSTEP_PERIODS
 
 PATH_COURSE_SAMPLES = 256     # tangent courses per path for the flyable ground-speed band
@@ -120,11 +123,14 @@ class Decider:
     options: object                  # FieldOptions, w sub-steps of at most W_SUBSTEP_PERIODS control periods
     min_airspeed_mps: np.ndarray | None = None
     mission_wind_enu_mps: np.ndarray | None = None   # (2,) the mission's wind vector
+    heading_tau_s: np.ndarray | None = None  # (N,) the heading loop's τ of the course setpoint θ + τ·u
     _lap_keep: np.ndarray | None = field(default=None, repr=False)
     _lap_sub: object = field(default=None, repr=False)
     _phase_cache: tuple | None = field(default=None, repr=False)
     _avoid_speed: np.ndarray | None = field(default=None, repr=False)   # ground speed as each avoidance began
     _courses: list | None = field(default=None, repr=False)
+    _join_weight: np.ndarray | None = field(default=None, repr=False)
+    _last_dt_s: float | None = field(default=None, repr=False)
 
     @classmethod
     def from_setup(cls, setup) -> "Decider":
@@ -145,6 +151,7 @@ class Decider:
             mission_wind_mps=float(setup.wind_speed_mps), laplacian=setup.laplacian,
             min_airspeed_mps=np.array([a.min_airspeed_mps for a in setup.aircraft], dtype=float),
             mission_wind_enu_mps=wind_velocity_mps(float(setup.wind_speed_mps), float(setup.wind_from_deg)),
+            heading_tau_s=np.array([a.heading_tau_s for a in setup.aircraft], dtype=float),
             obstacles=fld.Obstacles(center_m=np.asarray(setup.obstacle_center_m, dtype=float).reshape(-1, 2),
                                     radius_m=np.asarray(setup.obstacle_radius_m, dtype=float)),
             # w in sub-steps of at most W_SUBSTEP_PERIODS (dscvf.py step 10), |ẇ| within what the fastest aircraft
@@ -154,6 +161,9 @@ class Decider:
                             wdot_max=min(setup.options.wdot_max, wdot_bound(
                                 setup.paths, max(a.max_airspeed_mps for a in setup.aircraft)
                                 + setup.wind_speed_mps))))
+
+    def _tau(self) -> np.ndarray:
+        return self.heading_tau_s if self.heading_tau_s is not None else np.full(self.n, HEADING_LOOP_TAU_S)
 
     @property
     def n(self) -> int:
@@ -171,6 +181,20 @@ class Decider:
             self._lap_keep = np.array(controlled, dtype=bool)
             self._lap_sub = sub_laplacian(self.laplacian, controlled)
         return self._lap_sub
+
+    def consensus_laplacian(self, controlled: np.ndarray, dt_s: float):
+        """The graph the consensus acts on this step (updates the join weights): each commanded aircraft's weight
+        grows from 0 to 1 over JOIN_RAMP_S of being commanded, an edge weighs the product of its ends'. A join far
+        from its slot then moves its neighbours' consensus term over seconds, not in one step (the step of c is a
+        step of θ̇_d, a bank command swung from one side to the other: decisions/slot-order.md)."""
+        controlled = np.asarray(controlled, dtype=bool)
+        if self._join_weight is None:
+            self._join_weight = np.zeros(self.n)
+        grown = self._join_weight + max(float(dt_s), 0.0) / JOIN_RAMP_S
+        self._join_weight = np.where(controlled, np.minimum(grown, 1.0), 0.0)
+        if np.all(self._join_weight[controlled] >= 1.0):
+            return self.laplacian_for(controlled)
+        return sub_laplacian(self.laplacian, self._join_weight)
 
     def sensed(self, pos_m, known, controlled, stale, age_s, silent_extra_m, course_rad, speed_mps, turn_rate_rps):
         """Every aircraft with a known position: cooperative when commanded; others are non-cooperative discs
@@ -224,13 +248,21 @@ class Decider:
             priority=np.arange(n), path_index=self.path_index)
         w_before = np.array(memory.w, dtype=float)
         w_in = pic.w_field if pic.w_field is not None else w_before
-        laplacian = self.laplacian_for(pic.controlled)
+        laplacian = self.consensus_laplacian(pic.controlled, pic.dt_s)
         coordination = fld.Coordination(laplacian=laplacian, w_star=self.w_star,
                                         consensus=self.phase_consensus(w_in, laplacian, pic))
         memory_in = fld.FieldMemory(np.array(w_in, dtype=float), memory.episodes)
+        # a step on which no vehicle time passed (a starved loop's catch-up step on the median aircraft's old sample)
+        # moves no w, but the field gets the last step's interval: its θ̇_d feed-forward then follows a w-rate flown
+        # over an interval, not ẇ at the step's start, which near ẇ's zero swung u to the other limit for that one
+        # step (ArduPlane flights at 8 of 10 Hz: 4 bank flips a flight; docs/design/ARDUPILOT_SITL.md)
+        timed = pic.dt_s > 0 or self._last_dt_s is None
+        dt_field = pic.dt_s if timed else self._last_dt_s
         commands, memory_out = fld.dscvf_step(self.paths, robots, memory_in, self.obstacles, sensed, coordination,
-                                              self.options, pic.dt_s)
-        w_stepped = np.array(memory_out.w, dtype=float)
+                                              self.options, dt_field)
+        if pic.dt_s > 0:
+            self._last_dt_s = float(pic.dt_s)
+        w_stepped = np.array(memory_out.w if timed else w_in, dtype=float)
         w_after = w_stepped.copy()
         frozen = ~pic.controlled | ~np.isfinite(w_after)       # frozen: not commanded, stale, taken over (R11)
         w_after[frozen] = w_before[frozen]
@@ -247,8 +279,8 @@ class Decider:
         return Decision(commands=commands, memory=memory_out, w=w_after, w_stepped=w_stepped, joined=joined,
                         blind=blind, robot_course=robot_course, u_bar=u_bar, roll_limit=roll_limit,
                         static_radius_m=static_radius, heading_rate=heading_rate, bank_cmd=bank_cmd,
-                        course_setpoint_rad=heading_setpoint_rad(robot_course,
-                                                                 full_turn_lead(heading_rate, commands, u_bar)),
+                        course_setpoint_rad=heading_setpoint_rad(
+                            robot_course, full_turn_lead(heading_rate, commands, u_bar), self._tau()),
                         metres_per_w=metres_per_w, speed_target=speed_target, phase=self.phase_of(w_after, pic))
 
     def speed_targets(self, pic: FleetPicture, commands, w, joined) -> tuple[np.ndarray, np.ndarray]:
@@ -372,21 +404,40 @@ class Decider:
                 ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
         return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)
 
-    def initial_w(self, w, ready, new, pos_m) -> np.ndarray:
+    def initial_w(self, w, ready, new, pos_m, waiting_known=()) -> np.ndarray:
         """w of newly engaged aircraft (`new`, in order): nearest point of its path, on the lap that best matches
         the aircraft already flying (`ready`) or its own w*_i, so coordination does not chase whole laps
-        (section 1). Returns the new w array."""
+        (section 1). On a closed path the slots w*_i of the aircraft not flying yet (`new` and the rest of the
+        path's aircraft) are first shared out by where the new ones and `waiting_known` (aircraft heard but not
+        engaged yet, positions in pos_m) are along it (slots.py); self.w_star is updated in place.
+        Returns the new w array."""
         w = np.array(w, dtype=float)
         ready = list(ready)
-        for i in new:
-            path = self.paths[int(self.path_index[i])]
-            w_near = nearest_w(path, pos_m[i], beyond=path.period_w is None)   # a start past a line's end
-            if ready:
-                target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
-            else:
-                target = self.w_star[i]
-            w[i] = lap_aligned(w_near, target, path.period_w)
-            ready.append(i)
+        new = list(new)
+        for k in dict.fromkeys(int(self.path_index[i]) for i in new):     # each path once, in the order of `new`
+            path = self.paths[k]
+            joining = [i for i in new if int(self.path_index[i]) == k]
+            pool = [i for i in range(self.n) if int(self.path_index[i]) == k and i not in ready]
+            if path.period_w is not None and path.period_w > 0 and len(pool) >= 2:
+                cands = joining + [i for i in waiting_known if i in pool and i not in joining]
+                w_near = [nearest_w(path, pos_m[i]) for i in cands]
+                ref = float(np.mean([w[j] - self.w_star[j] for j in ready])) if ready else None
+                slots = self.w_star[pool].copy()
+                order, _ = assign_slots(w_near, slots, float(path.period_w), ref,
+                                        current=[pool.index(i) for i in cands])
+                taken = set(int(o) for o in order)
+                rest = iter(s for s in range(len(pool)) if s not in taken)
+                by_index = dict(zip(cands, order))
+                for i in pool:
+                    self.w_star[i] = slots[int(by_index[i])] if i in by_index else slots[next(rest)]
+            for i in joining:
+                w_near = nearest_w(path, pos_m[i], beyond=path.period_w is None)   # a start past a line's end
+                if ready:
+                    target = float(np.mean([w[j] - self.w_star[j] for j in ready])) + self.w_star[i]
+                else:
+                    target = self.w_star[i]
+                w[i] = lap_aligned(w_near, target, path.period_w)
+                ready.append(i)
         return w
 
 

@@ -30,10 +30,14 @@ def without_timing(x):
 
 # ---------------------------------------------------------------- tasks the tests run in the workers
 def square_or_die(marker_dir: str, x: int, deaths: int) -> int:
-    """x², after this task's process was SIGKILLed `deaths` times (one marker file a death)."""
-    marks = sorted(FsPath(marker_dir).glob(f"{x}-*"))
-    if len(marks) < deaths:
-        (FsPath(marker_dir) / f"{x}-{len(marks)}").touch()
+    """x², after this task's process was SIGKILLed `deaths` times (one marker file a death, claimed by exclusive
+    creation: two workers running tasks with the same x at once cannot both take the same death)."""
+    for n in range(deaths):
+        try:
+            fd = os.open(FsPath(marker_dir) / f"{x}-{n}", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            continue
+        os.close(fd)
         os.kill(os.getpid(), signal.SIGKILL)
     return x * x
 

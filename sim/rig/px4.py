@@ -15,7 +15,7 @@ that port too, talks to each instance at its own address, and lets it go before 
 keep sending to 14550 where the GCS then listens.
 
 Take-up, once every instance answers: AUTO.TAKEOFF and arm (re-tried until PX4's preflight checks pass), then
-AUTO.LOITER once above 80 % of the altitude. SIGINT / SIGTERM stop every instance.
+AUTO.LOITER once five position reports in a row are above 80 % of the altitude. SIGINT / SIGTERM stop every instance.
 """
 from __future__ import annotations
 
@@ -44,6 +44,9 @@ MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 176, 400
 CUSTOM_MODE_ENABLED = 1
 AUTO, AUTO_TAKEOFF, AUTO_LOITER = 4, 2, 3   # PX4 custom main mode AUTO and its sub modes
 ALTITUDE_REACHED = 0.8
+# up once this many GLOBAL_POSITION_INT in a row are between 0.8 and 1.5 of the altitude: PX4 can report one
+# spurious relative altitude around its take-off (an aircraft once went to AUTO.LOITER 5 m above the runway)
+ALTITUDE_MAX, ALTITUDE_SAMPLES = 1.5, 5
 
 
 class FirmwareError(Exception):
@@ -73,12 +76,16 @@ def instance_command(binary: Path, i: int) -> list[str]:
 class TakeUp:
     """One UDP socket on the GCS port for every instance; each command goes to the address its sysid came from."""
 
-    def __init__(self, sysids: list[int]):
+    def __init__(self, instances: dict[int, int]):
+        """instances: sysid -> PX4 instance number (its GCS link's own port is PX4_GCS_LOCAL_BASE + instance)."""
         from pymavlink import mavutil
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{PX4_GCS_PORT}", source_system=250,
                                                dialect="common")
-        self.sysids = list(sysids)
-        self.address: dict[int, tuple] = {}
+        self.sysids = list(instances)
+        # fixed by the instance number, never learned from the socket (pymavlink's last_address can belong to a
+        # later datagram than the message parsed)
+        self.address = {s: ("127.0.0.1", PX4_GCS_LOCAL_BASE + i) for s, i in instances.items()}
+        self.heard: set[int] = set()
 
     def command(self, sysid: int, command: int, *params: float) -> None:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -95,6 +102,7 @@ class TakeUp:
         state = {s: "booting" for s in self.sysids}
         next_try = {s: 0.0 for s in self.sysids}
         next_beat = {s: 0.0 for s in self.sysids}
+        above = {s: 0 for s in self.sysids}
         while time.monotonic() < deadline and any(v != "up" for v in state.values()):
             dead = [p for p in procs if p.poll() is not None]
             if dead:
@@ -104,20 +112,23 @@ class TakeUp:
             while msg is not None:
                 sysid = msg.get_srcSystem()
                 if sysid in state and msg.get_srcComponent() == 1:
-                    self.address[sysid] = self.conn.last_address
+                    self.heard.add(sysid)
                     kind = msg.get_type()
                     if kind == "HEARTBEAT" and state[sysid] == "booting":
                         state[sysid] = "arming"
                     elif kind == "HEARTBEAT" and state[sysid] == "arming" and msg.base_mode & 128:
                         state[sysid] = "climbing"
                     elif kind == "GLOBAL_POSITION_INT" and state[sysid] == "climbing":
-                        if msg.relative_alt * 1e-3 > ALTITUDE_REACHED * altitudes_m[sysid]:
+                        alt_m = msg.relative_alt * 1e-3
+                        inside = ALTITUDE_REACHED * altitudes_m[sysid] < alt_m < ALTITUDE_MAX * altitudes_m[sysid]
+                        above[sysid] = above[sysid] + 1 if inside else 0
+                        if above[sysid] >= ALTITUDE_SAMPLES:
                             self.command(sysid, MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, AUTO, AUTO_LOITER)
                             state[sysid] = "up"
                 msg = self.conn.recv_match(blocking=False)
             now = time.monotonic()
             for sysid in self.sysids:
-                if sysid in self.address and now >= next_beat[sysid]:
+                if sysid in self.heard and now >= next_beat[sysid]:
                     next_beat[sysid] = now + 1.0 / max(speedup, 1.0)    # PX4 wants a GCS through the take-up
                     self.heartbeat(sysid)
                 if state[sysid] == "arming" and now >= next_try[sysid]:
@@ -158,7 +169,7 @@ def run(fleet, binary: str, speedup: float, workdir: str | None, params: dict) -
         stopping.append(signum)
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    takeup = TakeUp([s.sysid for s in fleet.aircraft])
+    takeup = TakeUp({s.sysid: s.instance for s in fleet.aircraft})
     try:
         for spec in fleet.aircraft:
             d = root / f"instance{spec.instance}"

@@ -161,14 +161,19 @@ def run(fleet, binary: str, speedup: float, defaults: str | None, workdir: str |
             time.sleep(0.2)
         return 0
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_instances(procs)
+
+
+def stop_instances(procs, wait_s: float = 5.0) -> None:
+    """SIGTERM every firmware instance still running, then SIGKILL the ones not gone within wait_s each."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=wait_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
 
 
 def start_altitude_ok(fleet) -> None:

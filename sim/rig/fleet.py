@@ -876,6 +876,15 @@ def _check_port(name: str, port: int | None, allow_zero: bool) -> None:
         raise SitlError(f"{name} {port}: must be in {low}..65535")
 
 
+def firmware_params(texts: list[str]) -> dict:
+    """--param texts -> {sysid or None: {NAME: value}} for real firmware (its own table: not checked here)."""
+    params: dict = {}
+    for text in texts:
+        sysid, name, value = parse_param(text)
+        params.setdefault(sysid, {})[name] = value
+    return params
+
+
 def _run_arduplane(fleet: FleetSpec, args) -> int:
     """--firmware arduplane (sim/rig/arduplane.py): the same fleet and ready line, real firmware."""
     from sim.rig import arduplane
@@ -885,10 +894,7 @@ def _run_arduplane(fleet: FleetSpec, args) -> int:
     if args.single_port is not None or args.signing_key is not None:
         raise SitlError("--firmware arduplane serves one TCP port per aircraft (5760+10*i) and no signing key; fix: "
                         "drop --single-port / --signing-key")
-    params: dict = {}
-    for text in args.param:
-        sysid, name, value = parse_param(text)
-        params.setdefault(sysid, {})[name] = value
+    params = firmware_params(args.param)
     try:
         arduplane.start_altitude_ok(fleet)
         return arduplane.run(fleet, args.binary, args.speedup, args.defaults, args.workdir, params)
@@ -906,10 +912,7 @@ def _run_px4(fleet: FleetSpec, args) -> int:
     if args.single_port is not None or args.signing_key is not None or args.defaults is not None:
         raise SitlError("--firmware px4 sends the fleet to udp 14550 as PX4 SITL does, unsigned, with PX4's own "
                         "defaults; fix: drop --single-port / --signing-key / --defaults (use --param NAME=VALUE)")
-    params: dict = {}
-    for text in args.param:
-        sysid, name, value = parse_param(text)
-        params.setdefault(sysid, {})[name] = value
+    params = firmware_params(args.param)
     try:
         start_altitude_ok(fleet, "PX4")
         return px4.run(fleet, args.binary, args.speedup, args.workdir, params)

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from dscvf_gcs.protocol import ready_line
+from sim.rig.arduplane import stop_instances
 from sim.rig.autopilot import EquirectangularFrame
 
 PROG = "dscvf-sitl"
@@ -191,11 +192,4 @@ def run(fleet, binary: str, speedup: float, workdir: str | None, params: dict) -
         return 0
     finally:
         takeup.close()
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_instances(procs)

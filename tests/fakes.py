@@ -303,3 +303,12 @@ def wait_for(predicate, timeout_s: float = 5.0, poll_s: float = 0.02) -> bool:
 TEST_PLANE_PROFILE = {"name": "testplane", "jsbsim_model": "none", "cruise_airspeed_mps": 20.0,
                       "min_airspeed_mps": 14.0, "max_airspeed_mps": 28.0, "roll_limit_deg": 45.0,
                       "safety_radius_m": 10.0}
+
+
+def without_keys(x, keys):
+    """x (nested dicts and lists) without the entries named in keys: run figures compared without their timing."""
+    if isinstance(x, dict):
+        return {k: without_keys(v, keys) for k, v in x.items() if k not in keys}
+    if isinstance(x, list):
+        return [without_keys(v, keys) for v in x]
+    return x

@@ -7,6 +7,7 @@ import pytest
 import yaml
 
 from dscvf_gcs.mission import load_plan, validate_main
+from fakes import without_keys
 from sim.campaign import __main__ as campaign_cli
 from sim.campaign import flight, runner
 from sim.campaign.generate import PATH_TYPES, generate, write_missions
@@ -15,11 +16,7 @@ TIMING_KEYS = {"wall_s", "task_wall_s", "started_utc"}
 
 
 def without_timing(x):
-    if isinstance(x, dict):
-        return {k: without_timing(v) for k, v in x.items() if k not in TIMING_KEYS}
-    if isinstance(x, list):
-        return [without_timing(v) for v in x]
-    return x
+    return without_keys(x, TIMING_KEYS)
 
 
 def run_campaign(out, count=6, seed=4, duration=30, workers=1, extra=()):

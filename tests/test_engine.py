@@ -10,6 +10,7 @@ from pathlib import Path as FsPath
 
 import pytest
 
+from fakes import without_keys
 from sim import engine
 from sim.bench import suite
 from sim.campaign import runner
@@ -21,11 +22,7 @@ BENCH_ARGS = ["--quick", "--scenarios", "S1-paper-mixed_rhoF-offset_rho0", "S4-p
 
 
 def without_timing(x):
-    if isinstance(x, dict):
-        return {k: without_timing(v) for k, v in x.items() if k not in TIMING_KEYS}
-    if isinstance(x, list):
-        return [without_timing(v) for v in x]
-    return x
+    return without_keys(x, TIMING_KEYS)
 
 
 # ---------------------------------------------------------------- tasks the tests run in the workers

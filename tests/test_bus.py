@@ -1,4 +1,4 @@
-"""The fleet's state bus (link/bus.py): the version-1 encoding, and two sessions in two processes over real Zenoh on
+"""The fleet's state bus (link/bus.py): the version-2 encoding, and two sessions in two processes over real Zenoh on
 loopback (peer mode, explicit endpoints, no multicast scouting)."""
 import math
 import os
@@ -25,7 +25,8 @@ def _state(**kw) -> AircraftState:
                 course_rad=2.5, ground_speed_mps=21.5, airspeed_mps=20.0, turn_rate_rps=-0.12, engaged=True, w=17.125,
                 gamma=1.5, roll_limit_deg=35.0, wind_east_mps=3.0, wind_north_mps=-1.0, course_setpoint_rad=2.6,
                 airspeed_setpoint_mps=21.0, failsafe_after_s=5.0, failsafe_rtl=True, home_east_m=0.0,
-                home_north_m=50.0, loiter_radius_m=80.0, mode="GUIDED", sent_wall_s=1.7e9, avoiding=True)
+                home_north_m=50.0, loiter_radius_m=80.0, mode="GUIDED", sent_wall_s=1.7e9, avoiding=True,
+                w_star=1.5707963267948966)
     base.update(kw)
     return AircraftState(**base)
 
@@ -36,7 +37,7 @@ def test_round_trip_keeps_every_field():
     assert len(data) == STATE_SIZE
     back = decode(data, key_sysid=7)
     for name in ("sysid", "shard", "seq", "vehicle_time_s", "east_m", "north_m", "w", "engaged", "failsafe_rtl",
-                 "mode", "sent_wall_s", "avoiding", "stale"):
+                 "mode", "sent_wall_s", "avoiding", "stale", "w_star"):
         assert getattr(back, name) == getattr(s, name), name
     for name in ("stale_age_s", "course_rad", "ground_speed_mps", "airspeed_mps", "turn_rate_rps", "gamma",
                  "roll_limit_deg", "course_setpoint_rad", "home_north_m", "loiter_radius_m"):   # float32 fields
@@ -47,6 +48,7 @@ def test_unknown_optionals_stay_unknown_and_w_needs_engaged():
     back = decode(encode(_state(engaged=False, w=5.0, course_setpoint_rad=math.nan, airspeed_setpoint_mps=math.nan,
                                 home_east_m=math.nan, gamma=math.nan)))
     assert not back.engaged and math.isnan(back.w)          # a w that is not its shard's commanded w is not read
+    assert math.isnan(back.w_star)
     assert math.isnan(back.course_setpoint_rad) and math.isnan(back.airspeed_setpoint_mps)
     assert math.isnan(back.home_east_m) and math.isnan(back.home_north_m) and math.isnan(back.gamma)
 
@@ -62,8 +64,8 @@ def _patched(offset: int, fmt: str, value) -> bytes:
     (encode(_state())[:-1], "bytes"),
     (encode(_state()) + b"\0", "bytes"),
     (b"XX" + encode(_state())[2:], "magic"),
-    (b"DS\x02" + encode(_state())[3:], "version 2"),
-    (b"DS\x02", "version 2"),
+    (b"DS\x03" + encode(_state())[3:], "version 3"),
+    (b"DS\x01", "version 1"),
     (_patched(6, "<H", 0), "sysid 0"),
     (_patched(6, "<H", 300), "sysid 300"),
     (_patched(6, "<H", 8), "key of sysid 7"),
@@ -75,6 +77,7 @@ def _patched(offset: int, fmt: str, value) -> bytes:
     (_patched(64, "<d", math.inf), "w"),
     (_patched(76, "<f", math.inf), "roll_limit_deg"),
     (_patched(112, "<12s", b"GUI\x07DED"), "mode"),
+    (_patched(124, "<d", math.nan), "w_star"),              # an engaged aircraft's slot
 ])
 def test_malformed_or_absurd_is_refused(data, reason):
     with pytest.raises(BadState, match=reason):

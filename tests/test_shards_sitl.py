@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -25,14 +26,15 @@ pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "loiter.yaml"       # four aircraft, ring graph 1-2-3-4-1, a tower on the circle
 SPEEDUP = 5
+SLOWER_SPEEDUPS = (2.5, 1.25)                     # a flight whose loop starved (a busy host) is flown again at these
 COORDINATION_MAX_W = math.radians(5.0)            # the acceptance's bound (w is the circle's angle)
 FS_LONG_TIMEOUT_S = 5.0                           # the rig's GCS failsafe: RTL this long after the last heartbeat
 
 
-def start_shards(out: Path, shards: int, duration_s: float) -> subprocess.Popen:
+def start_shards(out: Path, shards: int, duration_s: float, speedup: float = SPEEDUP) -> subprocess.Popen:
     env = dict(os.environ, MPLBACKEND="Agg", JSBSIM_DEBUG="0", PYTHONPATH=str(ROOT))
     return subprocess.Popen([sys.executable, "-m", "dscvf_gcs.cli", "--mission", str(MISSION), "--shards",
-                             str(shards), "--speedup", str(SPEEDUP), "--duration", f"{duration_s:g}", "--out",
+                             str(shards), "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}", "--out",
                              str(out), "--no-plots", "-q"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
 
@@ -45,6 +47,25 @@ def finish(proc: subprocess.Popen, timeout_wall_s: float = 300.0):
         out, err = proc.communicate(timeout=90)
         raise AssertionError(f"dscvf-gcs --shards did not finish: {err[-3000:]}") from None
     return proc.returncode, out, err
+
+
+def fly_shards_on_time(out_dir: Path, shards: int, duration_s: float) -> tuple[dict, Path]:
+    """A whole shard flight judged only once every shard's loop kept up (the merged control_rate_hz.starved false,
+    as tests/test_gcs_sitl.py's fly_on_time judges one process): a starved flight (a busy host: the rig and N
+    stations share its cores) is flown again at the next of SLOWER_SPEEDUPS. The summary and its run folder."""
+    tried = []
+    for attempt, x in enumerate((SPEEDUP, *SLOWER_SPEEDUPS)):
+        out = out_dir if attempt == 0 else out_dir.with_name(f"{out_dir.name}-{x:g}x")
+        code, _, err = finish(start_shards(out, shards, duration_s, x), timeout_wall_s=90.0 + duration_s / x * 3.0)
+        assert code == 0, err[-3000:]
+        summary = json.loads((out / "summary.json").read_text())
+        rate = summary["control_rate_hz"]
+        if not rate["starved"]:
+            return summary, out
+        tried.append(f"{x:g}x: {rate['missed_steps']} of {rate['expected_steps']} periods missed, "
+                     f"{rate['late_steps']} late")
+        warnings.warn(f"a shard's control loop was starved at {x:g}x ({rate}); flying again slower", stacklevel=2)
+    pytest.fail(f"a shard's control loop was starved at every speed-up tried: {'; '.join(tried)}")
 
 
 def events(folder: Path) -> list[dict]:
@@ -93,11 +114,7 @@ def test_shards_fly_one_mission_with_the_ring_across_their_boundary(tmp_path, sh
     """Two and three shards: each commands only its own aircraft (its tlog holds setpoints to those alone), follows
     the others over the bus, and the fleet meets the one-process acceptance: no violations, coordination within 5°,
     everyone handed back in LOITER."""
-    out = tmp_path / "run"
-    proc = start_shards(out, shards, 120.0)
-    code, _, err = finish(proc)
-    assert code == 0, err[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary, out = fly_shards_on_time(tmp_path / "run", shards, 120.0)
     assert_flew_together(summary, shards)
     layout = json.loads((out / "shards.json").read_text())
     assert {int(k): v for k, v in layout["own_sysids"].items()} == owners

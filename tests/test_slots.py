@@ -67,3 +67,23 @@ def test_aircraft_flying_keep_their_slots():
     d.initial_w(w, [0, 1], [2], pos2, waiting_known=[3])
     assert np.array_equal(d.w_star[[0, 1]], fixed)
     assert np.allclose(d.w_star[[2, 3]], QUARTERS[[3, 2]])
+
+
+def test_two_shards_never_take_one_slot():
+    """Each shard shares out only its own aircraft's slots (station/shard.py, loop._init_w's `shareable`): shard 1
+    owns sysids 1, 2 and shard 2 owns 3, 4; 1 and 2 loiter at each other's slots, 3 and 4 too. Shared over the
+    whole pool, shard 1 gives aircraft 2 slot 4; shard 2, engaging later with shard 1's aircraft flying, shares
+    its own two over its own slots and gives one of them slot 4 as well — two aircraft on one slot,
+    a whole slot spacing (π/2) of coordination error that no consensus removes. With its own slots only, each shard
+    permutes within its own pair: every slot is held once across the two."""
+    pos = np.array([_decider().paths[0].f(np.array(w)) for w in QUARTERS[[1, 0, 3, 2]]]) * 1.05
+    whole = _decider()
+    whole.initial_w(whole.w_star.copy(), [], [0, 1], pos, waiting_known=[2, 3])
+    assert np.isclose(whole.w_star[1], QUARTERS[3])              # the whole pool: aircraft 2 takes slot 4
+    first, second = _decider(), _decider()
+    first.initial_w(first.w_star.copy(), [], [0, 1], pos, waiting_known=[2, 3], shareable={0, 1})
+    second.initial_w(second.w_star.copy(), [], [2, 3], pos, waiting_known=[0, 1], shareable={2, 3})
+    flown = np.concatenate([first.w_star[[0, 1]], second.w_star[[2, 3]]])
+    assert np.allclose(np.sort(flown), np.sort(QUARTERS))        # every slot once across the two shards
+    assert np.allclose(first.w_star[[2, 3]], QUARTERS[[2, 3]])   # the other shard's slots untouched
+    assert np.allclose(second.w_star[[0, 1]], QUARTERS[[0, 1]])

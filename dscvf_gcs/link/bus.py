@@ -7,12 +7,12 @@ Keys (one mission's bus; `<mission>` is the mission's name with every character 
   ends, and when its process dies without a goodbye the peers' transport drops it when the lease expires; every
   subscriber gets a DELETE. `StateBus.alive_shards` is the set of tokens present; `on_shard` reports each change.
 
-Message format, version 1 (`encode` / `decode`): one fixed-layout little-endian struct (`STATE_FORMAT`, 124 bytes):
+Message format, version 2 (`encode` / `decode`): one fixed-layout little-endian struct (`STATE_FORMAT`, 132 bytes):
 
 | field | type | meaning |
 |---|---|---|
 | `magic` | 2 bytes | `b"DS"` |
-| `version` | u8 | 1 |
+| `version` | u8 | 2 |
 | `flags` | u8 | bit 0 `engaged` (commanded by its shard, w valid), 1 `stale` (old data: a disc, no velocity), |
 | | | 2 `avoiding` (an episode), 3 course setpoint known, 4 airspeed setpoint known, 5 `failsafe_rtl`, 6 home known |
 | `shard` | u16 | the publishing shard's index k |
@@ -35,9 +35,10 @@ Message format, version 1 (`encode` / `decode`): one fixed-layout little-endian 
 | `home_east_m`, `home_north_m` | f32 | its home (RTL target), ENU |
 | `loiter_radius_m` | f32 | its RTL loiter radius |
 | `mode` | 12 bytes | the flight mode's name, ASCII, NUL-padded |
+| `w_star` | f64 | its slot w*_i as its shard shared the slots out (station/slots.py; NaN unless engaged) |
 
 A struct, not JSON or msgpack: fixed size (a length check rejects truncation and padding), no parser to exploit,
-no dependency, 124 bytes (JSON of the same is about 600), 2 µs to pack and 10 µs to check. A new field is a new
+no dependency, 132 bytes (JSON of the same is about 600), 2 µs to pack and 10 µs to check. A new field is a new
 version; a receiver drops versions it does not know. `decode` raises `BadState` (the reason in one line) on
 anything malformed or absurd — a wrong size, magic or version, a non-finite required number, a position beyond
 10⁶ m, a speed beyond 300 m/s, an age beyond an hour, a sysid outside 1-255 or unlike the key's, a mode not
@@ -60,9 +61,9 @@ from dataclasses import dataclass, field
 
 log = logging.getLogger("dscvf_gcs.link.bus")
 
-VERSION = 1
+VERSION = 2                     # 2: w_star added (1 had none; a shard's slots were not shared)
 MAGIC = b"DS"
-STATE_FORMAT = "<2sBBHHIdfddd" + "ffff" + "dff" + "ff" + "ff" + "f" + "fff" + "12s"
+STATE_FORMAT = "<2sBBHHIdfddd" + "ffff" + "dff" + "ff" + "ff" + "f" + "fff" + "12s" + "d"
 STATE_SIZE = struct.calcsize(STATE_FORMAT)
 BAD_EVENT_WALL_S = 5.0          # one `bus_rejected` event per key at most this often (the rest are counted)
 MAX_POSITION_M = 1.0e6
@@ -108,10 +109,11 @@ class AircraftState:
     loiter_radius_m: float = 0.0
     mode: str = ""
     sent_wall_s: float = 0.0
+    w_star: float = math.nan
 
 
 def encode(s: AircraftState) -> bytes:
-    """The version-1 struct of one state (sent_wall_s as given; StateBus.publish stamps it)."""
+    """The version-2 struct of one state (sent_wall_s as given; StateBus.publish stamps it)."""
     flags = ((F_ENGAGED if s.engaged else 0) | (F_STALE if s.stale else 0) | (F_AVOIDING if s.avoiding else 0)
              | (F_COURSE_SP if math.isfinite(s.course_setpoint_rad) else 0)
              | (F_AIRSPEED_SP if math.isfinite(s.airspeed_setpoint_mps) else 0)
@@ -124,7 +126,7 @@ def encode(s: AircraftState) -> bytes:
         float(s.course_rad), float(s.ground_speed_mps), float(s.airspeed_mps), float(s.turn_rate_rps),
         float(s.w), float(s.gamma), float(s.roll_limit_deg), float(s.wind_east_mps), float(s.wind_north_mps),
         float(s.course_setpoint_rad), float(s.airspeed_setpoint_mps), float(s.failsafe_after_s),
-        float(s.home_east_m), float(s.home_north_m), float(s.loiter_radius_m), mode)
+        float(s.home_east_m), float(s.home_north_m), float(s.loiter_radius_m), mode, float(s.w_star))
 
 
 def _finite(name: str, value: float, limit: float) -> float:
@@ -142,7 +144,7 @@ def decode(data: bytes, key_sysid: int | None = None) -> AircraftState:
             raise BadState(f"version {data[2]} (this station reads {VERSION})")
         raise BadState(f"{len(data)} bytes (a version-{VERSION} state has {STATE_SIZE})")
     (magic, version, flags, shard, sysid, seq, t_s, age_s, sent_s, east, north, course, v_g, v_air, turn, w, gamma,
-     roll_lim, wind_e, wind_n, course_sp, air_sp, fs_after, home_e, home_n, loiter_r, mode) = struct.unpack(
+     roll_lim, wind_e, wind_n, course_sp, air_sp, fs_after, home_e, home_n, loiter_r, mode, w_star) = struct.unpack(
         STATE_FORMAT, data)
     if magic != MAGIC:
         raise BadState(f"magic {magic!r} (not a dscvf state)")
@@ -166,6 +168,7 @@ def decode(data: bytes, key_sysid: int | None = None) -> AircraftState:
     engaged = bool(flags & F_ENGAGED)
     if engaged:
         _finite("w", w, 1.0e9)
+        _finite("w_star", w_star, 1.0e9)
     for name, v, limit in (("gamma", gamma, 1.0e6), ("roll_limit_deg", roll_lim, 90.0),
                            ("wind_east_mps", wind_e, MAX_SPEED_MPS), ("wind_north_mps", wind_n, MAX_SPEED_MPS),
                            ("course_setpoint_rad", course_sp, 100.0), ("airspeed_setpoint_mps", air_sp, MAX_SPEED_MPS),
@@ -189,7 +192,7 @@ def decode(data: bytes, key_sysid: int | None = None) -> AircraftState:
         failsafe_rtl=bool(flags & F_FAILSAFE_RTL), home_east_m=home_e if flags & F_HOME else math.nan,
         home_north_m=home_n if flags & F_HOME else math.nan,
         loiter_radius_m=loiter_r if math.isfinite(loiter_r) else 0.0, mode=raw_mode.decode("ascii"),
-        sent_wall_s=sent_s)
+        sent_wall_s=sent_s, w_star=w_star if engaged else math.nan)
 
 
 def mission_key(name: str) -> str:

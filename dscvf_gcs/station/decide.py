@@ -404,12 +404,13 @@ class Decider:
                 ratio[rows] = path.ground_per_progress(w[rows], pos_m[rows], course_rad[rows], PROGRESS_COS_MIN)
         return np.clip(ratio, 1.0 / PROGRESS_RATIO_MAX, PROGRESS_RATIO_MAX)
 
-    def initial_w(self, w, ready, new, pos_m, waiting_known=()) -> np.ndarray:
+    def initial_w(self, w, ready, new, pos_m, waiting_known=(), shareable=None) -> np.ndarray:
         """w of newly engaged aircraft (`new`, in order): nearest point of its path, on the lap that best matches
         the aircraft already flying (`ready`) or its own w*_i, so coordination does not chase whole laps
         (section 1). On a closed path the slots w*_i of the aircraft not flying yet (`new` and the rest of the
         path's aircraft) are first shared out by where the new ones and `waiting_known` (aircraft heard but not
-        engaged yet, positions in pos_m) are along it (slots.py); self.w_star is updated in place.
+        engaged yet, positions in pos_m) are along it (slots.py); self.w_star is updated in place. shareable: the
+        aircraft whose slots may be shared out (None: all; a shard: its own, so that two shards never take one slot).
         Returns the new w array."""
         w = np.array(w, dtype=float)
         ready = list(ready)
@@ -417,9 +418,11 @@ class Decider:
         for k in dict.fromkeys(int(self.path_index[i]) for i in new):     # each path once, in the order of `new`
             path = self.paths[k]
             joining = [i for i in new if int(self.path_index[i]) == k]
-            pool = [i for i in range(self.n) if int(self.path_index[i]) == k and i not in ready]
+            pool = [i for i in range(self.n) if int(self.path_index[i]) == k and i not in ready
+                    and (shareable is None or i in shareable)]
             if path.period_w is not None and path.period_w > 0 and len(pool) >= 2:
-                cands = joining + [i for i in waiting_known if i in pool and i not in joining]
+                cands = [i for i in joining if i in pool]
+                cands += [i for i in waiting_known if i in pool and i not in cands]
                 w_near = [nearest_w(path, pos_m[i]) for i in cands]
                 ref = float(np.mean([w[j] - self.w_star[j] for j in ready])) if ready else None
                 slots = self.w_star[pool].copy()

@@ -513,7 +513,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         ready = [j for j in range(self.n) if self.live[j].w_ready]
         waiting = [int(i) for i in waiting_idx if not self.live[i].w_ready]
         before = self.w_star.copy()
-        w = self.decider.initial_w(self.memory.w, ready, new, pos_m, waiting_known=waiting)
+        own = None if self.remote is None else set(int(i) for i in np.flatnonzero(self.remote.own))
+        w = self.decider.initial_w(self.memory.w, ready, new, pos_m, waiting_known=waiting, shareable=own)
         self.metrics.w_star[:] = self.w_star
         if not np.array_equal(before, self.w_star):
             self.event("slots_assigned", w_star={str(self.sysids[i]): float(self.w_star[i]) for i in range(self.n)},

@@ -7,7 +7,9 @@ talking), and a ring or chain graph written in mission order crosses a block bou
 
 The field step is separable (the fleet step equals per-aircraft calls on local data: tests/test_field_separability.py),
 so a shard steps the whole fleet picture and commands only its own rows. A remote row is
-- cooperative and in the graph while its owner publishes it engaged and fresh: its w is the published one, advanced
+- cooperative and in the graph while its owner publishes it engaged and fresh: its slot w* is the published one (each
+  shard shares out only its own aircraft's slots at engagement, slots.py: two shards never take one slot), its w the
+  published one, advanced
   over the exchange's latency by the w-rate of its last two messages (half a period apart at least, within the
   mission's |ẇ| bound), and never integrated here (R11: the owner's);
 - dead-reckoned over the latency on its published course, ground speed and turn rate; its age is the published
@@ -204,6 +206,10 @@ class RemoteFleet:
             if engaged:
                 w[i] = s.w + row.wdot * extra_s
                 station.live[i].w_ready = True          # the lap alignment of own new aircraft counts it
+                # its slot as its owner shared its own out (slots.py): the consensus is on w − w*, so both ends of a
+                # cross-shard edge must hold the same w*
+                station.w_star[i] = s.w_star
+                station.metrics.w_star[i] = s.w_star
             if math.isfinite(s.roll_limit_deg) and s.roll_limit_deg > 0:
                 station.live[i].roll_limit_deg = float(s.roll_limit_deg)
         station.memory.w = w
@@ -337,7 +343,8 @@ class RemoteFleet:
             east_m=float(pic.pos_dr[i][0]), north_m=float(pic.pos_dr[i][1]), course_rad=float(pic.course_dr[i]),
             ground_speed_mps=float(pic.speed[i]), airspeed_mps=float(pic.airspeed[i]),
             turn_rate_rps=float(pic.turn_rate[i]), engaged=controlled,
-            w=float(w[i]) if controlled else math.nan, stale=bool(pic.stale[i]),
+            w=float(w[i]) if controlled else math.nan, w_star=float(station.w_star[i]) if controlled else math.nan,
+            stale=bool(pic.stale[i]),
             avoiding=bool(commands.avoiding[i]) if commands is not None else False,
             gamma=float(commands.gamma[i]) if commands is not None else math.nan,
             roll_limit_deg=float(lv.roll_limit_deg), wind_east_mps=float(wind[0]), wind_north_mps=float(wind[1]),

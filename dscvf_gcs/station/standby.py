@@ -229,6 +229,9 @@ def seed_station(station, follower: Follower, on_event) -> dict:
             left[sysid] = why
             continue
         w[i] = f.w_at(track.time_boot_ms * 1e-3)
+        if math.isfinite(f.last.w_star):         # the slot the primary gave it (slots.py), not the mission's
+            station.w_star[i] = f.last.w_star
+            station.metrics.w_star[i] = f.last.w_star
         lv = station.live[i]
         lv.w_ready = True
         if math.isfinite(f.last.roll_limit_deg):

@@ -252,14 +252,18 @@ def test_the_takeover_seeds_a_station_from_the_published_states_and_commands_wit
     one the pilot took back (FBWA) alone."""
     import numpy as np
 
+    from dscvf_gcs.link.bus import decode, encode
     from dscvf_gcs.station.loop import GroundStation
     from dscvf_gcs.supervisor import State
     from fakes import FakeLink, engage_all
 
     st, link, _ = station
     engage_all(st, link)
+    st.w_star[[0, 1]] = st.w_star[[1, 0]].copy()        # the primary's share of the slots (slots.py), not the mission's
     published = []
-    st.snapshot_sink = lambda s, pic, dec: published.append(standby.states_of_step(s, pic, dec))
+    # through the wire format: an engaged state must carry its slot
+    st.snapshot_sink = lambda s, pic, dec: published.append(
+        [decode(encode(x)) for x in standby.states_of_step(s, pic, dec)])
     for _ in range(5):
         link.advance(0.1)
         st.step(time.monotonic())
@@ -295,6 +299,7 @@ def test_the_takeover_seeds_a_station_from_the_published_states_and_commands_wit
         assert all(not c.modes for c in mirror.commanders.values())            # no mode change
         assert not [k for k, _ in events if k in ("w_initialised", "engage_requested")]
         assert np.all(np.isfinite(np.asarray(st2.memory.w)[:3]))
+        assert np.array_equal(st2.w_star[:3], st.w_star[:3])      # the slots the primary flew, carried over
     finally:
         st2.watchdog.stop()
         st2._workers.shutdown(wait=True)

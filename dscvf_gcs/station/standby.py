@@ -106,6 +106,7 @@ def states_of_step(station, pic, dec) -> list[AircraftState]:
             east_m=float(pic.pos_dr[i, 0]), north_m=float(pic.pos_dr[i, 1]), course_rad=float(pic.course_dr[i]),
             ground_speed_mps=float(pic.speed[i]), airspeed_mps=float(pic.airspeed[i]),
             turn_rate_rps=float(pic.turn_rate[i]), engaged=engaged, w=float(w_now[i]) if engaged else math.nan,
+            w_star=float(station.w_star[i]) if engaged else math.nan,
             stale=bool(pic.stale[i]), roll_limit_deg=float(lv.roll_limit_deg),
             course_setpoint_rad=course_sp if math.isfinite(course_sp) else math.nan, mode=str(tr.mode or "")))
     return out

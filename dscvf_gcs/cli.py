@@ -5,7 +5,7 @@
               [--forward URL ...] [--zenoh-listen ENDPOINT ...] [--zenoh ENDPOINT ...] [-v|-q]
     dscvf-gcs --mission FILE --shard K/N --connect URL ... [--zenoh ENDPOINT ...] [--zenoh-listen ENDPOINT ...]
     dscvf-gcs --mission FILE --shards N [--duration S] [--speedup X] [--out DIR]
-    dscvf-gcs --standby --mission FILE --connect URL ... --zenoh ENDPOINT [--standby-wait S]
+    dscvf-gcs --standby --mission FILE [--shard K/N] --connect URL ... --zenoh ENDPOINT [--standby-wait S]
     dscvf-gcs validate FILE [--simulate [--duration S]]
     dscvf-gcs replay RUN_FOLDER [--web [HOST:]PORT] [--web-tiles URL]
 
@@ -94,8 +94,8 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="where this station's state bus listens (repeatable, e.g. tcp/0.0.0.0:7447): a shard's, or "
                         "a whole-fleet station's that publishes the fleet's state for a hot standby")
     p.add_argument("--standby", action="store_true",
-                   help="hot standby: follow the primary over --zenoh with the --connect links muted (nothing "
-                        "sent), take its aircraft over when it ends (station/standby.py)")
+                   help="hot standby: follow the primary (with --shard K/N: shard K) over --zenoh with the --connect "
+                        "links muted (nothing sent), take its aircraft over when it ends (station/standby.py)")
     p.add_argument("--standby-wait", type=float, default=30.0, metavar="S",
                    help="--standby: wall seconds to wait for the primary on the bus before refusing (default 30)")
     g = p.add_mutually_exclusive_group()
@@ -156,9 +156,9 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
                    "tcp/192.168.1.10:7447)" if not args.zenoh else refuse_links(args.connect))
         if refusal:
             p.error(refusal)
-        if args.forward or args.web is not None or args.firmware != "jsbsim" or args.shard or args.shards:
-            p.error("--standby takes --connect, --zenoh, --duration, --speedup, --out and -q/-v only. Fix: drop "
-                    "--forward, --web, --firmware, --shard and --shards")
+        if args.forward or args.web is not None or args.firmware != "jsbsim" or args.shards:
+            p.error("--standby takes --connect, --zenoh, --shard, --duration, --speedup, --out and -q/-v only. "
+                    "Fix: drop --forward, --web, --firmware and --shards")
     if args.web_tiles is not None and not all(k in args.web_tiles for k in ("{z}", "{x}", "{y}")):
         p.error(f"--web-tiles {args.web_tiles!r}: a tile URL template needs {{z}}, {{x}} and {{y}}. Fix: e.g. "
                 "--web-tiles 'https://tiles.example/{z}/{x}/{y}.png'")

@@ -16,7 +16,7 @@ def state(sysid: int, shard: int, k: int) -> AircraftState:
     return AircraftState(sysid=sysid, shard=shard, seq=0, vehicle_time_s=0.05 * k, stale_age_s=0.02,
                          east_m=10.0 * math.cos(0.05 * k), north_m=10.0 * math.sin(0.05 * k), course_rad=0.05 * k,
                          ground_speed_mps=20.0, airspeed_mps=19.5, turn_rate_rps=0.05, engaged=True, w=0.01 * k,
-                         mode="GUIDED")
+                         w_star=0.0, mode="GUIDED")
 
 
 def main() -> None:

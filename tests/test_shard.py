@@ -77,6 +77,8 @@ class _Station:
     def __init__(self, setup):
         n = len(setup.aircraft)
         self.memory = SimpleNamespace(w=np.zeros(n))
+        self.w_star = np.array([a.w_star for a in setup.aircraft], dtype=float)
+        self.metrics = SimpleNamespace(w_star=self.w_star.copy())
         self.live = [SimpleNamespace(w_ready=False, roll_limit_deg=a.roll_limit_deg) for a in setup.aircraft]
         self.supervisor = SimpleNamespace(limits=SupervisionLimits())
         self.t_ctrl_s = 0.0
@@ -127,7 +129,8 @@ def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
                 b.publish(AircraftState(
                     sysid=sysid, shard=2, seq=0, vehicle_time_s=100.0 + 0.1 * k, stale_age_s=0.05, east_m=east,
                     north_m=-250.0 + 2.0 * k, course_rad=math.pi / 2, ground_speed_mps=20.0, airspeed_mps=20.0,
-                    turn_rate_rps=0.0, engaged=True, w=1.0 + 0.01 * k, roll_limit_deg=30.0, course_setpoint_rad=1.5,
+                    turn_rate_rps=0.0, engaged=True, w=1.0 + 0.01 * k, w_star={3: 4.5, 4: 3.0}[sysid],
+                    roll_limit_deg=30.0, course_setpoint_rad=1.5,
                     airspeed_setpoint_mps=20.0, failsafe_after_s=5.0, failsafe_rtl=True, home_east_m=0.0,
                     home_north_m=0.0, loiter_radius_m=80.0, mode="GUIDED"))
 
@@ -147,6 +150,8 @@ def test_remote_rows_fresh_then_silent_when_the_owner_shard_goes():
         assert station.memory.w[3] == pytest.approx(1.05 + 0.1 * latency, abs=0.1 * 0.05)
         assert station.memory.w[3] > 1.05
         assert station.live[3].w_ready and station.live[3].roll_limit_deg == 30.0
+        # the slots its owner gave them (slots.py), not the mission's: the consensus runs on w − w*
+        assert station.w_star[2:].tolist() == [4.5, 3.0] and station.metrics.w_star[2:].tolist() == [4.5, 3.0]
         # dead-reckoned north along its course by 20 m/s × latency (+ the published sample's age in the age)
         assert pic.pos_dr[3][1] - pic.pos[3][1] == pytest.approx(20.0 * latency, abs=20.0 * 0.05)
         assert pic.age_s[3] == pytest.approx(0.05 + latency, abs=0.05)
@@ -230,7 +235,7 @@ def test_w_rate_needs_half_a_period_between_samples_and_stays_within_the_bound()
     def st(t, w):
         return AircraftState(sysid=3, shard=2, seq=int(t * 1000), vehicle_time_s=t, stale_age_s=0.0, east_m=0.0,
                              north_m=0.0, course_rad=0.0, ground_speed_mps=20.0, airspeed_mps=20.0,
-                             turn_rate_rps=0.0, engaged=True, w=w)
+                             turn_rate_rps=0.0, engaged=True, w=w, w_star=0.0)
 
     row = RemoteRow()
     remote._new_state(row, st(10.1, 1.008), st(10.0, 1.0), 0.0)

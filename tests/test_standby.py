@@ -3,6 +3,7 @@ rig with real Zenoh on loopback the standby sending nothing while the primary li
 SIGKILLed primary with no aircraft leaving GUIDED and the w carried on."""
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -169,6 +170,82 @@ def test_the_standby_takes_over_from_a_sigkilled_primary(tmp_path):
     for sysid in SYSIDS:             # GUIDED from the primary's engagement to the standby's LOITER, nothing between
         modes = [m for k, (_, m, _) in enumerate(watch.modes[sysid]) if k == 0 or watch.modes[sysid][k - 1][1] != m]
         assert modes[modes.index("GUIDED"):] == ["GUIDED", "LOITER"], (sysid, watch.modes[sysid])
+
+
+@pytest.mark.sitl
+@pytest.mark.slow
+def test_a_shards_standby_takes_its_aircraft_over_and_the_other_shard_sees_them_back(tmp_path):
+    """The loiter mission in two shards (1 and 2 on shard 1, 3 and 4 on shard 2), a standby of shard 2 (`--standby
+    --shard 2/2`, links to 3 and 4 through recording taps). Shard 2 SIGKILLed: the standby sends nothing before,
+    then commands 3 and 4 (never 1 or 2) without a mode change on the published w and slots, publishing them as
+    shard 2 again; shard 1, which saw shard 2 vanish and modelled 3 and 4 silent, sees them resume and flies on;
+    3 and 4 stay GUIDED until the standby's own hand-back."""
+    pytest.importorskip("zenoh")
+    from relays import TcpTap
+    from rig import FleetWatch, tcp_rig
+
+    e1, e2 = (f"tcp/127.0.0.1:{_free_port()}" for _ in range(2))
+    with tcp_rig(MISSION, speedup=STANDBY_SPEEDUP) as addresses:
+        watch = FleetWatch(addresses, SYSIDS).start()
+        taps = [TcpTap(a).start() for a in addresses[2:]]
+        procs = {}
+        try:
+            procs["shard-1"] = start_gcs(tmp_path / "shard-1", "--shard", "1/2", *_connect(addresses[:2]),
+                                         "--zenoh-listen", e1, "--duration", "900", speedup=STANDBY_SPEEDUP)
+            procs["shard-2"] = start_gcs(tmp_path / "shard-2", "--shard", "2/2", *_connect(addresses[2:]),
+                                         "--zenoh-listen", e2, "--zenoh", e1, "--duration", "900",
+                                         speedup=STANDBY_SPEEDUP)
+            for k, own in (("shard-1", {1, 2}), ("shard-2", {3, 4})):
+                wait_events(tmp_path / k, procs[k],
+                            lambda ev, own=own: {e["sysid"] for e in ev if e["event"] == "engage"} == own, 180.0)
+            procs["standby"] = start_gcs(tmp_path / "standby", "--standby", "--shard", "2/2",
+                                         *_connect(t.address for t in taps), "--zenoh", e1, "--duration", "20",
+                                         speedup=STANDBY_SPEEDUP)
+            wait_events(tmp_path / "standby", procs["standby"],
+                        lambda ev: any(e["event"] == "standby_following" for e in ev), 60.0)
+            time.sleep(5.0)                                      # following, muted
+            kill_wall_s = time.time()
+            _kill(procs["shard-2"])
+            quiet = [t.sent_between(0.0, kill_wall_s) for t in taps]
+            wait_events(tmp_path / "standby", procs["standby"],
+                        lambda ev: any(e["event"] == "standby_commanding" for e in ev), 30.0)
+            resumed = wait_events(tmp_path / "shard-1", procs["shard-1"],
+                                  lambda ev: {e["sysid"] for e in ev if e["event"] == "remote_resumed"} == {3, 4}, 30.0)
+            time.sleep(3.0)
+            code, _, err = finish(_interrupt(procs["standby"]), 90.0)
+            first_code, _, first_err = finish(_interrupt(procs["shard-1"]), 90.0)
+        finally:
+            for proc in procs.values():
+                _kill(proc)
+            watch.close()
+            for t in taps:
+                t.close()
+    assert code == 0, err[-2000:]
+    assert first_code == 0, first_err[-2000:]
+    assert quiet == [[] for _ in taps]                         # not one packet while shard 2 lived
+    sent = sorted(m for t in taps for m in t.sent_between(kill_wall_s, math.inf))
+    commands = [w for w, kind in sent if kind.startswith("COMMAND_")]
+    print(f"\nshard standby take-over: first command {commands[0] - kill_wall_s:.3f} s after the SIGKILL "
+          f"(target {TAKEOVER_TARGET_S:g} s)")
+    events = read_events(tmp_path / "standby")
+    following = next(e for e in events if e["event"] == "standby_following")
+    assert following["sysids"] == [3, 4] and following["shard"] == "2/2"
+    took = next(e for e in events if e["event"] == "standby_takeover")
+    assert took["engaged"] == [3, 4] and took["left_alone"] == {}
+    assert not [e for e in events if e["event"] in ("w_initialised", "engage_requested")]
+    assert {e["sysid"] for e in events if e["event"] == "remote_heard"} >= {1, 2}     # shard 1's, as remote rows
+    signal_wall_s = next(_wall(e) for e in events if e["event"] == "signal")
+    mode_changes = {f"COMMAND_LONG:{MAV_CMD_DO_SET_MODE}", f"COMMAND_INT:{MAV_CMD_DO_SET_MODE}", "SET_MODE"}
+    assert [k for w, k in sent if k in mode_changes and w < signal_wall_s - EVENT_STAMP_S] == []   # LOITER only
+    first = read_events(tmp_path / "shard-1")
+    assert {e["sysid"] for e in first if e["event"] == "remote_silent"} == {3, 4}     # shard 2 vanished ...
+    assert {e["sysid"] for e in resumed if e["event"] == "remote_resumed"} == {3, 4}  # ... and came back
+    for sysid in (3, 4):             # GUIDED under shard 2 and then the standby, LOITER at the standby's end (what
+        # comes after, with no ground station left on its link, is its own GCS failsafe)
+        modes = [m for k, (_, m, _) in enumerate(watch.modes[sysid]) if k == 0 or watch.modes[sysid][k - 1][1] != m]
+        assert modes[modes.index("GUIDED"):][:2] == ["GUIDED", "LOITER"], (sysid, watch.modes[sysid])
+    summary = json.loads((tmp_path / "standby" / "summary.json").read_text())
+    assert [a["commands_sent"] for a in summary["aircraft"] if a["sysid"] in (1, 2)] == [0, 0]
 
 
 EVENT_STAMP_S = 0.001     # events.jsonl stamps are milliseconds

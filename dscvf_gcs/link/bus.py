@@ -268,6 +268,7 @@ class StateBus:
         self.counters = BusCounters()
         self.session = None
         self._token = None
+        self._tokens: list = []          # tokens assumed later (assume_shard)
         self._live_sub = None
 
     # -- session ---------------------------------------------------------------------------------------------
@@ -286,14 +287,21 @@ class StateBus:
         self._token = live.declare_token(self.token_key)
         return self
 
+    def assume_shard(self, shard: int) -> None:
+        """Publish as shard `shard` from now on and hold its token too (a standby taking a dead shard's place:
+        the other shards see the token back and its aircraft no longer silent)."""
+        self.shard = int(shard)
+        self._tokens.append(self.session.liveliness().declare_token(shard_key(self.mission, self.shard)))
+
     def close(self) -> None:
-        """Withdraws the token (the others see this shard leave) and closes the session."""
+        """Withdraws the tokens (the others see this shard leave) and closes the session."""
         session, self.session = self.session, None
         if session is None:
             return
         try:
-            if self._token is not None:
-                self._token.undeclare()
+            for token in [self._token, *self._tokens]:
+                if token is not None:
+                    token.undeclare()
         finally:
             session.close()
 

@@ -165,15 +165,16 @@ def primary_heard_after(other_gcs_wall_s: float, since_wall_s: float) -> bool:
 class Follower:
     """The standby's view of the primary: its token, its aircraft's states (bus thread → `poll`)."""
 
-    def __init__(self, bus: StateBus | None, sysids: list[int]):
+    def __init__(self, bus: StateBus | None, sysids: list[int], shard: int = PRIMARY_SHARD):
         self.bus = bus
         self.sysids = list(sysids)
+        self.shard = int(shard)          # the primary's token: 0 for a whole-fleet primary, K for shard K
         self.followed = {s: Followed() for s in self.sysids}
         self.token_lost_wall_s: float | None = None
         self.states_received = 0
 
     def on_shard(self, shard: int, alive: bool) -> None:      # Zenoh's thread
-        if shard != PRIMARY_SHARD:
+        if shard != self.shard:
             return
         if alive:
             self.token_lost_wall_s = None
@@ -182,12 +183,12 @@ class Follower:
 
     @property
     def token_alive(self) -> bool:
-        return PRIMARY_SHARD in self.bus.alive_shards
+        return self.shard in self.bus.alive_shards
 
     def poll(self) -> None:
         for sysid in self.sysids:
             got = self.bus.latest(sysid)
-            if got is not None and got.state.shard == PRIMARY_SHARD:
+            if got is not None and got.state.shard == self.shard:
                 before = self.followed[sysid].last
                 self.followed[sysid].add(got.state, got.received_wall_s)
                 if self.followed[sysid].last is not before:
@@ -217,6 +218,8 @@ def seed_station(station, follower: Follower, on_event) -> dict:
     engaged, left = [], {}
     w = np.asarray(station.memory.w, dtype=float).copy()
     for i, sysid in enumerate(station.sysids):
+        if sysid not in follower.followed:        # another shard's aircraft: a remote row (station/shard.py)
+            continue
         f = follower.followed[sysid]
         track = station._snapshot(sysid)
         a = station.supervisor.aircraft[sysid]
@@ -292,6 +295,13 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
 
     wall0 = time.monotonic()
     endpoint = ", ".join(opts.zenoh_connect)
+    spec = getattr(opts, "shard", None)            # --shard K/N: the standby of shard K (its aircraft only)
+    followed = list(setup.sysids)
+    if spec is not None:
+        from dscvf_gcs.station.shard import owners
+        followed = [s for s, k in zip(setup.sysids, owners(len(setup.sysids), spec.count)) if k == spec.index]
+    primary = "primary" if spec is None else f"shard {spec.label}"
+
     link = bus = station = checkpoint = None
     fatal = None
     exit_code = 0
@@ -303,7 +313,7 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
 
     try:
         try:
-            link = FleetLink(list(opts.connect), str(recorder.tlog_path), allowed_sysids=set(setup.sysids),
+            link = FleetLink(list(opts.connect), str(recorder.tlog_path), allowed_sysids=set(followed),
                              on_event=link_event, heartbeat_period_s=heartbeat_period_s(opts.speedup),
                              course_rate_clock="vehicle")
         except ValueError as exc:
@@ -311,7 +321,7 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
         for conn in link.connections:             # before start(): the housekeeping thread's first heartbeat too
             conn.muted = True
         link.start()
-        follower = Follower(None, setup.sysids)
+        follower = Follower(None, followed, shard=PRIMARY_SHARD if spec is None else spec.index)
         try:
             bus = StateBus(setup.name, 0xFFFF, connect=list(opts.zenoh_connect), listen=list(opts.zenoh_listen),
                            on_event=lambda kind, **f: events(kind, **f),
@@ -333,11 +343,12 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
             if stop_event.wait(0.05):
                 raise KeyboardInterrupt
             if time.monotonic() > deadline:
-                raise SetupError(f"--standby: no primary on the bus at {endpoint} within {primary_wait_wall_s:g} s "
+                raise SetupError(f"--standby: no {primary} on the bus at {endpoint} within {primary_wait_wall_s:g} s "
                                  "(the standby follows a running primary and never takes over one it has not "
                                  "seen). Fix: start the primary with --zenoh-listen first, and give that endpoint")
-        events("standby_following", endpoint=endpoint, sysids=list(setup.sysids))
-        print(f"dscvf-gcs standby: following the primary of {setup.name} on {endpoint}, links muted",
+        events("standby_following", endpoint=endpoint, sysids=followed,
+               shard=None if spec is None else spec.label)
+        print(f"dscvf-gcs standby: following the {primary} of {setup.name} on {endpoint}, links muted",
               file=sys.stderr, flush=True)
         verdict_before = None
         while True:                                      # follow, muted
@@ -345,7 +356,7 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
                 raise KeyboardInterrupt
             follower.poll()
             now = time.time()
-            other = max((getattr(link.vehicle(s), "other_gcs_wall_s", -math.inf) for s in setup.sysids
+            other = max((getattr(link.vehicle(s), "other_gcs_wall_s", -math.inf) for s in followed
                          if _heard(link, s)), default=-math.inf)
             verdict = takeover_verdict(follower.token_alive, follower.token_lost_wall_s,
                                        follower.last_state_wall_s(), other, now)
@@ -355,6 +366,10 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
                 events("standby_holding", reason=verdict)
             verdict_before = verdict
         lost_wall_s = follower.token_lost_wall_s
+        if spec is not None:         # from here on it is shard K: the others' aircraft are remote rows
+            from dscvf_gcs.station.shard import RemoteFleet
+            bus.assume_shard(spec.index)
+            station.remote = RemoteFleet(setup, spec, bus, on_event=events)
         took = seed_station(station, follower, events)
         decided_wall_s = time.time()
         events("standby_takeover", primary_lost_wall_s=lost_wall_s, decided_after_s=decided_wall_s - lost_wall_s,

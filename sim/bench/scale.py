@@ -90,7 +90,7 @@ def measure_codec(messages: int = 20000) -> dict:
 
     s = AircraftState(sysid=7, shard=1, seq=1, vehicle_time_s=10.0, stale_age_s=0.05, east_m=100.0, north_m=-50.0,
                       course_rad=1.0, ground_speed_mps=20.0, airspeed_mps=19.0, turn_rate_rps=0.1, engaged=True, w=2.0,
-                      mode="GUIDED")
+                      w_star=0.0, mode="GUIDED")
     t0 = time.perf_counter()
     for _ in range(messages):
         data = encode(s)
@@ -114,7 +114,8 @@ while time.monotonic() < t_end:
     for s in range(1, count + 1):
         bus.publish(AircraftState(sysid=s, shard=2, seq=0, vehicle_time_s=k / rate, stale_age_s=0.02,
                                   east_m=float(s), north_m=0.0, course_rad=0.0, ground_speed_mps=20.0,
-                                  airspeed_mps=20.0, turn_rate_rps=0.0, engaged=True, w=0.1 * k, mode="GUIDED"))
+                                  airspeed_mps=20.0, turn_rate_rps=0.0, engaged=True, w=0.1 * k, w_star=0.0,
+                                  mode="GUIDED"))
     k += 1
     nxt += 1.0 / rate
     time.sleep(max(0.0, nxt - time.monotonic()))

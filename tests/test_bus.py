@@ -49,6 +49,8 @@ def test_unknown_optionals_stay_unknown_and_w_needs_engaged():
                                 home_east_m=math.nan, gamma=math.nan)))
     assert not back.engaged and math.isnan(back.w)          # a w that is not its shard's commanded w is not read
     assert math.isnan(back.w_star)
+    assert decode(encode(_state(engaged=False, ready=True))).ready      # held by the fleet's engagement barrier
+    assert not decode(encode(_state(engaged=True, ready=True))).ready   # engaged is not 'ready to engage'
     assert math.isnan(back.course_setpoint_rad) and math.isnan(back.airspeed_setpoint_mps)
     assert math.isnan(back.home_east_m) and math.isnan(back.home_north_m) and math.isnan(back.gamma)
 

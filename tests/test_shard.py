@@ -244,3 +244,68 @@ def test_w_rate_needs_half_a_period_between_samples_and_stays_within_the_bound()
     assert row.wdot == pytest.approx(0.08)                        # 1 ms apart: the last good rate is kept
     remote._new_state(row, st(10.2, 2.0), st(10.1, 1.0), 0.0)
     assert row.wdot == pytest.approx(remote.wdot_max)             # a jump: no faster than any aircraft can follow
+
+
+def test_the_first_engagement_waits_for_the_other_shards_aircraft_and_later_joins_do_not(monkeypatch):
+    """fleet_barrier (station/shard.py): shard 1 of 2 holds its eligible aircraft, publishing them ready, until
+    aircraft 3 and 4 are published ready or engaged; then it lets them go (`fleet_ready`), and never holds again.
+    Aircraft that cannot be engaged yet are not ready and not held by it (their own reason stands)."""
+    import dscvf_gcs.supervisor as sup_mod
+    from dscvf_gcs.link.bus import AircraftState
+    from dscvf_gcs.station.shard import RemoteFleet
+    from dscvf_gcs.supervisor import State
+
+    setup = _setup()
+    latest = {}
+    bus = SimpleNamespace(subscribe=lambda sysids: None,
+                          latest=lambda sysid: SimpleNamespace(state=latest[sysid]) if sysid in latest else None)
+    events = []
+    remote = RemoteFleet(setup, ShardSpec(1, 2), bus, on_event=lambda k, **f: events.append((k, f)))
+    states = {s: State.WAITING for s in setup.sysids}
+    station = SimpleNamespace(supervisor=SimpleNamespace(
+        state=lambda s: states[s], limits=SupervisionLimits(),
+        aircraft={s: SimpleNamespace(min_airspeed_mps=15.0) for s in setup.sysids}))
+    tracks = ["eligible", "eligible", None, None]
+    monkeypatch.setattr(sup_mod, "eligibility", lambda track, *a: "" if track == "eligible" else "not heard")
+
+    def remote_state(sysid, **kw):
+        return AircraftState(sysid=sysid, shard=2, seq=1, vehicle_time_s=1.0, stale_age_s=0.0, east_m=0.0,
+                             north_m=0.0, course_rad=0.0, ground_speed_mps=20.0, airspeed_mps=20.0,
+                             turn_rate_rps=0.0, **kw)
+
+    holds = remote.fleet_barrier(station, tracks, ["", "the gate's reason", "", ""], 0.0)
+    assert remote.ready_own == {0} and "fleet engages together" in holds[0] and holds[1] == "the gate's reason"
+    latest[3] = remote_state(3, engaged=False, ready=True)
+    holds = remote.fleet_barrier(station, tracks, [""] * 4, 0.0)          # 4 not heard yet: still held
+    assert remote.ready_own == {0, 1} and all("fleet engages together" in h for h in holds[:2])
+    latest[4] = remote_state(4, engaged=True, w=1.0, w_star=0.0)
+    assert remote.fleet_barrier(station, tracks, [""] * 4, 0.0) == [""] * 4     # 3 ready, 4 engaged: go
+    assert [k for k, _ in events] == ["fleet_ready"]
+    latest.clear()                                           # later: nobody else ready, but the wave is done
+    states[1] = State.ENGAGED
+    assert remote.fleet_barrier(station, tracks, [""] * 4, 0.0) == [""] * 4 and remote.ready_own == set()
+
+
+def test_the_fleet_barrier_gives_up_after_its_limit(monkeypatch):
+    """A shard whose peers never become ready engages anyway after FLEET_BARRIER_WALL_S (`fleet_barrier_timeout`
+    names the missing sysids): a dead or broken shard cannot keep the others on the ground's side forever."""
+    import dscvf_gcs.station.shard as shard_mod
+    import dscvf_gcs.supervisor as sup_mod
+    from dscvf_gcs.station.shard import RemoteFleet
+    from dscvf_gcs.supervisor import State
+
+    setup = _setup()
+    bus = SimpleNamespace(subscribe=lambda sysids: None, latest=lambda sysid: None)
+    events = []
+    remote = RemoteFleet(setup, ShardSpec(2, 2), bus, on_event=lambda k, **f: events.append((k, f)))
+    station = SimpleNamespace(supervisor=SimpleNamespace(
+        state=lambda s: State.WAITING, limits=SupervisionLimits(),
+        aircraft={s: SimpleNamespace(min_airspeed_mps=15.0) for s in setup.sysids}))
+    monkeypatch.setattr(sup_mod, "eligibility", lambda *a: "")
+    clock = [100.0]
+    monkeypatch.setattr(shard_mod.time, "monotonic", lambda: clock[0])
+    assert all("fleet engages together" in h for h in remote.fleet_barrier(station, [None] * 4, [""] * 4, 0.0)[2:])
+    clock[0] += shard_mod.FLEET_BARRIER_WALL_S + 0.1
+    assert remote.fleet_barrier(station, [None] * 4, [""] * 4, 0.0) == [""] * 4
+    assert events == [("fleet_barrier_timeout", {"missing": [1, 2], "waited_wall_s": pytest.approx(
+        shard_mod.FLEET_BARRIER_WALL_S + 0.1)})]

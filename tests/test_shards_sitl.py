@@ -122,6 +122,9 @@ def test_shards_fly_one_mission_with_the_ring_across_their_boundary(tmp_path, sh
         folder = out / f"shard-{k}"
         evs = events(folder)
         assert {e["sysid"] for e in evs if e["event"] == "engage"} == set(own)     # never a remote aircraft
+        # the fleet engaged together: no shard took an aircraft over before every other one was ready or engaged
+        kinds = [e["event"] for e in evs]
+        assert "fleet_ready" in kinds and kinds.index("fleet_ready") < kinds.index("engage"), kinds
         assert {e["sysid"] for e in evs if e["event"] == "remote_heard"} == {1, 2, 3, 4} - set(own)
         shard = json.loads((folder / "summary.json").read_text())["shard"]
         assert shard["own_sysids"] == own and shard["index"] == k

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -30,6 +31,20 @@ def state(seq: int, t_s: float, w: float, engaged: bool = True) -> AircraftState
 
 
 # ---------------------------------------------------------------- the decision
+def test_a_primary_that_handed_everything_back_has_ended_whatever_its_links_still_carry():
+    """Its token gone TOKEN_ABSENT_WALL_S and every aircraft last published released: a normal end, even though its
+    last heartbeats may still come over the links after the token (the rule that holds a take-over for a living
+    primary must not hold the standby for ever when there is nothing to take)."""
+    f = standby.Follower(SimpleNamespace(alive_shards=set()), [1, 2])
+    assert not f.ended_normally(100.0)                                 # nothing heard yet
+    f.followed[1].add(state(1, 5.0, 0.0, engaged=False), 99.0)
+    f.token_lost_wall_s = 100.0
+    assert not f.ended_normally(100.0 + standby.TOKEN_ABSENT_WALL_S / 2)
+    assert f.ended_normally(100.0 + standby.TOKEN_ABSENT_WALL_S)
+    f.followed[2].add(state(2, 5.0, 1.0, engaged=True), 99.0)        # one still engaged: not a normal end
+    assert not f.ended_normally(100.0 + standby.TOKEN_ABSENT_WALL_S)
+
+
 def test_no_takeover_while_the_token_is_there_or_just_gone():
     assert standby.takeover_verdict(True, None, 0.0, -math.inf, 10.0)
     assert "token" in standby.takeover_verdict(False, 10.0, 9.0, -math.inf, 10.0 + standby.TOKEN_ABSENT_WALL_S / 2)
@@ -264,7 +279,6 @@ def _interrupt(proc):
 def test_a_primary_heard_after_the_takeover_makes_the_standby_stand_down():
     """Behind a partition of the bus the primary may live: its heartbeat on our link after the take-over mutes the
     links again, leaves every aircraft to it and stops the loop (a fake station: the sink's logic alone)."""
-    from types import SimpleNamespace
 
     import numpy as np
 

@@ -14,7 +14,8 @@ Message format, version 2 (`encode` / `decode`): one fixed-layout little-endian 
 | `magic` | 2 bytes | `b"DS"` |
 | `version` | u8 | 2 |
 | `flags` | u8 | bit 0 `engaged` (commanded by its shard, w valid), 1 `stale` (old data: a disc, no velocity), |
-| | | 2 `avoiding` (an episode), 3 course setpoint known, 4 airspeed setpoint known, 5 `failsafe_rtl`, 6 home known |
+| | | 2 `avoiding` (an episode), 3 course setpoint known, 4 airspeed setpoint known, 5 `failsafe_rtl`, 6 home known, |
+| | | 7 `ready` (not engaged yet; its shard would engage it now: the fleet's engagement barrier, station/shard.py) |
 | `shard` | u16 | the publishing shard's index k |
 | `sysid` | u16 | MAVLink system id (1-255); equal to the key's |
 | `seq` | u32 | publisher's sequence number (per aircraft, +1 a message) |
@@ -71,7 +72,7 @@ MAX_SPEED_MPS = 300.0
 MAX_AGE_S = 3600.0
 MAX_TURN_RATE_RPS = 10.0
 
-F_ENGAGED, F_STALE, F_AVOIDING, F_COURSE_SP, F_AIRSPEED_SP, F_FAILSAFE_RTL, F_HOME = (1 << k for k in range(7))
+F_ENGAGED, F_STALE, F_AVOIDING, F_COURSE_SP, F_AIRSPEED_SP, F_FAILSAFE_RTL, F_HOME, F_READY = (1 << k for k in range(8))
 
 
 class BadState(ValueError):
@@ -110,6 +111,7 @@ class AircraftState:
     mode: str = ""
     sent_wall_s: float = 0.0
     w_star: float = math.nan
+    ready: bool = False
 
 
 def encode(s: AircraftState) -> bytes:
@@ -118,7 +120,8 @@ def encode(s: AircraftState) -> bytes:
              | (F_COURSE_SP if math.isfinite(s.course_setpoint_rad) else 0)
              | (F_AIRSPEED_SP if math.isfinite(s.airspeed_setpoint_mps) else 0)
              | (F_FAILSAFE_RTL if s.failsafe_rtl else 0)
-             | (F_HOME if math.isfinite(s.home_east_m) and math.isfinite(s.home_north_m) else 0))
+             | (F_HOME if math.isfinite(s.home_east_m) and math.isfinite(s.home_north_m) else 0)
+             | (F_READY if s.ready and not s.engaged else 0))
     mode = s.mode.encode("ascii", "replace")[:12]
     return struct.pack(
         STATE_FORMAT, MAGIC, VERSION, flags, int(s.shard), int(s.sysid), int(s.seq) & 0xFFFFFFFF,
@@ -192,7 +195,7 @@ def decode(data: bytes, key_sysid: int | None = None) -> AircraftState:
         failsafe_rtl=bool(flags & F_FAILSAFE_RTL), home_east_m=home_e if flags & F_HOME else math.nan,
         home_north_m=home_n if flags & F_HOME else math.nan,
         loiter_radius_m=loiter_r if math.isfinite(loiter_r) else 0.0, mode=raw_mode.decode("ascii"),
-        sent_wall_s=sent_s, w_star=w_star if engaged else math.nan)
+        sent_wall_s=sent_s, w_star=w_star if engaged else math.nan, ready=bool(flags & F_READY) and not engaged)
 
 
 def mission_key(name: str) -> str:

@@ -380,6 +380,8 @@ class GroundStation(EngagementMixin, BlindSteeringMixin, SpeedHoldMixin):
         """Supervision (supervisor.py): may submit GUIDED transactions and hand-backs; the states after it."""
         holds = self._engage_holds(known, pos, course, speed, airspeed, tracks, states_before=[
             self.supervisor.state(s) for s in self.sysids])
+        if self.remote is not None:          # one shard: the fleet's first engagement together (station/shard.py)
+            holds = self.remote.fleet_barrier(self, tracks, holds, wall_epoch)
         for i, sysid in enumerate(self.sysids):
             if self.supervisor.update(sysid, tracks[i], wall_epoch, self.live[i].clock.rate, hold=holds[i]):
                 self._workers.submit(self._engage, i, sysid)

@@ -22,6 +22,13 @@ so a shard steps the whole fleet picture and commands only its own rows. A remot
 A remote aircraft is never commanded by this shard: its sysid is not on this shard's links (FleetLink's allowed
 sysids are the own ones), the supervisor never hears it, and `publish` covers own aircraft only.
 
+The first engagement is the fleet's (`fleet_barrier`): a shard whose own aircraft could be engaged holds them,
+publishing them `ready`, until every other aircraft of the mission is published ready or engaged (or for
+FLEET_BARRIER_WALL_S), so the shards engage as one process engages its fleet — together, from where the aircraft
+are. Shards start and audit their links at their own pace (seconds apart on a busy host); groups engaged seconds
+apart join a formation already flying, up to a slot spacing off, and the consensus takes a minute to close that.
+Later joins (an aircraft heard late, re-engaged) never wait.
+
 Subscriptions (`wanted`): own aircraft's graph neighbours always, and every other aircraft that may come within the
 interest range of an own aircraft (sensing_range_m when the mission sets one, else `interest_range_m`) before the
 next review: an aircraft d metres away closes at most at 2·v_max, so it is dropped only while d exceeds the range by
@@ -42,6 +49,7 @@ from dscvf_gcs.silent import Failsafe, SilentTrack
 from dscvf_gcs.station.laws import HEADING_LOOP_TAU_S, dead_reckon, turn_limit_rps
 
 REVIEW_S = 1.0                   # vehicle s between reviews of the subscriptions
+FLEET_BARRIER_WALL_S = 20.0      # the first engagement waits at most this long for the other shards' aircraft
 INTEREST_TURNS = 1.0             # interest range without a sensing range: this many full turns of closing flight
 WDOT_MAX_AGE_S = 2.0             # the w-rate is taken from two messages at most this far apart (vehicle s) ...
 WDOT_MIN_PERIODS = 0.5           # ... and at least this many control periods apart
@@ -150,6 +158,9 @@ class RemoteFleet:
         self.silent_events = 0
         self.steps = 0
         self._last_own: dict[int, AircraftState] = {}    # the last state published of each own aircraft
+        self.ready_own: set[int] = set()      # own aircraft held only by the fleet's barrier (published `ready`)
+        self.wave_done = False                # the fleet's first engagement has happened (or timed out)
+        self._barrier_since_wall_s: float | None = None
         self.bus.subscribe(self._initial())
 
     def _initial(self) -> list[int]:
@@ -305,6 +316,45 @@ class RemoteFleet:
         if want != self.bus.subscribed:
             self.bus.subscribe(want)
 
+    # -- the fleet's first engagement ----------------------------------------------------------------------------
+    def fleet_barrier(self, station, tracks, holds: list[str], wall_now_s: float) -> list[str]:
+        """holds (one reason per aircraft, '' to engage) with the own aircraft that could be engaged now held
+        while another shard's aircraft is neither ready nor engaged (module docstring)."""
+        from dscvf_gcs.supervisor import State, eligibility
+
+        if self.wave_done:
+            self.ready_own = set()
+            return holds
+        sup = station.supervisor
+        own = [i for i in np.flatnonzero(self.own)]
+        if any(sup.state(self.setup.sysids[i]) is not State.WAITING for i in own):
+            self.wave_done = True                 # one of ours engaged (or was taken over): the wave has begun
+            self.ready_own = set()
+            return holds
+        self.ready_own = {int(i) for i in own if not holds[i] and not eligibility(
+            tracks[i], sup.aircraft[self.setup.sysids[i]].min_airspeed_mps, sup.limits, wall_now_s)}
+        missing = []
+        for i in np.flatnonzero(self.remote):
+            got = self.bus.latest(self.setup.sysids[i])
+            if got is None or not (got.state.engaged or got.state.ready):
+                missing.append(int(self.setup.sysids[i]))
+        if not self.ready_own:
+            return holds
+        now = time.monotonic()
+        if self._barrier_since_wall_s is None:
+            self._barrier_since_wall_s = now
+        waited = now - self._barrier_since_wall_s
+        if not missing or waited > FLEET_BARRIER_WALL_S:
+            self._event("fleet_ready" if not missing else "fleet_barrier_timeout", missing=missing,
+                        waited_wall_s=round(waited, 3))
+            self.wave_done = True
+            return holds
+        out = list(holds)
+        for i in self.ready_own:
+            out[i] = (f"waiting for the other shards' aircraft to be ready (at most {FLEET_BARRIER_WALL_S:g} s): "
+                      f"the fleet engages together")        # one engage_deferred event per wait
+        return out
+
     # -- publish: own aircraft -----------------------------------------------------------------------------------
     def publish(self, station, pic, dec) -> None:
         """One state per own aircraft with a position (each step, after the commands)."""
@@ -344,6 +394,7 @@ class RemoteFleet:
             ground_speed_mps=float(pic.speed[i]), airspeed_mps=float(pic.airspeed[i]),
             turn_rate_rps=float(pic.turn_rate[i]), engaged=controlled,
             w=float(w[i]) if controlled else math.nan, w_star=float(station.w_star[i]) if controlled else math.nan,
+            ready=(not controlled) and int(i) in self.ready_own,
             stale=bool(pic.stale[i]),
             avoiding=bool(commands.avoiding[i]) if commands is not None else False,
             gamma=float(commands.gamma[i]) if commands is not None else math.nan,

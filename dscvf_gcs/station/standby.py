@@ -194,6 +194,15 @@ class Follower:
                 if self.followed[sysid].last is not before:
                     self.states_received += 1
 
+    def ended_normally(self, now_wall_s: float) -> bool:
+        """The token gone TOKEN_ABSENT_WALL_S with every followed aircraft last published not engaged: the primary
+        handed them back (its normal end). Nothing is to be taken over whatever its links still carry (its last
+        heartbeats can come after its token)."""
+        lost = self.token_lost_wall_s
+        return (lost is not None and not self.token_alive and now_wall_s - lost >= TOKEN_ABSENT_WALL_S
+                and all(f.last is None or not f.last.engaged for f in self.followed.values())
+                and any(f.last is not None for f in self.followed.values()))
+
     def last_state_wall_s(self) -> float:
         return max((f.received_wall_s for f in self.followed.values()), default=-math.inf)
 
@@ -360,7 +369,7 @@ def run_standby(setup, recorder, opts, stop_event: threading.Event, teardown_eve
                          if _heard(link, s)), default=-math.inf)
             verdict = takeover_verdict(follower.token_alive, follower.token_lost_wall_s,
                                        follower.last_state_wall_s(), other, now)
-            if not verdict:
+            if not verdict or follower.ended_normally(now):
                 break
             if follower.token_lost_wall_s is not None and verdict != verdict_before:
                 events("standby_holding", reason=verdict)

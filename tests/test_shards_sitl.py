@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from dscvf_gcs.protocol import parse_ready_line
+from gcs_process import read_events as events
 from rig import FleetWatch
 
 pytest.importorskip("zenoh")
@@ -66,19 +67,6 @@ def fly_shards_on_time(out_dir: Path, shards: int, duration_s: float) -> tuple[d
                      f"{rate['late_steps']} late")
         warnings.warn(f"a shard's control loop was starved at {x:g}x ({rate}); flying again slower", stacklevel=2)
     pytest.fail(f"a shard's control loop was starved at every speed-up tried: {'; '.join(tried)}")
-
-
-def events(folder: Path) -> list[dict]:
-    path = folder / "events.jsonl"
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass
-    return out
 
 
 def wait_for(predicate, proc, timeout_wall_s: float, what: str):

@@ -326,7 +326,7 @@ class RemoteFleet:
             self.ready_own = set()
             return holds
         sup = station.supervisor
-        own = [i for i in np.flatnonzero(self.own)]
+        own = np.flatnonzero(self.own)
         if any(sup.state(self.setup.sysids[i]) is not State.WAITING for i in own):
             self.wave_done = True                 # one of ours engaged (or was taken over): the wave has begun
             self.ready_own = set()
